@@ -47,8 +47,7 @@ DECISIONS: dict[str, str] = {
     "rotation sign": "left wheel = v - r, right wheel = v + r: positive r turns left (CCW)",
     "translate": "AA is the path in cm as a signed byte (negative drives backwards), BB the"
     " speed 0..100 %",
-    "rotate": "AA is angle / 2 truncated toward zero as C does (-91 -> -45), BB the speed"
-    " 0..100 %",
+    "rotate": "AA is angle / 2 truncated toward zero as C does (-91 -> -45), BB the speed 0..100 %",
     "status length": "both the 30- and 34-digit status forms are accepted",
 }
 
@@ -121,9 +120,7 @@ class ArgSpec:
     def encode(self, command: str, value: int) -> int:
         """The argument's byte, or :class:`ArgumentError` naming the value and range."""
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ArgumentError(
-                f"{command}: {self.name} must be a whole number, got {value!r}"
-            )
+            raise ArgumentError(f"{command}: {self.name} must be a whole number, got {value!r}")
         if not self.low <= value <= self.high:
             unit = f" {self.unit}" if self.unit else ""
             raise ArgumentError(
@@ -184,9 +181,7 @@ COMMANDS: tuple[CommandSpec, ...] = (
         "set-min-distance", 0x11, (ArgSpec("distance", 0, 255, "cm"),), "obstacle stop distance"
     ),
     CommandSpec("set-max-speed", 0x12, (ArgSpec("speed", 0, 100, _PCT),), "maximum speed"),
-    CommandSpec(
-        "set-max-rotation", 0x13, (ArgSpec("rotation", 0, 100, _PCT),), "maximum rotation"
-    ),
+    CommandSpec("set-max-rotation", 0x13, (ArgSpec("rotation", 0, 100, _PCT),), "maximum rotation"),
     CommandSpec("set-azimuth", 0x14, (), "zero the heading"),
     CommandSpec("reset-counters", 0x15, (), "zero the path and angle counters"),
     CommandSpec("turn-off", 0xFF, (), "switch the robot off"),
@@ -327,7 +322,9 @@ class CommandPacket:
         spec = self.spec
         if spec is None:
             return (self.a, self.b)
-        return tuple(arg.decode(byte) for arg, byte in zip(spec.args, (self.a, self.b)))
+        return tuple(
+            arg.decode(byte) for arg, byte in zip(spec.args, (self.a, self.b), strict=False)
+        )
 
     @property
     def signed_a(self) -> int:
@@ -400,10 +397,10 @@ def encode_status(
     """
 
     def unsigned(v: float) -> int:
-        return max(0, min(255, int(round(v))))
+        return max(0, min(255, round(v)))
 
     def signed(v: float) -> int:
-        return max(-128, min(127, int(round(v)))) & 0xFF
+        return max(-128, min(127, round(v))) & 0xFF
 
     dist = [unsigned(d) for d in distances_cm]
     if len(dist) != 6:
