@@ -573,6 +573,7 @@ class FrameParser:
 
     __slots__ = (
         "_buf",
+        "_in_stray",
         "errors",
         "frames_ok",
         "last_error",
@@ -585,6 +586,7 @@ class FrameParser:
         self.scales = scales
         self.verify_checksum = verify_checksum
         self._buf = bytearray()
+        self._in_stray = False
         self.errors: dict[Reason, int] = dict.fromkeys(Reason, 0)
         """Dropped frames by reason (stray counts runs of bytes outside any frame)."""
         self.frames_ok = 0
@@ -598,16 +600,20 @@ class FrameParser:
     def reset(self) -> None:
         """Forget any partial frame (after a reconnect); the counters stay."""
         self._buf.clear()
+        self._in_stray = False
 
     def _error(self, reason: Reason, message: str, raw: bytes) -> None:
         self.errors[reason] += 1
         self.last_error = FrameError(reason, message, raw)
 
     def _stray(self, chunk: bytes) -> None:
-        # Line ends and padding between frames are not noise worth counting.
+        # Line ends and padding between frames are not noise worth counting;
+        # a run of noise split across reads counts once.
         if chunk.strip(b" \t\r\n\x00"):
             self.stray_bytes += len(chunk)
-            self._error(Reason.STRAY, f"{len(chunk)} stray byte(s) outside a frame", chunk)
+            if not self._in_stray:
+                self._error(Reason.STRAY, f"stray byte(s) outside a frame: {chunk[:16]!r}", chunk)
+            self._in_stray = True
 
     def feed(self, data: bytes) -> list[Frame]:
         """Consume ``data``; return the frames completed by it, in order."""
@@ -626,6 +632,7 @@ class FrameParser:
             s = start.start()
             if s > pos:
                 self._stray(bytes(buf[pos:s]))
+            self._in_stray = False
             delim = _DELIMITER.search(buf, s + 1, min(n, s + 2 + _MAX_BODY))
             if delim is None:
                 if n - (s + 1) > _MAX_BODY:

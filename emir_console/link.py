@@ -1,0 +1,482 @@
+"""The serial link to one robot: opening a port, reading frames, statistics, reconnection.
+
+``RobotLink`` opens any pyserial URL (``/dev/rfcomm0``, ``COM5``,
+``socket://127.0.0.1:7001``, ``loop://``) at 57600 8N1, runs a reader thread
+that feeds a :class:`~emir_console.protocol.FrameParser`, keeps the latest
+telemetry with its arrival time, and reconnects with back-off when the device
+vanishes or goes silent. Sending is thread-safe and never blocks for long.
+
+The frame bookkeeping lives in :class:`Receiver`, shared with links that are
+not serial ports (the simulator's virtual-time link).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import errno
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import serial
+import serial.tools.list_ports
+
+from emir_console import protocol
+from emir_console.protocol import (
+    DEFAULT_SCALES,
+    Frame,
+    FrameParser,
+    Reason,
+    Scales,
+    Telemetry,
+)
+
+BAUD_RATE = 57600
+READ_TIMEOUT_S = 0.1
+"""How long one blocking read waits; bounds how fast close() returns."""
+WRITE_TIMEOUT_S = 0.2
+"""A write that cannot complete this fast is a link fault, never a stalled loop."""
+RATE_WINDOW_S = 2.0
+"""Packets per second are counted over this window."""
+MOTION_PREFIXES = frozenset({b"#01", b"#02", b"#03"})
+"""move, translate, rotate: the commands that make a robot drive."""
+
+Clock = Callable[[], float]
+Listener = Callable[[Frame, float], None]
+
+
+class LinkState(enum.StrEnum):
+    """Where a link is in its life."""
+
+    CONNECTING = "connecting"
+    CONNECTED = "connected"
+    RECONNECTING = "reconnecting"
+    CLOSED = "closed"
+
+
+class LinkError(Exception):
+    """A port that cannot be used; the message says what to do."""
+
+
+class PortNotFoundError(LinkError):
+    """The device does not exist (often a typo); lists the ports that do."""
+
+
+class PortPermissionError(LinkError):
+    """The user may not open the device; names the group that grants access."""
+
+
+class PortBusyError(LinkError):
+    """Another program holds the port."""
+
+
+@dataclass(frozen=True, slots=True)
+class PortInfo:
+    """A serial port the OS knows of."""
+
+    device: str
+    description: str
+    hwid: str
+
+
+def list_ports() -> list[PortInfo]:
+    """Serial ports on this machine (ttyS, ttyUSB, ttyACM, rfcomm, COM…), sorted."""
+    ports = [
+        PortInfo(p.device, p.description or "", p.hwid or "")
+        for p in serial.tools.list_ports.comports()
+    ]
+    # rfcomm devices are listed by pyserial only when bound; add any that exist.
+    known = {p.device for p in ports}
+    with contextlib.suppress(OSError):
+        for entry in sorted(os.listdir("/dev")):
+            if entry.startswith("rfcomm") and f"/dev/{entry}" not in known:
+                ports.append(PortInfo(f"/dev/{entry}", "Bluetooth RFCOMM", ""))
+    return sorted(ports, key=lambda p: p.device)
+
+
+def describe_ports(ports: Sequence[PortInfo] | None = None) -> str:
+    """One line naming the ports that exist, or what to check when there are none."""
+    ports = list_ports() if ports is None else ports
+    if not ports:
+        return (
+            "no serial ports found: pair the robot and bind it"
+            " (sudo rfcomm bind 0 <robot's Bluetooth address>), or plug in the USB adapter"
+        )
+    return "ports here: " + ", ".join(
+        f"{p.device} ({p.description})" if p.description and p.description != "n/a" else p.device
+        for p in ports
+    )
+
+
+def is_device_path(url: str) -> bool:
+    """True for a plain device name (``/dev/rfcomm0``, ``COM5``), False for a URL."""
+    return "://" not in url
+
+
+def _group_of(path: str) -> str | None:
+    try:
+        import grp
+
+        return grp.getgrgid(os.stat(path).st_gid).gr_name
+    except (ImportError, KeyError, OSError):
+        return None
+
+
+def classify_open_error(url: str, exc: BaseException) -> LinkError:
+    """Turn pyserial's open failure into an error that says what to do."""
+    text = str(exc)
+    code = getattr(exc, "errno", None)
+    if code == errno.ENOENT or "FileNotFoundError" in text or "No such file" in text:
+        return PortNotFoundError(f"no such port {url!r}; {describe_ports()}")
+    if (
+        code in (errno.EACCES, errno.EPERM)
+        or "PermissionError" in text
+        or "ermission denied" in text
+    ):
+        group = _group_of(url) or "dialout"
+        return PortPermissionError(
+            f"permission denied opening {url!r}: it belongs to the group {group!r};"
+            f" add yourself with 'sudo usermod -aG {group} $USER' and log in again"
+        )
+    if code == errno.EBUSY or "exclusively lock" in text or "Access is denied" in text:
+        return PortBusyError(
+            f"{url!r} is busy: another program holds it (find it with 'fuser {url}';"
+            " close minicom, screen, another emir-console, or stop ModemManager)"
+        )
+    return LinkError(f"cannot open {url!r}: {text}")
+
+
+def open_port(url: str) -> serial.SerialBase:
+    """Open ``url`` at 57600 8N1, exclusively where the OS supports it.
+
+    Raises a :class:`LinkError` subclass that says what to do.
+    """
+    if is_device_path(url) and url.startswith("/") and not os.path.exists(url):
+        raise PortNotFoundError(f"no such port {url!r}; {describe_ports()}")
+    try:
+        port = serial.serial_for_url(
+            url,
+            baudrate=BAUD_RATE,
+            bytesize=serial.EIGHTBITS,
+            parity=serial.PARITY_NONE,
+            stopbits=serial.STOPBITS_ONE,
+            timeout=READ_TIMEOUT_S,
+            write_timeout=WRITE_TIMEOUT_S,
+            do_not_open=True,
+        )
+        if is_device_path(url) and os.name == "posix":
+            port.exclusive = True
+        port.open()
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise classify_open_error(url, exc) from exc
+    return port
+
+
+@dataclass(frozen=True, slots=True)
+class LinkStats:
+    """A consistent snapshot of one link's health, for the UI and logs."""
+
+    name: str
+    url: str
+    state: LinkState
+    packets_per_s: float
+    frames_ok: int
+    bytes_rx: int
+    bytes_tx: int
+    bad_frames: Mapping[str, int]
+    """Dropped frames by reason (see :class:`~emir_console.protocol.Reason`)."""
+    last_error: str | None
+    """The last link fault (open, read or write failure, silence)."""
+    last_frame_error: str | None
+    """Why the last bad frame was dropped."""
+    reconnects: int
+    telemetry_age_s: float | None
+    """Seconds since the last status packet; None if none ever came."""
+    tx_dropped: int
+    """Packets not sent because the link was down."""
+    checksum_suspect: bool = False
+    """Every packet fails the checksum while framing is fine: firmware may use another rule."""
+
+    @property
+    def connected(self) -> bool:
+        return self.state is LinkState.CONNECTED
+
+    @property
+    def bad_total(self) -> int:
+        return sum(self.bad_frames.values())
+
+
+@dataclass
+class Receiver:
+    """Frame bookkeeping shared by every kind of link: parse, keep the latest, count.
+
+    Not thread-safe by itself beyond what its owner guarantees: one thread
+    feeds it; readers take the latest telemetry through an atomic reference.
+    """
+
+    clock: Clock
+    scales: Scales = DEFAULT_SCALES
+    verify_checksum: bool = True
+    parser: FrameParser = field(init=False)
+    latest: tuple[Telemetry, float] | None = None
+    """The newest telemetry and its arrival time on ``clock``."""
+    bytes_rx: int = 0
+    listeners: list[Listener] = field(default_factory=list)
+    listener_error: str | None = None
+    _arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=512))
+
+    def __post_init__(self) -> None:
+        self.parser = FrameParser(scales=self.scales, verify_checksum=self.verify_checksum)
+
+    def feed(self, data: bytes) -> list[Frame]:
+        now = self.clock()
+        self.bytes_rx += len(data)
+        frames = self.parser.feed(data)
+        for frame in frames:
+            if isinstance(frame, Telemetry):
+                self.latest = (frame, now)
+                self._arrivals.append(now)
+            for listener in self.listeners:
+                try:
+                    listener(frame, now)
+                except Exception as exc:  # a listener's bug must not kill the link
+                    self.listener_error = f"{type(exc).__name__}: {exc}"
+        return frames
+
+    def packets_per_s(self, now: float) -> float:
+        arrivals = self._arrivals
+        while arrivals and now - arrivals[0] > RATE_WINDOW_S:
+            arrivals.popleft()
+        return len(arrivals) / RATE_WINDOW_S
+
+    def telemetry_age_s(self, now: float) -> float | None:
+        latest = self.latest
+        return None if latest is None else max(0.0, now - latest[1])
+
+    def checksum_suspect(self) -> bool:
+        errors = self.parser.errors
+        bad = errors[Reason.BAD_CHECKSUM]
+        return self.parser.frames_ok == 0 and bad >= 5 and bad > errors[Reason.BAD_LENGTH]
+
+    def bad_frames(self) -> Mapping[str, int]:
+        return MappingProxyType({str(k): v for k, v in self.parser.errors.items()})
+
+    def last_frame_error(self) -> str | None:
+        err = self.parser.last_error
+        return None if err is None else f"{err.reason}: {err.message}"
+
+
+class RobotLink:
+    """One robot's serial link, with a reader thread and automatic reconnection.
+
+    Use as a context manager, or call :meth:`start` and :meth:`close`.
+    ``on_connect`` packets (telemetry on, by default) are sent after every
+    (re)connection, since a robot that rebooted has forgotten them.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        name: str | None = None,
+        on_connect: Sequence[bytes] = (protocol.telemetry(True),),
+        silence_timeout_s: float = 2.0,
+        backoff_initial_s: float = 0.25,
+        backoff_max_s: float = 4.0,
+        scales: Scales = DEFAULT_SCALES,
+        verify_checksum: bool = True,
+        clock: Clock = time.monotonic,
+        opener: Callable[[str], serial.SerialBase] = open_port,
+    ) -> None:
+        self.url = url
+        self.name = name or url
+        self.on_connect = tuple(on_connect)
+        self.silence_timeout_s = silence_timeout_s
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self._clock = clock
+        self._opener = opener
+        self._rx = Receiver(clock, scales, verify_checksum)
+        self._port: serial.SerialBase | None = None
+        self._state = LinkState.CONNECTING
+        self._write_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._fault: str | None = None
+        self._last_error: str | None = None
+        self._connected_at = 0.0
+        self._reconnects = 0
+        self._bytes_tx = 0
+        self._tx_dropped = 0
+        self._sent_motion = False
+
+    # ---------------------------------------------------------------- life
+
+    def start(self, *, require_port: bool = True) -> RobotLink:
+        """Open the port and start the reader thread.
+
+        A device that does not exist, or that this user may not open, raises
+        at once when ``require_port`` (a typo should not open a UI). Any other
+        failure (robot still off, port busy for a moment, connection refused)
+        is a link fault: the thread keeps retrying with back-off.
+        """
+        try:
+            self._connect()
+        except (PortNotFoundError, PortPermissionError, PortBusyError) as exc:
+            # The operator must act on these (a typo, a group, another program).
+            if require_port:
+                self._state = LinkState.CLOSED
+                raise
+            self._last_error = str(exc)
+            self._state = LinkState.RECONNECTING
+        except LinkError as exc:
+            self._last_error = str(exc)
+            self._state = LinkState.RECONNECTING
+        self._thread = threading.Thread(target=self._run, name=f"link-{self.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self, *, stop_robot: bool = True) -> None:
+        """Stop the robot if this link ever moved it, stop the thread, close the port."""
+        if stop_robot and self._sent_motion:
+            self.send(protocol.stop())
+        self._stop.set()
+        port = self._port
+        if port is not None and hasattr(port, "cancel_read"):
+            with contextlib.suppress(Exception):
+                port.cancel_read()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._disconnect()
+        self._state = LinkState.CLOSED
+
+    def __enter__(self) -> RobotLink:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- API
+
+    def send(self, packet: bytes) -> bool:
+        """Write one packet; False (and counted) if the link is down or the write failed."""
+        with self._write_lock:
+            port = self._port
+            if port is None or self._fault is not None:
+                self._tx_dropped += 1
+                return False
+            try:
+                port.write(packet)
+            except (serial.SerialException, OSError) as exc:
+                self._fault = f"write failed: {exc}"
+                self._tx_dropped += 1
+                return False
+            self._bytes_tx += len(packet)
+            if packet[:3] in MOTION_PREFIXES:
+                self._sent_motion = True
+            return True
+
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener(frame, arrival_time)`` from the reader thread for every frame."""
+        self._rx.listeners.append(listener)
+
+    def latest(self) -> tuple[Telemetry, float] | None:
+        """The newest telemetry and its arrival time (on this link's clock)."""
+        return self._rx.latest
+
+    def telemetry_age_s(self) -> float | None:
+        return self._rx.telemetry_age_s(self._clock())
+
+    @property
+    def state(self) -> LinkState:
+        return self._state
+
+    def stats(self) -> LinkStats:
+        now = self._clock()
+        rx = self._rx
+        return LinkStats(
+            name=self.name,
+            url=self.url,
+            state=self._state,
+            packets_per_s=rx.packets_per_s(now),
+            frames_ok=rx.parser.frames_ok,
+            bytes_rx=rx.bytes_rx,
+            bytes_tx=self._bytes_tx,
+            bad_frames=rx.bad_frames(),
+            last_error=self._last_error,
+            last_frame_error=rx.last_frame_error(),
+            reconnects=self._reconnects,
+            telemetry_age_s=rx.telemetry_age_s(now),
+            tx_dropped=self._tx_dropped,
+            checksum_suspect=rx.checksum_suspect(),
+        )
+
+    # ---------------------------------------------------------------- thread
+
+    def _connect(self) -> None:
+        port = self._opener(self.url)
+        with self._write_lock:
+            self._port = port
+            self._fault = None
+        self._rx.parser.reset()
+        self._connected_at = self._clock()
+        self._state = LinkState.CONNECTED
+        for packet in self.on_connect:
+            self.send(packet)
+
+    def _disconnect(self) -> None:
+        with self._write_lock:
+            port, self._port = self._port, None
+        if port is not None:
+            with contextlib.suppress(Exception):
+                port.close()
+
+    def _drop(self, reason: str) -> None:
+        self._last_error = reason
+        self._disconnect()
+        if not self._stop.is_set():
+            self._state = LinkState.RECONNECTING
+            self._reconnects += 1
+
+    def _run(self) -> None:
+        backoff = self.backoff_initial_s
+        while not self._stop.is_set():
+            port = self._port
+            if port is None:
+                if self._stop.wait(backoff):
+                    break
+                try:
+                    self._connect()
+                except LinkError as exc:
+                    self._last_error = str(exc)
+                    backoff = min(backoff * 2, self.backoff_max_s)
+                    continue
+                backoff = self.backoff_initial_s
+                continue
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                # TypeError/AttributeError: pyserial's socket handler after close.
+                if not self._stop.is_set():
+                    self._drop(f"read failed: {exc}")
+                continue
+            if data:
+                self._rx.feed(data)
+            if self._fault is not None:
+                self._drop(self._fault)
+                continue
+            self._check_silence()
+
+    def _check_silence(self) -> None:
+        if self.silence_timeout_s <= 0:
+            return
+        now = self._clock()
+        latest = self._rx.latest
+        last = max(self._connected_at, latest[1] if latest else 0.0)
+        if now - last > self.silence_timeout_s:
+            self._drop(f"no status packet for {now - last:.1f} s (robot off or out of range?)")

@@ -1,0 +1,282 @@
+"""RobotLink over real pseudo-terminals, real TCP sockets and loop://."""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import threading
+import time
+import tty
+from collections.abc import Callable, Iterator
+
+import pytest
+import serial
+
+from emir_console import protocol as p
+from emir_console.link import (
+    LinkState,
+    PortBusyError,
+    PortNotFoundError,
+    PortPermissionError,
+    RobotLink,
+    classify_open_error,
+    describe_ports,
+    open_port,
+)
+
+STATUS = p.encode_status([17, 18, 19, 40, 41, 80], 12.3, 20, -5, 15, 25, 1, 0, 90, 3, 4)
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+def read_available(fd: int, timeout_s: float = 1.0, until: bytes | None = None) -> bytes:
+    data = b""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 0.05)
+        if ready:
+            try:
+                data += os.read(fd, 4096)
+            except OSError:
+                break
+            if until is not None and until in data:
+                break
+    return data
+
+
+@pytest.fixture
+def pty_pair() -> Iterator[tuple[int, str]]:
+    master, slave = os.openpty()
+    tty.setraw(master)
+    path = os.ttyname(slave)
+    yield master, path
+    for fd in (master, slave):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+class FakeRobot:
+    """A TCP endpoint that plays a robot: records what it receives, sends what it is told."""
+
+    def __init__(self) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.url = f"socket://127.0.0.1:{self.port}"
+        self.received = b""
+        self.clients: list[socket.socket] = []
+        self.streaming = True
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        self.server.settimeout(0.05)
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.server.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            conn.settimeout(0.02)
+            self.clients.append(conn)
+            while not self._stop.is_set() and conn.fileno() != -1:
+                try:
+                    data = conn.recv(4096)
+                    if not data:
+                        break
+                    self.received += data
+                except TimeoutError:
+                    pass
+                except OSError:
+                    break
+                if self.streaming:
+                    try:
+                        conn.sendall(STATUS)
+                    except OSError:
+                        break
+
+    def hang_up(self) -> None:
+        for conn in self.clients:
+            conn.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self.hang_up()
+        self.server.close()
+        self._thread.join(timeout=2)
+
+
+@pytest.fixture
+def robot() -> Iterator[FakeRobot]:
+    fake = FakeRobot()
+    yield fake
+    fake.close()
+
+
+# ------------------------------------------------------------------ pty
+
+
+def test_pty_link_reads_telemetry_and_sends(pty_pair) -> None:
+    master, path = pty_pair
+    with RobotLink(path, name="red") as link:
+        # telemetry-on is sent on connect
+        assert p.telemetry(True) in read_available(master, until=p.telemetry(True))
+        os.write(master, b"noise" + STATUS[:12])
+        os.write(master, STATUS[12:] + STATUS)
+        assert wait_for(lambda: link.stats().frames_ok == 2)
+        telemetry, arrived = link.latest()
+        assert telemetry.distances_cm == (17, 18, 19, 40, 41, 80)
+        assert telemetry.battery_v == pytest.approx(12.3)
+        assert link.telemetry_age_s() < 1.0
+        assert link.send(p.move(30, 0))
+        assert p.move(30, 0) in read_available(master, until=p.move(30, 0))
+        stats = link.stats()
+        assert stats.state is LinkState.CONNECTED
+        assert stats.bad_frames["stray"] == 1
+        assert stats.bytes_tx == 20 and stats.bytes_rx == len(STATUS) * 2 + 5
+    # close() stops a robot this link moved
+    assert p.stop() in read_available(master, until=p.stop())
+    assert link.state is LinkState.CLOSED
+
+
+def test_pty_far_end_vanishes(pty_pair) -> None:
+    master, path = pty_pair
+    link = RobotLink(path, silence_timeout_s=0, backoff_initial_s=0.05).start()
+    try:
+        os.write(master, STATUS)
+        assert wait_for(lambda: link.stats().frames_ok == 1)
+        os.close(master)
+        assert wait_for(lambda: link.state is LinkState.RECONNECTING)
+        assert not link.send(p.move(10, 0))
+        stats = link.stats()
+        assert stats.tx_dropped >= 1
+        assert "read failed" in (stats.last_error or "") or "cannot open" in stats.last_error
+    finally:
+        started = time.monotonic()
+        link.close()
+        assert time.monotonic() - started < 1.0
+
+
+def test_second_exclusive_open_is_busy(pty_pair) -> None:
+    _master, path = pty_pair
+    first = open_port(path)
+    try:
+        with pytest.raises(PortBusyError, match="another program holds it"):
+            open_port(path)
+        with pytest.raises(PortBusyError):
+            RobotLink(path).start()
+    finally:
+        first.close()
+
+
+def test_missing_device_lists_real_ports() -> None:
+    with pytest.raises(PortNotFoundError) as info:
+        RobotLink("/dev/rfcomm-typo").start()
+    message = str(info.value)
+    assert "'/dev/rfcomm-typo'" in message
+    assert "ports here" in message or "rfcomm bind" in message
+
+
+def test_missing_device_can_be_retried_instead() -> None:
+    link = RobotLink("/dev/rfcomm-typo", backoff_initial_s=0.05).start(require_port=False)
+    try:
+        assert link.state is LinkState.RECONNECTING
+        assert "no such port" in link.stats().last_error
+    finally:
+        link.close()
+
+
+def test_permission_error_names_the_group(tmp_path) -> None:
+    device = tmp_path / "ttyFAKE"
+    device.write_text("")
+    exc = serial.SerialException(errno.EACCES, f"could not open port {device}: denied")
+    error = classify_open_error(str(device), exc)
+    assert isinstance(error, PortPermissionError)
+    assert "usermod -aG" in str(error) and "log in again" in str(error)
+
+
+def test_describe_ports_says_what_to_check_when_none() -> None:
+    assert "rfcomm bind" in describe_ports([])
+
+
+# ------------------------------------------------------------------ socket
+
+
+def test_socket_link_reconnects_when_far_end_comes_back(robot: FakeRobot) -> None:
+    link = RobotLink(robot.url, backoff_initial_s=0.05, silence_timeout_s=0).start()
+    try:
+        assert wait_for(lambda: p.telemetry(True) in robot.received)
+        assert wait_for(lambda: link.latest() is not None)
+        robot.hang_up()
+        assert wait_for(lambda: link.stats().reconnects >= 1)
+        # The far end accepts again: the link is back and asks for telemetry again.
+        robot.received = b""
+        assert wait_for(lambda: link.state is LinkState.CONNECTED and robot.received != b"")
+        assert p.telemetry(True) in robot.received
+        assert link.send(p.beep(3))
+        assert wait_for(lambda: p.beep(3) in robot.received)
+    finally:
+        link.close()
+
+
+def test_silent_device_is_dropped_and_retried(robot: FakeRobot) -> None:
+    robot.streaming = False
+    link = RobotLink(robot.url, silence_timeout_s=0.3, backoff_initial_s=0.05).start()
+    try:
+        assert wait_for(lambda: link.stats().reconnects >= 1)
+        assert "no status packet" in link.stats().last_error
+        assert link.stats().telemetry_age_s is None
+    finally:
+        link.close()
+
+
+def test_refused_connection_is_a_link_fault_not_a_crash() -> None:
+    spare = socket.create_server(("127.0.0.1", 0))
+    port = spare.getsockname()[1]
+    spare.close()
+    link = RobotLink(f"socket://127.0.0.1:{port}", backoff_initial_s=0.05).start()
+    try:
+        assert link.state is LinkState.RECONNECTING
+        assert "cannot open" in link.stats().last_error
+    finally:
+        link.close()
+
+
+# ------------------------------------------------------------------ loop
+
+
+def test_loop_url_listener_sees_command_frames() -> None:
+    seen: list[p.Frame] = []
+    with RobotLink("loop://", on_connect=(), silence_timeout_s=0) as link:
+        link.add_listener(lambda frame, _t: seen.append(frame))
+        link.add_listener(lambda frame, _t: 1 / 0)  # a broken listener must not kill the link
+        link.send(p.move(-50, 20))
+        link.send(STATUS)
+        assert wait_for(lambda: len(seen) == 2)
+        assert isinstance(seen[0], p.CommandPacket) and seen[0].args() == (-50, 20)
+        assert isinstance(seen[1], p.Telemetry)
+        assert link.latest()[0] == seen[1]
+
+
+def test_checksum_suspect_when_every_packet_fails() -> None:
+    wrong = STATUS[:-3] + b"00/"
+    with RobotLink("loop://", on_connect=(), silence_timeout_s=0) as link:
+        for _ in range(6):
+            link.send(wrong)
+        assert wait_for(lambda: link.stats().bad_frames["bad_checksum"] == 6)
+        assert link.stats().checksum_suspect
+    with RobotLink("loop://", on_connect=(), silence_timeout_s=0, verify_checksum=False) as link:
+        link.send(wrong)
+        assert wait_for(lambda: link.latest() is not None)
