@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import select
 import socket
-import threading
 import time
 import tty
 from collections.abc import Callable, Iterator
@@ -25,8 +25,7 @@ from emir_console.link import (
     describe_ports,
     open_port,
 )
-
-STATUS = p.encode_status([17, 18, 19, 40, 41, 80], 12.3, 20, -5, 15, 25, 1, 0, 90, 3, 4)
+from tests.conftest import STATUS, FakeRobot
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
@@ -60,69 +59,8 @@ def pty_pair() -> Iterator[tuple[int, str]]:
     path = os.ttyname(slave)
     yield master, path
     for fd in (master, slave):
-        try:
+        with contextlib.suppress(OSError):  # the test may have closed it
             os.close(fd)
-        except OSError:
-            pass
-
-
-class FakeRobot:
-    """A TCP endpoint that plays a robot: records what it receives, sends what it is told."""
-
-    def __init__(self) -> None:
-        self.server = socket.create_server(("127.0.0.1", 0))
-        self.port = self.server.getsockname()[1]
-        self.url = f"socket://127.0.0.1:{self.port}"
-        self.received = b""
-        self.clients: list[socket.socket] = []
-        self.streaming = True
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, daemon=True)
-        self._thread.start()
-
-    def _serve(self) -> None:
-        self.server.settimeout(0.05)
-        while not self._stop.is_set():
-            try:
-                conn, _ = self.server.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            conn.settimeout(0.02)
-            self.clients.append(conn)
-            while not self._stop.is_set() and conn.fileno() != -1:
-                try:
-                    data = conn.recv(4096)
-                    if not data:
-                        break
-                    self.received += data
-                except TimeoutError:
-                    pass
-                except OSError:
-                    break
-                if self.streaming:
-                    try:
-                        conn.sendall(STATUS)
-                    except OSError:
-                        break
-
-    def hang_up(self) -> None:
-        for conn in self.clients:
-            conn.close()
-
-    def close(self) -> None:
-        self._stop.set()
-        self.hang_up()
-        self.server.close()
-        self._thread.join(timeout=2)
-
-
-@pytest.fixture
-def robot() -> Iterator[FakeRobot]:
-    fake = FakeRobot()
-    yield fake
-    fake.close()
 
 
 # ------------------------------------------------------------------ pty
@@ -136,7 +74,7 @@ def test_pty_link_reads_telemetry_and_sends(pty_pair) -> None:
         os.write(master, b"noise" + STATUS[:12])
         os.write(master, STATUS[12:] + STATUS)
         assert wait_for(lambda: link.stats().frames_ok == 2)
-        telemetry, arrived = link.latest()
+        telemetry, _arrived = link.latest()
         assert telemetry.distances_cm == (17, 18, 19, 40, 41, 80)
         assert telemetry.battery_v == pytest.approx(12.3)
         assert link.telemetry_age_s() < 1.0

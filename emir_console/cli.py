@@ -1,0 +1,231 @@
+"""The `emir-console` command line: the console itself and the field-debug subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import queue
+import signal
+import sys
+import time
+from collections.abc import Sequence
+
+from emir_console import __version__, protocol
+from emir_console.describe import frame_fields, stats_line, telemetry_line
+from emir_console.link import LinkError, RobotLink, describe_ports, list_ports
+
+EXIT_USAGE = 2
+
+
+def _fail(message: str, status: int = EXIT_USAGE) -> int:
+    print(f"emir-console: {message}", file=sys.stderr)
+    return status
+
+
+# ---------------------------------------------------------------- packet
+
+
+_BOOL_WORDS = {"on": 1, "off": 0, "true": 1, "false": 0, "yes": 1, "no": 0}
+
+
+def _parse_int(text: str) -> int:
+    word = text.strip().lower()
+    if word in _BOOL_WORDS:
+        return _BOOL_WORDS[word]
+    try:
+        return int(word, 0)
+    except ValueError:
+        raise protocol.ArgumentError(f"{text!r} is not a whole number") from None
+
+
+def cmd_packet(args: argparse.Namespace) -> int:
+    try:
+        values = [_parse_int(a) for a in args.args]
+        packet = protocol.command(args.name, *values)
+    except protocol.ArgumentError as exc:
+        return _fail(str(exc))
+    print(packet.decode("ascii"))
+    return 0
+
+
+# ---------------------------------------------------------------- decode
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    try:
+        frame = protocol.decode_packet(args.packet, verify_checksum=not args.no_verify_checksum)
+    except protocol.PacketError as exc:
+        return _fail(f"{args.packet!r}: {exc}", 1)
+    kind = "status packet" if isinstance(frame, protocol.Telemetry) else "command packet"
+    print(f"{kind} {frame.raw.decode('ascii', 'replace')}")
+    fields = frame_fields(frame)
+    width = max(len(label) for label, _ in fields)
+    for label, value in fields:
+        print(f"  {label:<{width}}  {value}")
+    return 0
+
+
+# ---------------------------------------------------------------- ports
+
+
+def cmd_ports(_args: argparse.Namespace) -> int:
+    ports = list_ports()
+    if not ports:
+        print(describe_ports(ports))
+        print("check: is Bluetooth on and the robot paired (bluetoothctl paired-devices)?")
+        print("       bind it: sudo rfcomm bind 0 <address> 1  -> /dev/rfcomm0")
+        print("       USB adapter: is it plugged in (dmesg | tail)?")
+        return 0
+    width = max(len(p.device) for p in ports)
+    for port in ports:
+        extra = f"  [{port.hwid}]" if port.hwid and port.hwid != "n/a" else ""
+        print(f"{port.device:<{width}}  {port.description or '-'}{extra}")
+    return 0
+
+
+# ---------------------------------------------------------------- monitor
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    """Print every status packet and the link statistics each second; send no motion."""
+    lines: queue.SimpleQueue[str] = queue.SimpleQueue()
+
+    def on_frame(frame: protocol.Frame, _arrived: float) -> None:
+        if isinstance(frame, protocol.Telemetry):
+            lines.put(f"{time.strftime('%H:%M:%S')} {telemetry_line(frame)}")
+
+    link = RobotLink(
+        args.url,
+        name=args.name or args.url,
+        verify_checksum=not args.no_verify_checksum,
+    )
+    link.add_listener(on_frame)
+    try:
+        link.start()
+    except LinkError as exc:
+        return _fail(str(exc), 1)
+    _interrupt_on_hangup()
+    print(f"monitoring {args.url} (Ctrl-C to stop; no motion commands are sent)", flush=True)
+    started = time.monotonic()
+    deadline = float("inf") if args.duration is None else started + args.duration
+    next_stats = started + 1.0
+    try:
+        while time.monotonic() < deadline:
+            with contextlib.suppress(queue.Empty):
+                print(lines.get(timeout=0.1), flush=True)
+            if time.monotonic() >= next_stats:
+                print(stats_line(link.stats()), flush=True)
+                next_stats += 1.0
+    except KeyboardInterrupt:
+        pass
+    finally:
+        link.close()
+    print(stats_line(link.stats()), flush=True)
+    return 0
+
+
+def _raise_interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _interrupt_on_hangup() -> None:
+    """SIGTERM and SIGHUP (terminal gone) end a plain command like Ctrl-C does."""
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, _raise_interrupt)
+
+
+# ---------------------------------------------------------------- console
+
+
+def cmd_console(args: argparse.Namespace) -> int:
+    print("emir-console: the console UI is not built yet; try emir-console --help")
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+
+
+def _command_help() -> str:
+    rows = []
+    for spec in protocol.COMMANDS:
+        names = " ".join(a.name.upper() for a in spec.args)
+        ranges = ", ".join(
+            f"{a.name} {a.low}..{a.high}{(' ' + a.unit) if a.unit else ''}" for a in spec.args
+        )
+        rows.append(f"  {spec.name:<17} {names:<16} {ranges}")
+    return "commands:\n" + "\n".join(rows)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="emir-console",
+        description="Terminal operator console for eMIR robots. With no subcommand it starts"
+        " the console (on simulated robots unless --port or --config says otherwise).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.set_defaults(func=cmd_console)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser(
+        "packet",
+        help="print a command packet, e.g. 'packet move 50 -20'",
+        description="Print the 10-byte command packet for NAME with ARGS.",
+        epilog=_command_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("name", choices=list(protocol.COMMANDS_BY_NAME), metavar="NAME")
+    p.add_argument("args", nargs="*", metavar="ARG", help="whole numbers (on/off for 0/1)")
+    p.set_defaults(func=cmd_packet)
+
+    p = sub.add_parser(
+        "decode",
+        help="decode a status or command packet, field by field",
+        description="Print every field of PACKET with units, or exactly what is wrong with it.",
+    )
+    p.add_argument("packet", help="e.g. '#0132ECE1/' or '*1112…/' (quote it in the shell)")
+    p.add_argument("--no-verify-checksum", action="store_true", help="accept a wrong checksum")
+    p.set_defaults(func=cmd_decode)
+
+    p = sub.add_parser(
+        "ports",
+        help="list serial ports",
+        description="List serial ports with descriptions, and what to check when there are none.",
+    )
+    p.set_defaults(func=cmd_ports)
+
+    p = sub.add_parser(
+        "monitor",
+        help="print a robot's status packets and link statistics",
+        description="Connect to URL, ask for telemetry, print one line per status packet and"
+        " the link statistics every second until Ctrl-C. Sends no motion commands.",
+    )
+    p.add_argument("url", help="/dev/rfcomm0, COM5, socket://127.0.0.1:7001, loop://")
+    p.add_argument("--name", help="a label for the robot")
+    p.add_argument("--no-verify-checksum", action="store_true", help="accept wrong checksums")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.set_defaults(func=cmd_monitor)
+
+    p = sub.add_parser(
+        "sim",
+        help="serve simulated robots on TCP endpoints or pseudo-terminals",
+        description="Serve simulated eMIR robots, each on its own endpoint, until Ctrl-C.",
+    )
+    try:
+        from emir_console.sim import command as sim_command
+    except ImportError:  # pragma: no cover - the simulator is part of the package
+        sim_command = None
+    if sim_command is not None:
+        sim_command.configure_parser(p)
+        p.set_defaults(func=sim_command.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""The field-debug subcommands, as an operator types them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from emir_console import protocol as p
+from emir_console.cli import main
+from tests.conftest import STATUS, FakeRobot
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    try:
+        status = main(list(argv))
+    except SystemExit as exc:  # argparse's own errors and --help
+        status = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["turn-off"], "#FF000001/"),
+        (["stop"], "#00000000/"),
+        (["move", "50", "-20"], "#0132ECE1/"),
+        (["rotate", "-91", "50"], "#03D332F8/"),
+        (["telemetry", "on"], "#100100EF/"),
+        (["sensors", "off"], "#050000FB/"),
+        (["set-max-speed", "0x32"], "#123200BC/"),
+    ],
+)
+def test_packet_prints_the_bytes(capsys, argv, expected) -> None:
+    status, out, err = run(capsys, "packet", *argv)
+    assert (status, out.strip(), err) == (0, expected, "")
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["move", "150", "0"], "speed = 150 % is out of range; allowed -100..100 %"),
+        (["move", "50"], "takes 2 argument(s)"),
+        (["beep", "loud"], "'loud' is not a whole number"),
+        (["fly"], "invalid choice: 'fly'"),
+    ],
+)
+def test_packet_bad_argument_exits_2_with_the_reason(capsys, argv, needle) -> None:
+    status, out, err = run(capsys, "packet", *argv)
+    assert status == 2 and out == ""
+    assert needle in err
+
+
+def test_decode_status_prints_every_field_with_units(capsys) -> None:
+    status, out, _ = run(capsys, "decode", STATUS.decode())
+    assert status == 0
+    for needle in (
+        "distance aa     17 cm",
+        "battery         12.3 V",
+        "mode            1 (move)",
+        "path            3.09 cm",
+        "azimuth         90 deg",
+        "speed           +20 %",
+    ):
+        assert needle in out
+
+
+def test_decode_command_packet(capsys) -> None:
+    status, out, _ = run(capsys, "decode", "#0132ECE1/")
+    assert status == 0
+    assert "01 (move)" in out and "speed     50 %" in out and "rotation  -20 %" in out
+
+
+def test_decode_malformed_says_exactly_what(capsys) -> None:
+    status, _, err = run(capsys, "decode", "#0132ECE2/")
+    assert status == 1 and "checksum is E2, expected E1" in err
+    status, _, err = run(capsys, "decode", "#0132ECE2/", "--no-verify-checksum")
+    assert status == 0
+
+
+def test_every_subcommand_has_help(capsys) -> None:
+    for sub in ("packet", "decode", "ports", "monitor", "sim"):
+        status, out, _ = run(capsys, sub, "--help")
+        assert status == 0 and "usage: emir-console" in out
+
+
+def test_ports_lists_or_advises(capsys) -> None:
+    status, out, _ = run(capsys, "ports")
+    assert status == 0 and out.strip()
+
+
+def test_monitor_prints_packets_and_stats_and_sends_no_motion() -> None:
+    robot = FakeRobot()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "emir_console.cli", "monitor", robot.url, "--duration", "1.5"],
+            capture_output=True,
+            text=True,
+            timeout=20,
+        )
+    finally:
+        robot.close()
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert any("IR  17  18  19  40  41  80 cm  12.3 V" in line for line in lines)
+    assert any("pkt/s" in line and "connected" in line for line in lines)
+    # Only telemetry-on went to the robot: no move, translate, rotate or stop.
+    frames = p.FrameParser().feed(robot.received)
+    assert {f.name for f in frames} == {"telemetry"}
+
+
+def test_monitor_missing_port_fails_before_connecting(capsys) -> None:
+    status, _, err = run(capsys, "monitor", "/dev/rfcomm-typo")
+    assert status == 1
+    assert "no such port '/dev/rfcomm-typo'" in err
