@@ -263,6 +263,36 @@ class Receiver:
         bad = errors[Reason.BAD_CHECKSUM]
         return self.parser.frames_ok == 0 and bad >= 5 and bad > errors[Reason.BAD_LENGTH]
 
+    def stats(
+        self,
+        name: str,
+        url: str,
+        state: LinkState,
+        *,
+        bytes_tx: int,
+        last_error: str | None,
+        reconnects: int,
+        tx_dropped: int,
+    ) -> LinkStats:
+        """A :class:`LinkStats` snapshot from these counters and the owner's."""
+        now = self.clock()
+        return LinkStats(
+            name=name,
+            url=url,
+            state=state,
+            packets_per_s=self.packets_per_s(now),
+            frames_ok=self.parser.frames_ok,
+            bytes_rx=self.bytes_rx,
+            bytes_tx=bytes_tx,
+            bad_frames=self.bad_frames(),
+            last_error=last_error,
+            last_frame_error=self.last_frame_error(),
+            reconnects=reconnects,
+            telemetry_age_s=self.telemetry_age_s(now),
+            tx_dropped=tx_dropped,
+            checksum_suspect=self.checksum_suspect(),
+        )
+
     def bad_frames(self) -> Mapping[str, int]:
         return MappingProxyType({str(k): v for k, v in self.parser.errors.items()})
 
@@ -397,23 +427,14 @@ class RobotLink:
         return self._state
 
     def stats(self) -> LinkStats:
-        now = self._clock()
-        rx = self._rx
-        return LinkStats(
-            name=self.name,
-            url=self.url,
-            state=self._state,
-            packets_per_s=rx.packets_per_s(now),
-            frames_ok=rx.parser.frames_ok,
-            bytes_rx=rx.bytes_rx,
+        return self._rx.stats(
+            self.name,
+            self.url,
+            self._state,
             bytes_tx=self._bytes_tx,
-            bad_frames=rx.bad_frames(),
             last_error=self._last_error,
-            last_frame_error=rx.last_frame_error(),
             reconnects=self._reconnects,
-            telemetry_age_s=rx.telemetry_age_s(now),
             tx_dropped=self._tx_dropped,
-            checksum_suspect=rx.checksum_suspect(),
         )
 
     # ---------------------------------------------------------------- thread
@@ -480,3 +501,87 @@ class RobotLink:
         last = max(self._connected_at, latest[1] if latest else 0.0)
         if now - last > self.silence_timeout_s:
             self._drop(f"no status packet for {now - last:.1f} s (robot off or out of range?)")
+
+
+class VirtualLink:
+    """A link to a robot reached through plain callables, on any clock.
+
+    The simulator's virtual-time runs use it: ``write`` hands bytes to the
+    simulated robot, ``read`` returns what it sent, and :meth:`pump` (called
+    by whoever advances the clock) feeds them through the same frame parser
+    as a serial link. No thread.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        write: Callable[[bytes], None],
+        read: Callable[[], bytes],
+        clock: Clock,
+        *,
+        scales: Scales = DEFAULT_SCALES,
+        verify_checksum: bool = True,
+        on_connect: Sequence[bytes] = (protocol.telemetry(True),),
+    ) -> None:
+        self.name = name
+        self.url = f"virtual://{name}"
+        self._write = write
+        self._read = read
+        self._clock = clock
+        self._rx = Receiver(clock, scales, verify_checksum)
+        self._bytes_tx = 0
+        self._state = LinkState.CONNECTED
+        self._last_error: str | None = None
+        self._tx_dropped = 0
+        for packet in on_connect:
+            self.send(packet)
+
+    @property
+    def state(self) -> LinkState:
+        return self._state
+
+    def set_connected(self, connected: bool, reason: str = "disconnected by test") -> None:
+        """Simulate the link going down (sends are dropped) or coming back."""
+        self._state = LinkState.CONNECTED if connected else LinkState.RECONNECTING
+        if not connected:
+            self._last_error = reason
+
+    def send(self, packet: bytes) -> bool:
+        if self._state is not LinkState.CONNECTED:
+            self._tx_dropped += 1
+            return False
+        self._write(packet)
+        self._bytes_tx += len(packet)
+        return True
+
+    def pump(self) -> list[Frame]:
+        """Feed what the robot sent since the last pump; returns the frames."""
+        data = self._read()
+        if not data or self._state is not LinkState.CONNECTED:
+            return []
+        return self._rx.feed(data)
+
+    def add_listener(self, listener: Listener) -> None:
+        self._rx.listeners.append(listener)
+
+    def latest(self) -> tuple[Telemetry, float] | None:
+        return self._rx.latest
+
+    def telemetry_age_s(self) -> float | None:
+        return self._rx.telemetry_age_s(self._clock())
+
+    def close(self, *, stop_robot: bool = True) -> None:
+        if stop_robot:
+            self.send(protocol.stop())
+        self._state = LinkState.CLOSED
+
+    def stats(self) -> LinkStats:
+        return self._rx.stats(
+            self.name,
+            self.url,
+            self._state,
+            bytes_tx=self._bytes_tx,
+            last_error=self._last_error,
+            reconnects=0,
+            tx_dropped=self._tx_dropped,
+        )

@@ -1,0 +1,535 @@
+"""The control loop: the only writer of commands to robots.
+
+One thread at a fixed rate (default 5 Hz, as the thesis) — or stepped by a
+virtual clock for batch runs — that reads the joystick, sends the leader's
+``move``, runs the formation controller for each follower, keeps every robot
+under its 1 s watchdog, applies the operator's intents, and publishes an
+immutable :class:`LoopSnapshot` for the UI and the recorder.
+
+Safety rules, in the order the code applies them:
+
+* Every step sends every reachable robot a command: a fresh ``move`` or ``stop``.
+* A follower whose telemetry is older than ``stale_after_s`` (0.5 s), or whose
+  link is down, breaks the formation: every robot is stopped and stays
+  stopped until the operator picks a formation again (or turns it off).
+* After any stop — Space, a failsafe, an error, turn-off — the leader moves
+  again only once the joystick has come back to neutral.
+* Stop, exit and any exception in a step send ``stop`` to every robot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import statistics
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from emir_console import protocol
+from emir_console.formation import (
+    Controller,
+    ControlTerms,
+    FollowerCommand,
+    FollowerInputs,
+    FormationMode,
+    make_controller,
+)
+from emir_console.joystick import JoystickReading, JoystickSource, LeaderMapping
+from emir_console.link import LinkState, LinkStats
+from emir_console.protocol import Telemetry
+
+BATTERY_WARNING_V = 11.0
+BATTERY_CRITICAL_V = 10.7
+"""Below this the loop warns: the robot cuts out at 10.5 V."""
+NEUTRAL_PCT = 5
+"""A stick within this of the centre counts as neutral (for re-arming)."""
+
+
+class Link(Protocol):
+    """What the loop needs of a robot link (RobotLink and the simulator's VirtualLink)."""
+
+    name: str
+
+    def send(self, packet: bytes) -> bool: ...
+
+    def latest(self) -> tuple[Telemetry, float] | None: ...
+
+    def stats(self) -> LinkStats: ...
+
+    @property
+    def state(self) -> LinkState: ...
+
+
+# ---------------------------------------------------------------- intents
+
+
+@dataclass(frozen=True)
+class SetFormation:
+    """Operator: formation off, behind or beside (also re-arms a broken formation)."""
+
+    mode: FormationMode
+
+
+@dataclass(frozen=True)
+class SetController:
+    """Operator: use the named controller (``thesis`` or ``default``) from now on."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class SetControllerConfig:
+    """Operator: new gains for a controller (its state restarts)."""
+
+    name: str
+    config: object
+
+
+@dataclass(frozen=True)
+class SetTurnLimit:
+    turn_limit_pct: float
+
+
+@dataclass(frozen=True)
+class Beep:
+    """Every robot beeps for ``duration_ds`` tenths of a second."""
+
+    duration_ds: int = 3
+
+
+@dataclass(frozen=True)
+class StopAll:
+    """Everything stops at once; formation off; the stick must return to neutral."""
+
+    reason: str = "stop pressed"
+
+
+@dataclass(frozen=True)
+class TurnOff:
+    """Every robot is stopped and switched off."""
+
+
+Intent = (
+    SetFormation | SetController | SetControllerConfig | SetTurnLimit | Beep | StopAll | TurnOff
+)
+
+
+# ---------------------------------------------------------------- snapshot
+
+
+@dataclass(frozen=True)
+class Event:
+    t_s: float
+    level: str
+    """info, warning or error."""
+    message: str
+
+
+@dataclass(frozen=True)
+class RobotView:
+    """One robot as the loop saw it at one step."""
+
+    name: str
+    role: str
+    """``leader`` or ``follower k``."""
+    link: LinkStats
+    telemetry: Telemetry | None
+    telemetry_age_s: float | None
+    command: tuple[int, int] | None
+    """The (speed, rotation) sent this step; None means ``stop`` was sent."""
+    sent: bool
+    """False if the link was down and nothing could be sent."""
+    terms: ControlTerms | None = None
+    battery: str = "ok"
+    """ok, warning (< 11.0 V) or critical (< 10.7 V)."""
+
+
+@dataclass(frozen=True)
+class LoopSnapshot:
+    """Everything the UI and the recorder need, immutable."""
+
+    t_s: float
+    seq: int
+    formation: FormationMode
+    controller: str
+    broken: str | None
+    """Why the formation is broken (everything stopped), or None."""
+    armed: bool
+    """False until the stick has returned to neutral after a stop."""
+    joystick: JoystickReading | None
+    leader_command: tuple[int, int]
+    robots: tuple[RobotView, ...]
+    rate_hz: float
+    period_s: float | None
+    """Measured mean period over the last steps."""
+    jitter_s: float | None
+    """Standard deviation of the measured period."""
+    turn_limit_pct: float
+    events: tuple[Event, ...] = ()
+    error: str | None = None
+
+    @property
+    def leader(self) -> RobotView:
+        return self.robots[0]
+
+
+# ---------------------------------------------------------------- loop
+
+
+@dataclass
+class LoopConfig:
+    rate_hz: float = 5.0
+    stale_after_s: float = 0.5
+    controller: str = "default"
+    formation: FormationMode = FormationMode.OFF
+    mapping: LeaderMapping = field(default_factory=LeaderMapping)
+    flip_rotation: Sequence[str] = ()
+    """Names of robots whose firmware turns the other way (r is negated on send)."""
+    start_armed: bool = False
+    """True for scripted runs: the script is the operator's explicit action."""
+
+
+class ControlLoop:
+    """The formation control loop for a leader (first link) and its followers."""
+
+    def __init__(
+        self,
+        links: Sequence[Link],
+        joystick: JoystickSource,
+        config: LoopConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        controller_configs: dict[str, object] | None = None,
+    ) -> None:
+        if not links:
+            raise ValueError("the control loop needs at least one robot")
+        self.links = list(links)
+        self.joystick = joystick
+        self.config = config or LoopConfig()
+        if self.config.rate_hz <= 0:
+            raise ValueError(f"rate {self.config.rate_hz} Hz must be above 0")
+        self.clock = clock
+        self._controller_configs = dict(controller_configs or {})
+        self._controller_name = self.config.controller
+        self._controllers: list[Controller] = [self._make() for _ in self.links[1:]]
+        self._formation = self.config.formation
+        self._mapping = self.config.mapping
+        self._broken: str | None = None
+        self._armed = self.config.start_armed
+        self._intents: deque[Intent] = deque()
+        self._intent_lock = threading.Lock()
+        self._events: deque[Event] = deque(maxlen=50)
+        self._battery_state = {link.name: "ok" for link in self.links}
+        self._last_arrival: dict[str, float | None] = {link.name: None for link in self.links}
+        self._last_step_s: float | None = None
+        self._periods: deque[float] = deque(maxlen=50)
+        self._leader_scale = 1.0
+        self._seq = 0
+        self._error: str | None = None
+        self._listeners: list[Callable[[LoopSnapshot], None]] = []
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.snapshot: LoopSnapshot | None = None
+        """The newest snapshot (replaced atomically each step)."""
+
+    # ---------------------------------------------------------------- API
+
+    def post(self, intent: Intent) -> None:
+        """Queue an operator intent (thread-safe); applied at the next step."""
+        with self._intent_lock:
+            self._intents.append(intent)
+
+    def add_listener(self, listener: Callable[[LoopSnapshot], None]) -> None:
+        """Called with every snapshot from the loop's thread (keep it quick)."""
+        self._listeners.append(listener)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.config.rate_hz
+
+    def start(self) -> ControlLoop:
+        """Run the loop in its own thread, paced by ``clock``."""
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name="control-loop", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread; every robot is sent ``stop`` on the way out."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=timeout_s)
+        self.stop_all_robots()
+
+    def run(self) -> None:
+        """The thread's body: steps at the configured rate until :meth:`stop`."""
+        next_s = self.clock()
+        try:
+            while not self._stop.is_set():
+                self.step_safely(self.clock())
+                next_s += self.period_s
+                now = self.clock()
+                if next_s < now - self.period_s:
+                    next_s = now  # fell far behind (machine stalled): do not burst
+                self._stop.wait(max(0.0, next_s - now))
+        finally:
+            self.stop_all_robots()
+
+    def stop_all_robots(self) -> None:
+        """Send ``stop`` to every robot (twice: the radio may lose one)."""
+        for _ in range(2):
+            for link in self.links:
+                # One broken link must not keep the others moving.
+                with contextlib.suppress(Exception):
+                    link.send(protocol.stop())
+
+    def step_safely(self, now_s: float) -> LoopSnapshot | None:
+        """One step; an exception stops every robot and latches a halt."""
+        try:
+            return self.step(now_s)
+        except Exception as exc:
+            self.stop_all_robots()
+            self._error = f"{type(exc).__name__}: {exc}"
+            self._broken = f"internal error, robots stopped: {self._error}"
+            self._armed = False
+            self._event(now_s, "error", self._broken)
+            self._event(now_s, "error", traceback.format_exc(limit=3).strip().splitlines()[-1])
+            return None
+
+    # ---------------------------------------------------------------- step
+
+    def step(self, now_s: float) -> LoopSnapshot:
+        """One control step at time ``now_s``: read, decide, send, publish."""
+        if self._last_step_s is not None:
+            self._periods.append(now_s - self._last_step_s)
+        dt_s = self.period_s if self._last_step_s is None else now_s - self._last_step_s
+        self._last_step_s = now_s
+        self._apply_intents(now_s)
+
+        reading = self.joystick.read(now_s)
+        if not self._armed and _neutral(reading):
+            self._armed = True
+        stats = [link.stats() for link in self.links]
+        latest = [link.latest() for link in self.links]
+        telemetry = [
+            None if lt is None else self._oriented(i, lt[0]) for i, lt in enumerate(latest)
+        ]
+        ages = [None if lt is None else max(0.0, now_s - lt[1]) for lt in latest]
+        fresh = []
+        for link, lt in zip(self.links, latest, strict=True):
+            arrival = None if lt is None else lt[1]
+            fresh.append(arrival is not None and arrival != self._last_arrival[link.name])
+            self._last_arrival[link.name] = arrival
+        self._check_batteries(now_s, telemetry)
+
+        formation_on = self._formation is not FormationMode.OFF
+        if formation_on and self._broken is None:
+            problem = self._formation_problem(stats, ages)
+            if problem is not None:
+                self._break(now_s, problem)
+
+        # Leader.
+        leader_cmd = self._mapping.command(reading)
+        leader_ok = stats[0].connected
+        if not leader_ok and self._armed:
+            self._armed = False  # when it is back, driving resumes only from neutral
+            self._event(now_s, "error", f"{self.links[0].name}'s link is {stats[0].state}")
+        drive = self._armed and self._broken is None and leader_ok
+        if drive and formation_on and self._leader_scale < 1.0:
+            scale = self._leader_scale
+            leader_cmd = (int(leader_cmd[0] * scale), int(leader_cmd[1] * scale))
+        if not drive:
+            leader_cmd = (0, 0)
+        commands: list[tuple[int, int] | None] = [leader_cmd if leader_cmd != (0, 0) else None]
+        terms: list[ControlTerms | None] = [None]
+
+        # Followers: robot k follows robot k-1.
+        scale = 1.0
+        for k, controller in enumerate(self._controllers, start=1):
+            if formation_on and self._broken is None:
+                predecessor = commands[k - 1] or (0, 0)
+                result: FollowerCommand = controller.step(
+                    FollowerInputs(
+                        now_s=now_s,
+                        dt_s=dt_s,
+                        mode=self._formation,
+                        telemetry=telemetry[k],
+                        telemetry_age_s=ages[k] if ages[k] is not None else float("inf"),
+                        telemetry_fresh=fresh[k],
+                        leader_command=predecessor,
+                        leader_telemetry=telemetry[k - 1],
+                        joystick_y=predecessor[0],
+                    )
+                )
+                scale = min(scale, max(0.0, min(1.0, result.leader_speed_scale)))
+                cmd = (result.speed_pct, result.rotation_pct)
+                commands.append(cmd if cmd != (0, 0) else None)
+                terms.append(result.terms)
+            else:
+                controller.reset()
+                commands.append(None)
+                terms.append(None)
+        self._leader_scale = scale
+
+        sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
+        snapshot = self._publish(
+            now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms
+        )
+        return snapshot
+
+    # ---------------------------------------------------------------- parts
+
+    def _make(self) -> Controller:
+        return make_controller(
+            self._controller_name, self._controller_configs.get(self._controller_name)
+        )
+
+    def _oriented(self, index: int, t: Telemetry) -> Telemetry:
+        if self.links[index].name in self.config.flip_rotation:
+            return dataclasses.replace(t, rotation_pct=-t.rotation_pct)
+        return t
+
+    def _send(self, index: int, cmd: tuple[int, int] | None) -> bool:
+        link = self.links[index]
+        if cmd is None:
+            return link.send(protocol.stop())
+        v, r = cmd
+        if link.name in self.config.flip_rotation:
+            r = -r
+        return link.send(protocol.move(max(-100, min(100, v)), max(-100, min(100, r))))
+
+    def _formation_problem(self, stats: list[LinkStats], ages: list[float | None]) -> str | None:
+        for i, (s, age) in enumerate(zip(stats, ages, strict=True)):
+            name = self.links[i].name
+            if not s.connected:
+                return f"{name}'s link is {s.state}"
+            if age is None:
+                return f"no telemetry from {name} yet"
+            if age > self.config.stale_after_s:
+                return (
+                    f"{name}'s telemetry is {age:.1f} s old (limit {self.config.stale_after_s} s)"
+                )
+        return None
+
+    def _break(self, now_s: float, problem: str) -> None:
+        self._broken = f"formation broken: {problem}; robots stopped"
+        self._armed = False
+        self._event(now_s, "error", self._broken + " — press b/n to retry or o for off")
+
+    def _check_batteries(self, now_s: float, telemetry: list[Telemetry | None]) -> None:
+        for link, t in zip(self.links, telemetry, strict=True):
+            if t is None:
+                continue
+            if t.battery_v < BATTERY_CRITICAL_V:
+                state = "critical"
+            elif t.battery_v < BATTERY_WARNING_V:
+                state = "warning"
+            else:
+                state = "ok"
+            if state != self._battery_state[link.name] and state != "ok":
+                self._event(
+                    now_s,
+                    "error" if state == "critical" else "warning",
+                    f"{link.name}'s battery is {t.battery_v:.1f} V"
+                    + (": it cuts out at 10.5 V, stop and charge" if state == "critical" else ""),
+                )
+            self._battery_state[link.name] = state
+
+    def _apply_intents(self, now_s: float) -> None:
+        with self._intent_lock:
+            intents = list(self._intents)
+            self._intents.clear()
+        for intent in intents:
+            self._apply(now_s, intent)
+
+    def _apply(self, now_s: float, intent: Intent) -> None:
+        if isinstance(intent, SetFormation):
+            self._formation = intent.mode
+            self._broken = None
+            self._armed = False  # a new formation starts from a neutral stick
+            for controller in self._controllers:
+                controller.reset()
+            self._event(now_s, "info", f"formation {intent.mode}")
+        elif isinstance(intent, SetController):
+            make_controller(intent.name)  # validates the name before switching
+            self._controller_name = intent.name
+            self._controllers = [self._make() for _ in self.links[1:]]
+            self._event(now_s, "info", f"controller {intent.name}")
+        elif isinstance(intent, SetControllerConfig):
+            self._controller_configs[intent.name] = intent.config
+            if intent.name == self._controller_name:
+                self._controllers = [self._make() for _ in self.links[1:]]
+            self._event(now_s, "info", f"new gains for {intent.name}")
+        elif isinstance(intent, SetTurnLimit):
+            self._mapping = dataclasses.replace(self._mapping, turn_limit_pct=intent.turn_limit_pct)
+            self._event(now_s, "info", f"turn limit {intent.turn_limit_pct:g} %")
+        elif isinstance(intent, Beep):
+            for link in self.links:
+                link.send(protocol.beep(intent.duration_ds))
+        elif isinstance(intent, StopAll):
+            self.stop_all_robots()
+            self._formation = FormationMode.OFF
+            self._broken = None
+            self._armed = False
+            self._event(now_s, "warning", f"all robots stopped ({intent.reason}); formation off")
+        elif isinstance(intent, TurnOff):
+            self.stop_all_robots()
+            for link in self.links:
+                link.send(protocol.turn_off())
+            self._formation = FormationMode.OFF
+            self._armed = False
+            self._event(now_s, "warning", "turn-off sent to every robot")
+
+    def _event(self, now_s: float, level: str, message: str) -> None:
+        self._events.append(Event(now_s, level, message))
+
+    def _publish(self, now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms):
+        robots = tuple(
+            RobotView(
+                name=link.name,
+                role="leader" if i == 0 else f"follower {i}",
+                link=stats[i],
+                telemetry=telemetry[i],
+                telemetry_age_s=ages[i],
+                command=commands[i],
+                sent=sent[i],
+                terms=terms[i],
+                battery=self._battery_state[link.name],
+            )
+            for i, link in enumerate(self.links)
+        )
+        periods = list(self._periods)
+        self._seq += 1
+        snapshot = LoopSnapshot(
+            t_s=now_s,
+            seq=self._seq,
+            formation=self._formation,
+            controller=self._controller_name,
+            broken=self._broken,
+            armed=self._armed,
+            joystick=reading,
+            leader_command=leader_cmd,
+            robots=robots,
+            rate_hz=self.config.rate_hz,
+            period_s=statistics.fmean(periods) if periods else None,
+            jitter_s=statistics.pstdev(periods) if len(periods) > 1 else None,
+            turn_limit_pct=self._mapping.turn_limit_pct,
+            events=tuple(self._events),
+            error=self._error,
+        )
+        self.snapshot = snapshot
+        for listener in self._listeners:
+            try:
+                listener(snapshot)
+            except Exception as exc:  # a recorder's failure is reported, not fatal
+                self._event(now_s, "error", f"snapshot listener failed: {exc}")
+        return snapshot
+
+
+def _neutral(reading: JoystickReading | None) -> bool:
+    return reading is None or (abs(reading.x) <= NEUTRAL_PCT and abs(reading.y) <= NEUTRAL_PCT)

@@ -1,0 +1,246 @@
+"""The control loop's heartbeat, leader mapping, intents and failsafes.
+
+Robots here are scripted endpoints behind the real VirtualLink and frame
+parser, on a hand-advanced clock, so every step is exact.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from emir_console import protocol as p
+from emir_console.control import (
+    Beep,
+    ControlLoop,
+    LoopConfig,
+    SetFormation,
+    StopAll,
+    TurnOff,
+)
+from emir_console.formation import FormationMode
+from emir_console.joystick import JoystickReading, KeyboardJoystick
+from emir_console.link import VirtualLink
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now_s = 0.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+class Endpoint:
+    """A scripted robot: records packets, answers with the status it is given."""
+
+    def __init__(self, distances=(80, 17, 17, 80, 80, 80), battery_v=12.3) -> None:
+        self.received: list[p.Frame] = []
+        self.parser = p.FrameParser()
+        self.distances = distances
+        self.battery_v = battery_v
+        self.silent = False
+
+    def write(self, data: bytes) -> None:
+        self.received += self.parser.feed(data)
+
+    def read(self) -> bytes:
+        if self.silent:
+            return b""
+        return p.encode_status(self.distances, self.battery_v, 0, 0, 0, 0, 1)
+
+    def names(self) -> list[str]:
+        return [f.name for f in self.received]
+
+    def last(self) -> p.CommandPacket:
+        return self.received[-1]
+
+
+class StickAt:
+    name = "test"
+
+    def __init__(self, x: int = 0, y: int = 0) -> None:
+        self.x, self.y = x, y
+
+    def read(self, now_s: float) -> JoystickReading:
+        return JoystickReading(self.x, self.y, self.name)
+
+
+def rig(n: int = 2, **config):
+    clock = Clock()
+    endpoints = [Endpoint() for _ in range(n)]
+    names = ["red", "blue", "yellow"][:n]
+    links = [
+        VirtualLink(name, e.write, e.read, clock) for name, e in zip(names, endpoints, strict=True)
+    ]
+    stick = StickAt()
+    loop = ControlLoop(links, stick, LoopConfig(**config), clock=clock)
+    return clock, endpoints, links, stick, loop
+
+
+def tick(clock, links, loop, dt_s: float = 0.2):
+    clock.now_s += dt_s
+    for link in links:
+        link.pump()
+    return loop.step(clock.now_s)
+
+
+def test_every_step_commands_every_robot() -> None:
+    clock, endpoints, links, _stick, loop = rig(3)
+    for _ in range(5):
+        tick(clock, links, loop)
+    for endpoint in endpoints:
+        # telemetry-on at connect, then one command per step
+        assert endpoint.names() == ["telemetry"] + ["stop"] * 5
+
+
+def test_leader_mapping_and_arming_from_neutral() -> None:
+    clock, endpoints, links, stick, loop = rig(2)
+    stick.x, stick.y = 40, 50
+    snap = tick(clock, links, loop)
+    assert not snap.armed and endpoints[0].last().name == "stop"  # never starts mid-stick
+    stick.x, stick.y = 0, 0
+    tick(clock, links, loop)
+    stick.x, stick.y = 40, 50
+    snap = tick(clock, links, loop)
+    assert snap.armed
+    # v = Y, r = clamp(X * 0.5, +-10): the thesis mapping
+    assert endpoints[0].last().args() == (50, 10)
+    assert snap.leader_command == (50, 10)
+    assert endpoints[1].last().name == "stop"  # formation off: followers idle
+
+
+def test_stop_all_stops_everything_and_needs_neutral() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+    stick.y = 60
+    tick(clock, links, loop)
+    assert endpoints[0].last().args() == (60, 0)
+    loop.post(StopAll())
+    snap = tick(clock, links, loop)
+    assert endpoints[0].last().name == "stop" and not snap.armed
+    assert snap.formation is FormationMode.OFF
+    tick(clock, links, loop)
+    assert endpoints[0].last().name == "stop"  # the stick is still forward
+    stick.y = 0
+    tick(clock, links, loop)
+    stick.y = 30
+    tick(clock, links, loop)
+    assert endpoints[0].last().args() == (30, 0)
+
+
+def test_follower_runs_controller_in_formation() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True, controller="thesis")
+    endpoints[1].distances = (80, 27, 27, 80, 80, 80)  # 10 cm too far
+    loop.post(SetFormation(FormationMode.BEHIND))
+    snap = tick(clock, links, loop)  # the follower closes the gap even while the leader waits
+    assert endpoints[1].last().args() == (26, 0)  # u = 2*10 + 0.1*0 + 0.6*10
+    stick.y = 20
+    snap = tick(clock, links, loop)
+    follower = snap.robots[1]
+    assert follower.role == "follower 1" and follower.terms is not None
+    # thesis, second step: e = 10, I = 10 (from the first), e_prev = 10:
+    # u = 2*10 + 0.1*10 + 0.6*0 = 21 -> move(Y + 21, 0)
+    assert endpoints[1].last().args() == (41, 0)
+
+
+def test_stale_follower_breaks_formation_until_operator_acts() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+    loop.post(SetFormation(FormationMode.BEHIND))
+    tick(clock, links, loop)
+    stick.y = 30
+    tick(clock, links, loop)
+    assert endpoints[0].last().name == "move"
+    endpoints[1].silent = True
+    tick(clock, links, loop, 0.3)
+    snap = tick(clock, links, loop, 0.3)  # follower's telemetry now 0.6 s old
+    assert snap.broken and "blue's telemetry is 0.6 s old" in snap.broken
+    assert endpoints[0].last().name == "stop" and endpoints[1].last().name == "stop"
+    endpoints[1].silent = False
+    tick(clock, links, loop)
+    snap = tick(clock, links, loop)
+    assert snap.broken  # latched: fresh telemetry alone does not resume
+    assert endpoints[0].last().name == "stop"
+    assert any("formation broken" in e.message for e in snap.events)
+    loop.post(SetFormation(FormationMode.BEHIND))
+    stick.y = 0
+    tick(clock, links, loop)
+    stick.y = 30
+    snap = tick(clock, links, loop)
+    assert snap.broken is None and endpoints[0].last().name == "move"
+
+
+def test_dead_link_stops_the_others() -> None:
+    clock, endpoints, links, stick, loop = rig(3, start_armed=True)
+    loop.post(SetFormation(FormationMode.BEHIND))
+    tick(clock, links, loop)
+    stick.y = 30
+    tick(clock, links, loop)
+    links[2].set_connected(False, "device vanished")
+    snap = tick(clock, links, loop)
+    assert "yellow's link is reconnecting" in snap.broken
+    assert endpoints[0].last().name == "stop" and endpoints[1].last().name == "stop"
+    assert not snap.robots[2].sent
+
+
+def test_exception_in_a_step_stops_every_robot(monkeypatch) -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+    loop.post(SetFormation(FormationMode.BEHIND))
+    tick(clock, links, loop)
+    stick.y = 30
+    tick(clock, links, loop)
+
+    def explode(_inputs):
+        raise RuntimeError("controller bug")
+
+    monkeypatch.setattr(loop._controllers[0], "step", explode)
+    clock.now_s += 0.2
+    for link in links:
+        link.pump()
+    assert loop.step_safely(clock.now_s) is None
+    assert endpoints[0].last().name == "stop" and endpoints[1].last().name == "stop"
+    monkeypatch.undo()
+    snap = tick(clock, links, loop)
+    assert snap.broken and "controller bug" in snap.broken
+    assert endpoints[0].last().name == "stop"
+
+
+def test_beep_turn_off_and_battery_warning() -> None:
+    clock, endpoints, links, _stick, loop = rig(2)
+    endpoints[1].battery_v = 10.6
+    loop.post(Beep(4))
+    tick(clock, links, loop)
+    assert "beep" in endpoints[0].names() and "beep" in endpoints[1].names()
+    snap = tick(clock, links, loop)
+    assert snap.robots[1].battery == "critical"
+    assert any("blue's battery is 10.6 V" in e.message for e in snap.events)
+    loop.post(TurnOff())
+    tick(clock, links, loop)
+    assert "turn-off" in endpoints[0].names() and "turn-off" in endpoints[1].names()
+
+
+def test_keyboard_source_latches_setpoints() -> None:
+    keys = KeyboardJoystick()
+    keys.step(dy=+1)
+    keys.step(dy=+1)
+    keys.step(dx=-1)
+    assert keys.read(0).y == 20 and keys.read(0).x == -20
+    keys.zero()
+    assert keys.setpoint == (0, 0)
+
+
+def test_threaded_loop_keeps_rate_and_stops_robots_on_exit() -> None:
+    endpoints = [Endpoint(), Endpoint()]
+    links = [
+        VirtualLink(name, e.write, e.read, time.monotonic)
+        for name, e in zip(["red", "blue"], endpoints, strict=True)
+    ]
+    stick = StickAt(0, 40)
+    loop = ControlLoop(links, stick, LoopConfig(rate_hz=20, start_armed=True))
+    loop.start()
+    time.sleep(0.5)
+    loop.stop()
+    moves = [f for f in endpoints[0].received if f.name == "move"]
+    assert len(moves) >= 5
+    assert endpoints[0].last().name == "stop" and endpoints[1].last().name == "stop"
+    assert loop.snapshot.period_s == pytest.approx(0.05, abs=0.02)
