@@ -1,0 +1,336 @@
+"""Where is the leader? Ray geometry and a small EKF for formation driving.
+
+Pure: no I/O, no clock. The follower sees its predecessor with two parallel IR
+rangers. Two rays hitting one flat surface give its distance and its tilt
+(the relative heading) but not where along the surface they hit: that
+coordinate is carried by dead reckoning from both robots' motion and pinned
+whenever a ray falls off the surface's edge. The filter's state is the
+leader's axle centre and heading in the follower's frame (x forward, y left,
+centimetres; heading in radians, positive = leader turned counter-clockwise
+relative to the follower).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+State = tuple[float, float, float]
+"""Leader pose in the follower's frame: x_cm, y_cm, heading_rad."""
+
+
+@dataclass(frozen=True)
+class Ray:
+    """One ranger on the follower: its origin (cm, follower axle frame) and unit boresight."""
+
+    origin_x_cm: float
+    origin_y_cm: float
+    dir_x: float
+    dir_y: float
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The leader's reflecting face as a segment in the leader's own axle frame."""
+
+    center_x_cm: float
+    center_y_cm: float
+    tangent_x: float
+    tangent_y: float
+    half_length_cm: float
+
+
+@dataclass(frozen=True)
+class PairGeometry:
+    """A formation's sensing geometry: the two rays, the face they see, the target pose."""
+
+    rays: tuple[Ray, Ray]
+    surface: Surface
+    reference: State
+    """The leader pose (x_cm, y_cm, heading_rad) at which both rays read the reference gap."""
+
+
+def behind_geometry(
+    length_cm: float, width_cm: float, spacing_cm: float, gap_cm: float
+) -> PairGeometry:
+    """Front pair (s1 left, s2 right) facing forward at the leader's rear plate."""
+    front = length_cm / 2
+    half = spacing_cm / 2
+    rays = (Ray(front, half, 1.0, 0.0), Ray(front, -half, 1.0, 0.0))
+    plate = Surface(-length_cm / 2, 0.0, 0.0, 1.0, width_cm / 2)
+    return PairGeometry(rays, plate, (front + gap_cm + length_cm / 2, 0.0, 0.0))
+
+
+def beside_geometry(
+    length_cm: float, width_cm: float, spacing_cm: float, gap_cm: float
+) -> PairGeometry:
+    """Right-side pair (s1 front, s2 rear) facing right at the leader's left flank."""
+    side = width_cm / 2
+    half = spacing_cm / 2
+    rays = (Ray(half, -side, 0.0, -1.0), Ray(-half, -side, 0.0, -1.0))
+    flank = Surface(0.0, width_cm / 2, 1.0, 0.0, length_cm / 2)
+    return PairGeometry(rays, flank, (0.0, -(side + gap_cm + width_cm / 2), 0.0))
+
+
+def ray_hit(ray: Ray, surface: Surface, state: State) -> tuple[float, float] | None:
+    """(range_cm, along_cm) where the ray meets the face's line, or None if it cannot.
+
+    ``along_cm`` is the signed position of the hit along the face from its
+    centre, unbounded: |along_cm| > half_length_cm means the ray misses.
+    """
+    x, y, psi = state
+    c, s = math.cos(psi), math.sin(psi)
+    cx = x + c * surface.center_x_cm - s * surface.center_y_cm
+    cy = y + s * surface.center_x_cm + c * surface.center_y_cm
+    tx = c * surface.tangent_x - s * surface.tangent_y
+    ty = s * surface.tangent_x + c * surface.tangent_y
+    denom = ray.dir_x * ty - ray.dir_y * tx  # cross(dir, tangent)
+    if abs(denom) < 0.2:  # face nearly edge-on to the ray: no usable reading
+        return None
+    dx, dy = cx - ray.origin_x_cm, cy - ray.origin_y_cm
+    range_cm = (dx * ty - dy * tx) / denom
+    along_cm = (dx * ray.dir_y - dy * ray.dir_x) / denom
+    if range_cm <= 0:
+        return None
+    return range_cm, along_cm
+
+
+def relative_motion(
+    state: State, follower: tuple[float, float], leader: tuple[float, float]
+) -> State:
+    """d/dt of the leader pose given (v_cm_s, w_rad_s) of follower and leader."""
+    x, y, psi = state
+    v_f, w_f = follower
+    v_l, w_l = leader
+    return (v_l * math.cos(psi) - v_f + w_f * y, v_l * math.sin(psi) - w_f * x, w_l - w_f)
+
+
+def propagate(
+    state: State, follower: tuple[float, float], leader: tuple[float, float], dt_s: float
+) -> State:
+    """Integrate :func:`relative_motion` over dt_s (midpoint rule, 50 ms substeps)."""
+    steps = max(1, math.ceil(dt_s / 0.05))
+    h = dt_s / steps
+    for _ in range(steps):
+        k1 = relative_motion(state, follower, leader)
+        mid = tuple(a + 0.5 * h * b for a, b in zip(state, k1, strict=True))
+        k2 = relative_motion(mid, follower, leader)  # type: ignore[arg-type]
+        state = tuple(a + h * b for a, b in zip(state, k2, strict=True))  # type: ignore[assignment]
+    return state
+
+
+@dataclass(frozen=True)
+class FilterNoise:
+    """Noise model: ranger noise grows like d² (the Sharp's ~1/d characteristic)."""
+
+    range_sigma_cm: float = 1.0
+    """Ranger noise at range_ref_cm."""
+    range_ref_cm: float = 17.0
+    position_sigma_cm_per_sqrt_s: float = 3.0
+    heading_sigma_deg_per_sqrt_s: float = 2.0
+    gate_sigma: float = 3.5
+    """Readings whose innovation exceeds this many sigmas are spikes."""
+    spike_accept_after: int = 3
+    """After this many consecutive spikes on one ray the filter believes the ray again."""
+    edge_sigma_cm: float = 2.0
+    """Uncertainty of the "this ray just left the face" pseudo-measurement."""
+    initial_along_sigma_cm: float = 3.0
+
+
+@dataclass
+class UpdateReport:
+    """What one measurement update did with each ray."""
+
+    used: list[bool]
+    spikes: list[bool]
+    edge: list[bool]
+
+
+class LeaderPoseFilter:
+    """Extended Kalman filter on the leader's pose relative to the follower."""
+
+    def __init__(self, geometry: PairGeometry, noise: FilterNoise = FilterNoise()) -> None:
+        self.geometry = geometry
+        self.noise = noise
+        self.state: State = geometry.reference
+        self.cov = np.eye(3)
+        self.initialized = False
+        self._spike_runs = [0, 0]
+
+    def reset(self) -> None:
+        """Forget the leader (after a loss): the next valid pair re-initialises."""
+        self.state = self.geometry.reference
+        self.cov = np.eye(3)
+        self.initialized = False
+        self._spike_runs = [0, 0]
+
+    def range_sigma_cm(self, range_cm: float) -> float:
+        n = self.noise
+        return n.range_sigma_cm * max(1.0, (range_cm / n.range_ref_cm) ** 2) + 0.3
+
+    def predicted(self, state: State | None = None) -> list[tuple[float, float] | None]:
+        """(range_cm, along_cm) for each ray at ``state`` (default: the estimate)."""
+        s = self.state if state is None else state
+        return [ray_hit(ray, self.geometry.surface, s) for ray in self.geometry.rays]
+
+    def gap_cm(self, state: State | None = None) -> float:
+        """The mean range the two rays would read at ``state``, as the thesis averages them."""
+        hits = [h[0] for h in self.predicted(state) if h is not None]
+        return sum(hits) / len(hits) if hits else math.inf
+
+    def initialize(self, s1_cm: float, s2_cm: float) -> None:
+        """Start from a pair of valid readings: tilt from their difference, gap from their mean."""
+        rx, ry, rpsi = self.geometry.reference
+        (r1, r2) = self.geometry.rays
+        spacing = math.hypot(r1.origin_x_cm - r2.origin_x_cm, r1.origin_y_cm - r2.origin_y_cm)
+        psi = rpsi + math.atan((s2_cm - s1_cm) / spacing)
+        boresight = (r1.dir_x, r1.dir_y)
+        excess = (s1_cm + s2_cm) / 2 - self.gap_cm(self.geometry.reference)
+        self.state = (rx + boresight[0] * excess, ry + boresight[1] * excess, psi)
+        along = self.noise.initial_along_sigma_cm**2
+        self.cov = np.diag([along, along, math.radians(5.0) ** 2])
+        self.initialized = True
+        for _ in range(2):
+            self.update((round(s1_cm), round(s2_cm)))
+
+    def predict(
+        self, dt_s: float, follower: tuple[float, float], leader: tuple[float, float]
+    ) -> None:
+        """Move the estimate by both robots' motion, (v_cm_s, w_rad_s) each."""
+        if not self.initialized or dt_s <= 0:
+            return
+        base = propagate(self.state, follower, leader, dt_s)
+        jac = np.zeros((3, 3))
+        for k in range(3):
+            bumped = list(self.state)
+            bumped[k] += 1e-4
+            jac[:, k] = (np.array(propagate(tuple(bumped), follower, leader, dt_s)) - base) / 1e-4
+        n = self.noise
+        q_pos = n.position_sigma_cm_per_sqrt_s**2 * dt_s
+        q_psi = math.radians(n.heading_sigma_deg_per_sqrt_s) ** 2 * dt_s
+        self.cov = jac @ self.cov @ jac.T + np.diag([q_pos, q_pos, q_psi])
+        self.state = base  # type: ignore[assignment]
+
+    def _scalar_update(
+        self, index: int, value: float, sigma: float, gate: float | None, along: bool = False
+    ) -> bool:
+        """One scalar EKF update of ray ``index``'s range (its along-face hit if ``along``).
+
+        Returns False if the ray cannot hit the face's line or the innovation
+        exceeds ``gate`` sigmas (None: no gate).
+        """
+        kind = 1 if along else 0
+
+        def h(state: State) -> float | None:
+            hit = ray_hit(self.geometry.rays[index], self.geometry.surface, state)
+            return None if hit is None else hit[kind]
+
+        base = h(self.state)
+        if base is None:
+            return False
+        row = np.zeros(3)
+        for k in range(3):
+            bumped = list(self.state)
+            bumped[k] += 1e-4
+            other = h(tuple(bumped))  # type: ignore[arg-type]
+            if other is None:
+                return False
+            row[k] = (other - base) / 1e-4
+        innovation = value - base
+        s_var = float(row @ self.cov @ row) + sigma**2
+        if gate is not None and innovation**2 > gate**2 * s_var:
+            return False
+        gain = self.cov @ row / s_var
+        self.state = tuple(np.array(self.state) + gain * innovation)  # type: ignore[assignment]
+        self.cov = (np.eye(3) - np.outer(gain, row)) @ self.cov
+        self.cov = (self.cov + self.cov.T) / 2
+        return True
+
+    def update(self, readings: tuple[int | None, int | None]) -> UpdateReport:
+        """Correct with one pair of readings; None means the ray saw nothing (out of range)."""
+        report = UpdateReport([False, False], [False, False], [False, False])
+        for i, value in enumerate(readings):
+            if value is None:
+                continue
+            sigma = self.range_sigma_cm(value)
+            if self._scalar_update(i, float(value), sigma, self.noise.gate_sigma):
+                report.used[i] = True
+                self._spike_runs[i] = 0
+                continue
+            self._spike_runs[i] += 1
+            report.spikes[i] = True
+            if self._spike_runs[i] >= self.noise.spike_accept_after:
+                # Persistent "spikes" are a real change: widen belief and take it.
+                self.cov = self.cov * 9.0
+                self._spike_runs[i] = 0
+                report.used[i] = self._scalar_update(i, float(value), sigma, None)
+        for i, value in enumerate(readings):
+            other = readings[1 - i]
+            if value is None and other is not None:
+                report.edge[i] = self._edge_update(i)
+        if all(report.used):
+            self._on_face_update()
+        return report
+
+    def _on_face_update(self) -> None:
+        """Both rays hit the face, so its centre lies within ± (half − spacing/2) of theirs.
+
+        That uniform band is folded in as a Gaussian on the rays' mean along-face
+        position; it keeps the otherwise unobservable coordinate from wandering.
+        """
+        hits = self.predicted()
+        if hits[0] is None or hits[1] is None:
+            return
+        r1, r2 = self.geometry.rays
+        spacing = math.hypot(r1.origin_x_cm - r2.origin_x_cm, r1.origin_y_cm - r2.origin_y_cm)
+        band = max(self.geometry.surface.half_length_cm - spacing / 2, 1.0)
+        self._mean_along_update(0.0, band / math.sqrt(3.0))
+
+    def _mean_along_update(self, value: float, sigma: float) -> None:
+        """Scalar update of the mean along-face position of both rays' hits."""
+
+        def h(state: State) -> float | None:
+            hits = [ray_hit(r, self.geometry.surface, state) for r in self.geometry.rays]
+            return None if None in hits else (hits[0][1] + hits[1][1]) / 2  # type: ignore[index]
+
+        self._generic_update(h, value, sigma)
+
+    def _generic_update(self, h, value: float, sigma: float) -> bool:
+        """EKF scalar update for measurement function ``h`` (numeric Jacobian)."""
+        base = h(self.state)
+        if base is None:
+            return False
+        row = np.zeros(3)
+        for k in range(3):
+            bumped = list(self.state)
+            bumped[k] += 1e-4
+            other = h(tuple(bumped))
+            if other is None:
+                return False
+            row[k] = (other - base) / 1e-4
+        s_var = float(row @ self.cov @ row) + sigma**2
+        gain = self.cov @ row / s_var
+        self.state = tuple(np.array(self.state) + gain * (value - base))  # type: ignore[assignment]
+        self.cov = (np.eye(3) - np.outer(gain, row)) @ self.cov
+        self.cov = (self.cov + self.cov.T) / 2
+        return True
+
+    def _edge_update(self, index: int) -> bool:
+        """Ray ``index`` sees nothing while its partner sees the face: it is past the edge."""
+        hits = self.predicted()
+        mine, partner = hits[index], hits[1 - index]
+        if mine is None or partner is None:
+            return False
+        limit = self.geometry.surface.half_length_cm
+        side = 1.0 if mine[1] >= partner[1] else -1.0
+        if side * mine[1] >= limit + 1.0:
+            return False  # already believed off the face
+        target = side * (limit + 1.0)
+        return self._scalar_update(index, target, self.noise.edge_sigma_cm, None, along=True)
+
+    def std(self) -> tuple[float, float, float]:
+        """Standard deviations of x_cm, y_cm, heading_deg."""
+        d = np.sqrt(np.clip(np.diag(self.cov), 0.0, None))
+        return float(d[0]), float(d[1]), math.degrees(float(d[2]))

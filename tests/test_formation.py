@@ -1,0 +1,377 @@
+"""Formation controllers: the thesis against hand-computed steps, the default on behaviour."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from emir_console.formation import (
+    ControlState,
+    DefaultConfig,
+    DefaultController,
+    FollowerInputs,
+    FormationMode,
+    ThesisConfig,
+    ThesisController,
+    make_controller,
+)
+from emir_console.protocol import Mode, Telemetry
+
+BEHIND, BESIDE = FormationMode.BEHIND, FormationMode.BESIDE
+
+
+def status(s1: int, s2: int, mode: FormationMode = BEHIND, work_mode: Mode = Mode.MOVE):
+    """Follower telemetry with (s1, s2) on the pair ``mode`` uses and 0 elsewhere."""
+    d = [0] * 6
+    i1, i2 = (1, 2) if mode is BEHIND else (3, 4)
+    d[i1], d[i2] = s1, s2
+    return Telemetry(tuple(d), 12.0, 0, 0, 0, 0, work_mode, 0, 0.0)  # type: ignore[arg-type]
+
+
+def inputs(
+    tel: Telemetry | None,
+    *,
+    t: float = 0.0,
+    mode: FormationMode = BEHIND,
+    leader: tuple[int, int] = (0, 0),
+    y: int = 0,
+    dt: float = 0.2,
+    age: float = 0.05,
+    fresh: bool = True,
+) -> FollowerInputs:
+    return FollowerInputs(t, dt, mode, tel, age, fresh, leader, None, y)
+
+
+def run_pairs(ctl, pairs, *, mode=BEHIND, leader=(0, 0), t0=0.0, dt=0.2):
+    """Step ``ctl`` once per (s1, s2) pair; return the commands."""
+    out = []
+    for k, (s1, s2) in enumerate(pairs):
+        t = t0 + k * dt
+        out.append(ctl.step(inputs(status(s1, s2, mode), t=t, mode=mode, leader=leader, dt=dt)))
+    return out
+
+
+# --------------------------------------------------------------------------
+# thesis, against hand-computed steps
+# --------------------------------------------------------------------------
+
+
+def test_thesis_distance_branch_matches_hand_computation():
+    """e = d − 17; u = 2e + 0.1·I + 0.6·(e − e_prev) with I and e_prev from before this step."""
+    ctl = ThesisController()
+    cmds = [ctl.step(inputs(status(s, s), y=10)) for s in (25, 27, 29)]
+    # 1: e=8, I=0, e_prev=0:   u = 16 + 0 + 4.8 = 20.8   → int(10 + 20.8) = 30
+    # 2: e=10, I=8, e_prev=8:  u = 20 + 0.8 + 1.2 = 22.0 → 32
+    # 3: e=12, I=18, e_prev=10: u = 24 + 1.8 + 1.2 = 27.0 → 37
+    assert [(c.speed_pct, c.rotation_pct) for c in cmds] == [(30, 0), (32, 0), (37, 0)]
+    assert cmds[0].terms.distance.i == 0.0  # the integral lags one step (thesis quirk)
+    assert cmds[1].terms.distance.i == pytest.approx(0.8)
+    assert cmds[2].terms.distance.d == pytest.approx(1.2)
+    assert all(c.terms.state is ControlState.CORRECTING for c in cmds)
+
+
+def test_thesis_truncates_negative_speed_toward_zero():
+    cmd = ThesisController().step(inputs(status(11, 11)))
+    # e = −6: u = −12 − 3.6 = −15.6 → C's int() gives −15, not −16.
+    assert (cmd.speed_pct, cmd.rotation_pct) == (-15, 0)
+
+
+def test_thesis_clamps_pid_to_50_then_speed_to_100():
+    cmd = ThesisController().step(inputs(status(60, 60), y=70))
+    assert cmd.terms.distance.output == 50.0
+    assert cmd.speed_pct == 100
+
+
+def test_thesis_distance_dead_band_zeroes_and_resets_memory():
+    ctl = ThesisController()
+    first = ctl.step(inputs(status(25, 25)))
+    inside = ctl.step(inputs(status(18, 17)))  # d = 17: in 15 < d < 19
+    again = ctl.step(inputs(status(25, 25)))
+    assert inside.terms.distance.output == 0.0
+    assert (inside.speed_pct, inside.rotation_pct) == (0, 0)
+    assert inside.terms.state is ControlState.TRACKING
+    assert again.speed_pct == first.speed_pct  # I and e_prev were reset to 0
+    # the band edges are strict: 15 and 19 are corrected
+    assert ThesisController().step(inputs(status(15, 15))).speed_pct != 0
+    assert ThesisController().step(inputs(status(19, 19))).speed_pct != 0
+
+
+def test_thesis_angle_branch_when_distance_is_in_band():
+    cmd = ThesisController().step(inputs(status(16, 18), y=40))
+    alpha = math.degrees(math.asin(2 / 14))  # 8.21°
+    u = 2 * alpha + 0.6 * alpha
+    assert cmd.terms.bearing_deg == pytest.approx(alpha)
+    assert (cmd.speed_pct, cmd.rotation_pct) == (0, math.trunc(u / 2)) == (0, 10)
+    # s2 > s1: leader turned counter-clockwise → positive r → follower turns left
+    assert ThesisController().step(inputs(status(18, 16))).rotation_pct == -10
+
+
+def test_thesis_angle_band_and_integrator_reset():
+    ctl = ThesisController()
+    assert ctl.step(inputs(status(17, 18))).rotation_pct == 0  # α = 4.1° < 5°
+    a = ctl.step(inputs(status(16, 18)))
+    b = ctl.step(inputs(status(16, 18)))
+    assert a.terms.angle.i == 0.0
+    assert b.terms.angle.i == pytest.approx(0.1 * a.terms.angle.error)
+    ctl.step(inputs(status(17, 17)))  # back in the band: I reset
+    c = ctl.step(inputs(status(16, 18)))
+    assert c.terms.angle.i == 0.0 and c.rotation_pct == a.rotation_pct
+
+
+@pytest.mark.parametrize(
+    ("s1", "s2", "alpha", "side"),
+    [
+        (20, 70, 50.0, "the right sensor"),
+        (70, 20, -50.0, "the left sensor"),
+        (70, 70, -50.0, "both"),
+    ],
+)
+def test_thesis_65_cm_rule(s1, s2, alpha, side):
+    cmd = ThesisController().step(inputs(status(s1, s2), y=50))
+    assert cmd.terms.bearing_deg == alpha
+    # a reading ≥ 65 forbids the distance branch: rotate in place, u clamped to ±50 → r = ±25
+    assert (cmd.speed_pct, cmd.rotation_pct) == (0, int(math.copysign(25, alpha)))
+    assert cmd.terms.state is ControlState.LEADER_LOST
+    assert f"65 cm on {side}" in cmd.terms.reason
+
+
+def test_thesis_asin_argument_is_clamped_no_nan():
+    cmd = ThesisController().step(inputs(status(10, 40)))
+    assert cmd.terms.bearing_deg == 90.0
+    assert not math.isnan(cmd.terms.angle.output)
+    assert cmd.speed_pct == math.trunc(2 * 8 + 0.6 * 8)  # d = 25, distance branch
+
+
+def test_thesis_mode_2_repeats_the_previous_command():
+    ctl = ThesisController()
+    first = ctl.step(inputs(status(25, 25)))
+    busy = ctl.step(inputs(status(16, 18, work_mode=Mode.TRANSLATE)))
+    assert (busy.speed_pct, busy.rotation_pct) == (first.speed_pct, 0)
+    assert "mode 2" in busy.terms.reason
+
+
+def test_thesis_bearing_when_readings_equal():
+    assert ThesisController().bearing_deg(20, 20) == 0.0
+    ctl = ThesisController(ThesisConfig(hold_bearing_when_equal=True))
+    ctl.step(inputs(status(16, 18)))
+    assert ctl.step(inputs(status(17, 17))).terms.bearing_deg == pytest.approx(8.2, abs=0.1)
+
+
+def test_thesis_beside_uses_the_right_side_pair():
+    cmd = ThesisController().step(inputs(status(25, 25, BESIDE), mode=BESIDE))
+    assert cmd.speed_pct == 20  # d = 25 from dd, ee; bb, cc are 0 here
+    assert ThesisController().step(inputs(None)).terms.state is ControlState.STOPPED
+
+
+# --------------------------------------------------------------------------
+# default, on synthetic readings
+# --------------------------------------------------------------------------
+
+
+def test_default_feeds_forward_the_leader_speed():
+    cmds = run_pairs(DefaultController(), [(17, 17)] * 5, leader=(50, 0))
+    assert all(abs(c.speed_pct - 50) <= 2 for c in cmds)
+    assert all(abs(c.rotation_pct) <= 1 for c in cmds)
+    assert cmds[-1].terms.state is ControlState.TRACKING
+
+
+def test_default_speed_answers_a_gap_step_with_the_right_sign():
+    far = run_pairs(DefaultController(), [(17, 17)] * 3 + [(25, 25)] * 6)
+    near = run_pairs(DefaultController(), [(17, 17)] * 3 + [(13, 13)] * 6)
+    assert far[-1].speed_pct > 5 and near[-1].speed_pct < -5
+    # (open loop: the filter also predicts the follower closing in, so it reads under 25)
+    assert far[-1].terms.gap_cm > 21 and near[-1].terms.gap_cm < 15
+    # simultaneous: the speed channel does not wait for the bearing
+    tilted = run_pairs(DefaultController(), [(23, 27)] * 6, leader=(30, 0))
+    assert tilted[-1].speed_pct > 30 and tilted[-1].rotation_pct > 0
+
+
+@pytest.mark.parametrize("mode", [BEHIND, BESIDE])
+def test_default_rotation_follows_the_leader_heading(mode):
+    left = run_pairs(DefaultController(), [(15, 19)] * 4, mode=mode, leader=(30, 0))
+    right = run_pairs(DefaultController(), [(19, 15)] * 4, mode=mode, leader=(30, 0))
+    assert left[0].terms.bearing_deg > 10 and right[0].terms.bearing_deg < -10
+    assert all(c.rotation_pct > 0 for c in left) and all(c.rotation_pct < 0 for c in right)
+
+
+def test_default_feeds_forward_the_leader_rotation_beside():
+    cmds = run_pairs(DefaultController(), [(17, 17)] * 4, mode=BESIDE, leader=(40, 8))
+    assert cmds[-1].rotation_pct >= 6
+    # on the inside of a left turn the follower must drive slower than the leader
+    assert cmds[-1].speed_pct < 40
+
+
+def test_default_filters_noise_far_better_than_the_thesis():
+    rng = np.random.default_rng(7)
+    pairs = [tuple(int(v) for v in np.rint(17 + rng.normal(0, 1.0, 2))) for _ in range(100)]
+    default = run_pairs(DefaultController(), pairs, leader=(40, 0))
+    thesis = run_pairs(ThesisController(), pairs, leader=(40, 0))
+    d_bearing = np.std([c.terms.bearing_deg for c in default[10:]])
+    t_bearing = np.std([c.terms.bearing_deg for c in thesis[10:]])
+    assert d_bearing < 0.35 * t_bearing
+    assert np.std([c.terms.gap_cm for c in default[10:]]) < 0.5
+    d_rot = np.std([c.rotation_pct for c in default[10:]])
+    t_rot = np.std([c.rotation_pct for c in thesis[10:]])
+    assert d_rot < 0.3 * t_rot
+
+
+def test_default_rejects_a_spike():
+    cmds = run_pairs(
+        DefaultController(), [(17, 17)] * 5 + [(45, 17)] + [(17, 17)] * 2, leader=(40, 0)
+    )
+    spike = cmds[5]
+    assert abs(spike.terms.gap_cm - 17) < 1.0
+    assert abs(spike.speed_pct - 40) <= 3 and abs(spike.rotation_pct) <= 2
+
+
+def test_default_believes_a_persistent_jump():
+    cmds = run_pairs(DefaultController(), [(17, 17)] * 5 + [(30, 30)] * 6)
+    assert cmds[-1].terms.gap_cm > 24  # not rejected forever as a spike
+    assert cmds[-1].terms.state is not ControlState.LEADER_LOST
+
+
+def test_default_lost_leader_stops_then_searches_toward_its_last_bearing():
+    ctl = DefaultController()
+    cfg = ctl.config
+    # tracking, then the left ray leaves the plate (leader drifted right), then both go
+    run_pairs(ctl, [(17, 17)] * 5, leader=(30, 0))
+    run_pairs(ctl, [(90, 17)] * 2, leader=(30, 0), t0=1.0)
+    gone = run_pairs(ctl, [(90, 90)] * 30, leader=(30, 0), t0=1.4)
+    assert all(c.speed_pct == 0 for c in gone if c.terms.state is ControlState.LEADER_LOST)
+    lost = [c for c in gone if c.terms.state is ControlState.LEADER_LOST]
+    assert lost, "the leader must be declared lost"
+    # lost within lost_after_s (+ one step) and never any forward speed after that
+    first = gone.index(lost[0])
+    assert first * 0.2 <= cfg.lost_after_s + 0.2
+    assert all(c.speed_pct == 0 for c in gone[first:])
+    assert lost[0].rotation_pct == -cfg.search_rotation_pct  # toward the right
+    assert lost[0].leader_speed_scale == 0.0
+    # bounded search, then still
+    assert gone[-1].rotation_pct == 0 and "timed out" in gone[-1].terms.reason
+    # the leader comes back: tracking resumes
+    back = run_pairs(ctl, [(17, 17)] * 4, leader=(30, 0), t0=8.0)
+    assert back[-1].terms.state is not ControlState.LEADER_LOST
+    assert back[-1].speed_pct > 20
+
+
+def test_default_never_drives_without_ever_seeing_the_leader():
+    cmds = run_pairs(DefaultController(), [(90, 90)] * 5, leader=(60, 0))
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in cmds)
+    assert all(c.terms.state is ControlState.LEADER_LOST for c in cmds)
+
+
+def test_default_asks_the_leader_to_slow_when_lagging():
+    near = run_pairs(DefaultController(), [(17, 17)] * 5, leader=(50, 0))
+    far = run_pairs(DefaultController(), [(17, 17)] * 3 + [(28, 28)] * 6, leader=(50, 0))
+    assert near[-1].leader_speed_scale == 1.0
+    assert far[-1].leader_speed_scale < 0.5
+
+
+def test_default_stops_on_stale_or_missing_status():
+    ctl = DefaultController()
+    assert ctl.step(inputs(None)).terms.state is ControlState.STOPPED
+    stale = ctl.step(inputs(status(17, 17), age=0.8, leader=(50, 0)))
+    assert (stale.speed_pct, stale.rotation_pct) == (0, 0)
+    assert stale.terms.state is ControlState.STOPPED and "old" in stale.terms.reason
+
+
+def test_make_controller_by_name():
+    assert make_controller("thesis").name == "thesis"
+    assert isinstance(make_controller("default", DefaultConfig()), DefaultController)
+    with pytest.raises(ValueError, match=r"'pid'.*thesis, default"):
+        make_controller("pid")
+
+
+# --------------------------------------------------------------------------
+# a tiny closed loop: unicycles, two ideal rays, lagged wheels, 5 Hz
+# --------------------------------------------------------------------------
+
+CM_S_PER_PCT, RAD_S_PER_PCT = 0.30, 2 * 0.30 / 0.22 / 100
+LENGTH_CM, WIDTH_CM, SPACING_CM = 30.0, 25.0, 14.0
+
+
+class Unicycle:
+    """A robot whose wheels follow the command with a first-order 0.3 s lag."""
+
+    def __init__(self, x_cm: float, y_cm: float) -> None:
+        self.x, self.y, self.th = x_cm, y_cm, 0.0
+        self.v = self.w = 0.0
+        self.cmd = (0, 0)
+
+    def advance(self, dt_s: float) -> None:
+        a = 1 - math.exp(-dt_s / 0.3)
+        self.v += a * (self.cmd[0] - self.v)
+        self.w += a * (self.cmd[1] - self.w)
+        w = self.w * RAD_S_PER_PCT
+        mid = self.th + w * dt_s / 2
+        self.x += self.v * CM_S_PER_PCT * math.cos(mid) * dt_s
+        self.y += self.v * CM_S_PER_PCT * math.sin(mid) * dt_s
+        self.th += w * dt_s
+
+    def world(self, px: float, py: float) -> tuple[float, float]:
+        c, s = math.cos(self.th), math.sin(self.th)
+        return self.x + c * px - s * py, self.y + s * px + c * py
+
+    def turn(self, dx: float, dy: float) -> tuple[float, float]:
+        c, s = math.cos(self.th), math.sin(self.th)
+        return c * dx - s * dy, s * dx + c * dy
+
+
+def true_range(f: Unicycle, lead: Unicycle, ray, face) -> float | None:
+    """Where a follower ray meets the leader's face segment (None: it misses)."""
+    (ox, oy), (dx, dy) = f.world(*ray[0]), f.turn(*ray[1])
+    (cx, cy), (tx, ty) = lead.world(*face[0]), lead.turn(*face[1])
+    den = dx * ty - dy * tx
+    ex, ey = cx - ox, cy - oy
+    rng, along = (ex * ty - ey * tx) / den, (ex * dy - ey * dx) / den
+    return rng if rng > 0 and abs(along) <= face[2] else None
+
+
+def closed_loop(name: str, mode: FormationMode, course, seed: int = 1) -> dict[str, float]:
+    rng = np.random.default_rng(seed)
+    if mode is BEHIND:
+        follower = Unicycle(-(LENGTH_CM + 17.0), 0.0)
+        rays = [((LENGTH_CM / 2, y), (1, 0)) for y in (SPACING_CM / 2, -SPACING_CM / 2)]
+        face = ((-LENGTH_CM / 2, 0.0), (0, 1), WIDTH_CM / 2)
+    else:
+        follower = Unicycle(0.0, WIDTH_CM + 17.0)
+        rays = [((x, -WIDTH_CM / 2), (0, -1)) for x in (SPACING_CM / 2, -SPACING_CM / 2)]
+        face = ((0.0, WIDTH_CM / 2), (1, 0), LENGTH_CM / 2)
+    leader, ctl = Unicycle(0.0, 0.0), make_controller(name)
+    dt, t, scale, errors, missed = 0.2, 0.0, 1.0, [], 0
+    while t < course[-1][0]:
+        v, r = next(c for c in reversed(course) if c[0] <= t + 1e-9)[1:]
+        true = [true_range(follower, leader, ray, face) for ray in rays]
+        seen = [90 if x is None else round(x + rng.normal(0, (x / 17) ** 2)) for x in true]
+        if None in true:
+            missed += 1
+        else:
+            errors.append(sum(true) / 2 - 17.0)
+        leader.cmd = (round(v * scale), round(r * scale))
+        tel = status(seen[0], seen[1], mode)
+        out = ctl.step(FollowerInputs(t, dt, mode, tel, 0.05, True, leader.cmd, None, v))
+        scale = out.leader_speed_scale
+        follower.cmd = (out.speed_pct, out.rotation_pct)
+        for _ in range(10):
+            leader.advance(dt / 10)
+            follower.advance(dt / 10)
+        t += dt
+    return {"rms_gap_cm": float(np.sqrt(np.mean(np.square(errors)))), "missed": missed}
+
+
+STRAIGHT_THEN_CURVE = [(0.0, 50, 0), (6.0, 50, 4), (24.0, 0, 0)]
+
+
+@pytest.mark.parametrize("mode", [BEHIND, BESIDE])
+def test_default_holds_17_cm_on_a_straight_then_gentle_curve(mode):
+    result = closed_loop("default", mode, STRAIGHT_THEN_CURVE)
+    assert result["rms_gap_cm"] < 2.0
+    assert result["missed"] == 0
+
+
+def test_thesis_holds_its_dead_band_on_a_straight_line():
+    result = closed_loop("thesis", BEHIND, [(0.0, 50, 0), (20.0, 0, 0)])
+    assert result["rms_gap_cm"] < 4.0  # within 15 < d < 19 plus ranger noise
+    assert result["missed"] <= 2
