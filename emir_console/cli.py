@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import queue
 import signal
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from emir_console import __version__, protocol
+from emir_console.config import ConfigError, parse_port_specs, parse_robot_names, positive
 from emir_console.describe import frame_fields, stats_line, telemetry_line
+from emir_console.formation import CONTROLLERS, FormationMode
+from emir_console.headless import RunOptions, run_real_time, run_simulated
+from emir_console.joystick import LeaderMapping, ScriptError, load_script
 from emir_console.link import LinkError, RobotLink, describe_ports, list_ports
+from emir_console.record import LogError
+from emir_console.replay import summarise_log
 
 EXIT_USAGE = 2
 
@@ -135,6 +143,59 @@ def _interrupt_on_hangup() -> None:
         signal.signal(signal.SIGHUP, _raise_interrupt)
 
 
+# ---------------------------------------------------------------- run
+
+
+def _mapping(args: argparse.Namespace) -> LeaderMapping:
+    limit = LeaderMapping().turn_limit_pct
+    if args.turn_limit is not None:
+        limit = positive("--turn-limit", args.turn_limit, high=100.0)
+    return LeaderMapping(turn_limit_pct=limit)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """A scripted leader and the formation loop, headless; one JSON line at the end."""
+    if not args.headless:
+        return _fail("run needs --headless for now (the console opens with plain emir-console)")
+    try:
+        rows = load_script(args.script)
+        positive("--rate", args.rate, high=100.0)
+        if args.duration is not None:
+            positive("--duration", args.duration)
+        ports = parse_port_specs(args.port) if args.port else None
+        robots = list(ports) if ports else parse_robot_names(args.robots)
+        options = RunOptions(
+            script=rows,
+            robots=robots,
+            formation=FormationMode(args.formation),
+            controller=args.controller,
+            rate_hz=args.rate,
+            mapping=_mapping(args),
+            duration_s=args.duration,
+            log=Path(args.log) if args.log else None,
+            seed=args.seed,
+            ports=ports,
+        )
+        summary = run_real_time(options) if ports else run_simulated(options)
+    except (ScriptError, ConfigError, LogError, LinkError) as exc:
+        return _fail(str(exc))
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+# ---------------------------------------------------------------- replay
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Print the summary of a recorded run."""
+    try:
+        summary = summarise_log(args.log)
+    except LogError as exc:
+        return _fail(str(exc), 1)
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
 # ---------------------------------------------------------------- console
 
 
@@ -205,6 +266,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-verify-checksum", action="store_true", help="accept wrong checksums")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.set_defaults(func=cmd_monitor)
+
+    p = sub.add_parser(
+        "run",
+        help="run a scripted leader and the formation loop (--headless)",
+        description="Drive the leader from a CSV joystick timeline (header t,x,y; each row"
+        " held until the next; the last row marks the end) with the formation loop on. Without"
+        " --port the robots are simulated and the run goes faster than real time; with --port"
+        " (repeated, leader first) it runs in real time. Prints one JSON line of figures.",
+    )
+    p.add_argument("--headless", action="store_true", help="no console UI (required for now)")
+    p.add_argument("--script", required=True, help="the joystick timeline, CSV t,x,y")
+    p.add_argument("--port", action="append", metavar="NAME=URL", help="a real robot")
+    p.add_argument("--robots", default="red,blue", help="simulated robots, leader first")
+    p.add_argument("--formation", choices=[m.value for m in FormationMode], default="behind")
+    p.add_argument("--controller", choices=list(CONTROLLERS), default="default")
+    p.add_argument("--rate", type=float, default=5.0, help="control loop rate, Hz (5)")
+    p.add_argument("--turn-limit", type=float, metavar="PCT", help="leader turn limit (10 %%)")
+    p.add_argument("--duration", type=float, metavar="S", help="run length (the script's)")
+    p.add_argument("--log", metavar="FILE", help="record the run (JSON Lines)")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser(
+        "replay",
+        help="summarise a recorded run",
+        description="Print the figures of a run recorded with --log (or 'r' in the console).",
+    )
+    p.add_argument("log", help="a JSON Lines log written by emir-console")
+    p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser(
         "sim",

@@ -124,10 +124,14 @@ Intent = (
 
 @dataclass(frozen=True)
 class Event:
+    """Something the operator should read: a failsafe, a warning, a change."""
+
     t_s: float
     level: str
     """info, warning or error."""
     message: str
+    seq: int = 0
+    """Counts up over the run, so a reader can tell new events from seen ones."""
 
 
 @dataclass(frozen=True)
@@ -158,7 +162,9 @@ class LoopSnapshot:
     formation: FormationMode
     controller: str
     broken: str | None
-    """Why the formation is broken (everything stopped), or None."""
+    """Why the formation is broken (everything stopped until the operator acts), or None."""
+    holding: str | None
+    """Why the formation is waiting (everything stopped until the reason clears), or None."""
     armed: bool
     """False until the stick has returned to neutral after a stop."""
     joystick: JoystickReading | None
@@ -224,6 +230,7 @@ class ControlLoop:
         self._intents: deque[Intent] = deque()
         self._intent_lock = threading.Lock()
         self._events: deque[Event] = deque(maxlen=50)
+        self._event_count = 0
         self._battery_state = {link.name: "ok" for link in self.links}
         self._last_arrival: dict[str, float | None] = {link.name: None for link in self.links}
         self._last_step_s: float | None = None
@@ -328,10 +335,17 @@ class ControlLoop:
         self._check_batteries(now_s, telemetry)
 
         formation_on = self._formation is not FormationMode.OFF
+        holding = None
         if formation_on and self._broken is None:
-            problem = self._formation_problem(stats, ages)
-            if problem is not None:
-                self._break(now_s, problem)
+            missing = [link.name for link, age in zip(self.links, ages, strict=True) if age is None]
+            if missing:
+                # Not a fault yet: a robot that never spoke is waited for, not driven.
+                holding = f"waiting for the first telemetry from {', '.join(missing)}"
+            else:
+                problem = self._formation_problem(stats, ages)
+                if problem is not None:
+                    self._break(now_s, problem)
+        halted = self._broken is not None or holding is not None
 
         # Leader.
         leader_cmd = self._mapping.command(reading)
@@ -339,7 +353,7 @@ class ControlLoop:
         if not leader_ok and self._armed:
             self._armed = False  # when it is back, driving resumes only from neutral
             self._event(now_s, "error", f"{self.links[0].name}'s link is {stats[0].state}")
-        drive = self._armed and self._broken is None and leader_ok
+        drive = self._armed and not halted and leader_ok
         if drive and formation_on and self._leader_scale < 1.0:
             scale = self._leader_scale
             leader_cmd = (int(leader_cmd[0] * scale), int(leader_cmd[1] * scale))
@@ -351,7 +365,7 @@ class ControlLoop:
         # Followers: robot k follows robot k-1.
         scale = 1.0
         for k, controller in enumerate(self._controllers, start=1):
-            if formation_on and self._broken is None:
+            if formation_on and not halted:
                 predecessor = commands[k - 1] or (0, 0)
                 result: FollowerCommand = controller.step(
                     FollowerInputs(
@@ -378,7 +392,7 @@ class ControlLoop:
 
         sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
         snapshot = self._publish(
-            now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms
+            now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms, holding
         )
         return snapshot
 
@@ -408,8 +422,6 @@ class ControlLoop:
             name = self.links[i].name
             if not s.connected:
                 return f"{name}'s link is {s.state}"
-            if age is None:
-                return f"no telemetry from {name} yet"
             if age > self.config.stale_after_s:
                 return (
                     f"{name}'s telemetry is {age:.1f} s old (limit {self.config.stale_after_s} s)"
@@ -486,9 +498,12 @@ class ControlLoop:
             self._event(now_s, "warning", "turn-off sent to every robot")
 
     def _event(self, now_s: float, level: str, message: str) -> None:
-        self._events.append(Event(now_s, level, message))
+        self._event_count += 1
+        self._events.append(Event(now_s, level, message, self._event_count))
 
-    def _publish(self, now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms):
+    def _publish(
+        self, now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms, holding
+    ):
         robots = tuple(
             RobotView(
                 name=link.name,
@@ -511,6 +526,7 @@ class ControlLoop:
             formation=self._formation,
             controller=self._controller_name,
             broken=self._broken,
+            holding=holding,
             armed=self._armed,
             joystick=reading,
             leader_command=leader_cmd,

@@ -1,0 +1,250 @@
+"""Headless runs: a scripted leader, the formation loop, figures at the end.
+
+Without ports the robots are simulated and the run steps on the virtual
+clock (much faster than real time); with ports it runs in real time against
+real or served robots through :class:`~emir_console.link.RobotLink`.
+Either way the same :class:`~emir_console.control.ControlLoop` drives them.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot
+from emir_console.formation import FormationMode
+from emir_console.joystick import LeaderMapping, ScriptedJoystick, ScriptRow
+from emir_console.link import RobotLink, VirtualLink
+from emir_console.metrics import LOST_CM, FollowerMetrics
+from emir_console.protocol import Frame, Telemetry
+from emir_console.record import Recorder
+
+PHYSICS_STEP_S = 0.01
+SETTLE_S = 1.0
+"""After the script ends, the simulated run goes on this long with every robot stopped."""
+
+
+@dataclass
+class RunOptions:
+    """What a headless run does; the command line fills it in."""
+
+    script: Sequence[ScriptRow]
+    robots: Sequence[str] = ("red", "blue")
+    formation: FormationMode = FormationMode.BEHIND
+    controller: str = "default"
+    rate_hz: float = 5.0
+    mapping: LeaderMapping = field(default_factory=LeaderMapping)
+    duration_s: float | None = None
+    log: Path | None = None
+    seed: int = 0
+    world: dict[str, Any] = field(default_factory=dict)
+    """Extra WorldConfig options for simulated runs (start errors, walls, params)."""
+    ports: dict[str, str] | None = None
+    """Robot name → URL, leader first; None for simulated robots."""
+    controller_configs: dict[str, object] = field(default_factory=dict)
+
+
+class _Figures:
+    """Collects per-follower metrics from telemetry while the formation is on."""
+
+    def __init__(self, loop: ControlLoop, names: Sequence[str]) -> None:
+        self.loop = loop
+        self.followers = {name: FollowerMetrics(name) for name in names[1:]}
+
+    def listener(self, name: str):
+        metrics = self.followers.get(name)
+
+        def listen(frame: Frame, _t_s: float) -> None:
+            snap = self.loop.snapshot
+            if (
+                metrics is None
+                or not isinstance(frame, Telemetry)
+                or snap is None
+                or snap.formation is FormationMode.OFF
+                or snap.broken is not None
+            ):
+                return
+            metrics.add_telemetry(frame, snap.formation)
+
+        return listen
+
+
+def _loop_figures(snap: LoopSnapshot | None, steps: int) -> dict[str, Any]:
+    return {
+        "steps": steps,
+        "period_s": None if snap is None or snap.period_s is None else round(snap.period_s, 4),
+        "jitter_s": None if snap is None or snap.jitter_s is None else round(snap.jitter_s, 5),
+    }
+
+
+def run_simulated(options: RunOptions) -> dict[str, Any]:
+    """Run on simulated robots on the virtual clock; returns the summary."""
+    from emir_console.sim.world import World, WorldConfig
+
+    start_formation = "beside" if options.formation is FormationMode.BESIDE else "behind"
+    world = World(
+        WorldConfig(
+            robots=tuple(options.robots),
+            formation=start_formation,
+            seed=options.seed,
+            **options.world,
+        )
+    )
+    clock = lambda: world.now_s  # noqa: E731 - the loop's clock is the world's
+    links = [
+        VirtualLink(
+            name, functools.partial(world.write, name), functools.partial(world.read, name), clock
+        )
+        for name in options.robots
+    ]
+    loop = ControlLoop(
+        links,
+        ScriptedJoystick(options.script),
+        LoopConfig(
+            rate_hz=options.rate_hz,
+            controller=options.controller,
+            formation=options.formation,
+            mapping=options.mapping,
+            start_armed=True,
+        ),
+        clock=clock,
+        controller_configs=options.controller_configs,
+    )
+    figures = _Figures(loop, options.robots)
+    recorder = _recorder(options, "simulated")
+    for link in links:
+        link.add_listener(figures.listener(link.name))
+        if recorder is not None:
+            link.add_listener(recorder.frame_listener(link.name))
+    if recorder is not None:
+        loop.add_listener(recorder.on_snapshot)
+
+    duration_s = options.duration_s or options.script[-1].t_s
+    leader = options.robots[0]
+    pose = world.pose(leader)
+    leader_path_m = 0.0
+    steps = 0
+    next_step_s = 0.0
+    period_s = 1.0 / options.rate_hz
+    formation_name = str(options.formation)
+    while world.now_s < duration_s + SETTLE_S - 1e-9:
+        if world.now_s >= next_step_s - 1e-9:
+            if world.now_s < duration_s:
+                snap = loop.step_safely(world.now_s)
+            else:
+                loop.stop_all_robots()
+                snap = None
+            steps += 1
+            next_step_s += period_s
+            if snap is not None and snap.formation is not FormationMode.OFF and not snap.broken:
+                for i, name in enumerate(options.robots[1:], start=1):
+                    truth = world.formation_error(name, options.robots[i - 1], formation_name)
+                    pair = (1, 2) if options.formation is FormationMode.BEHIND else (3, 4)
+                    true_cm = world.true_distances_cm(name)
+                    visible = all(true_cm[j] <= LOST_CM for j in pair)
+                    figures.followers[name].add_truth(truth.gap_cm, truth.bearing_deg, visible)
+                    if recorder is not None:
+                        recorder.truth(world.now_s, name, truth.gap_cm, truth.bearing_deg, visible)
+        world.step(PHYSICS_STEP_S)
+        for link in links:
+            link.pump()
+        new_pose = world.pose(leader)
+        leader_path_m += math.hypot(new_pose.x_m - pose.x_m, new_pose.y_m - pose.y_m)
+        pose = new_pose
+    loop.stop_all_robots()
+    if recorder is not None:
+        recorder.close()
+    snap = loop.snapshot
+    return {
+        "source": "simulated",
+        "controller": options.controller,
+        "formation": str(options.formation),
+        "robots": list(options.robots),
+        "duration_s": round(duration_s, 3),
+        "seed": options.seed,
+        "followers": {name: m.summary() for name, m in figures.followers.items()},
+        "collisions": world.collisions,
+        "leader_path_m": round(leader_path_m, 3),
+        "broken": None if snap is None else snap.broken,
+        "loop": _loop_figures(snap, steps),
+        "log": None if options.log is None else str(options.log),
+    }
+
+
+def run_real_time(options: RunOptions) -> dict[str, Any]:
+    """Run against robots on serial URLs in real time; returns the summary."""
+    assert options.ports is not None
+    links = [RobotLink(url, name=name) for name, url in options.ports.items()]
+    started: list[RobotLink] = []
+    try:
+        for link in links:
+            started.append(link.start())
+        joystick = ScriptedJoystick(options.script, start_s=time.monotonic())
+        loop = ControlLoop(
+            links,
+            joystick,
+            LoopConfig(
+                rate_hz=options.rate_hz,
+                controller=options.controller,
+                formation=options.formation,
+                mapping=options.mapping,
+                start_armed=True,
+            ),
+            controller_configs=options.controller_configs,
+        )
+        figures = _Figures(loop, list(options.ports))
+        recorder = _recorder(options, "serial")
+        for link in links:
+            link.add_listener(figures.listener(link.name))
+            if recorder is not None:
+                link.add_listener(recorder.frame_listener(link.name))
+        if recorder is not None:
+            loop.add_listener(recorder.on_snapshot)
+        duration_s = options.duration_s or options.script[-1].t_s
+        loop.start()
+        try:
+            time.sleep(duration_s)
+        finally:
+            loop.stop()
+            if recorder is not None:
+                recorder.close()
+        snap = loop.snapshot
+        steps = 0 if snap is None else snap.seq
+    finally:
+        for link in started:
+            link.close()
+    return {
+        "source": "serial",
+        "controller": options.controller,
+        "formation": str(options.formation),
+        "robots": list(options.ports),
+        "duration_s": round(duration_s, 3),
+        "followers": {name: m.summary() for name, m in figures.followers.items()},
+        "broken": None if snap is None else snap.broken,
+        "loop": _loop_figures(snap, steps),
+        "log": None if options.log is None else str(options.log),
+    }
+
+
+def _recorder(options: RunOptions, source: str) -> Recorder | None:
+    if options.log is None:
+        return None
+    robots = list(options.ports) if options.ports else list(options.robots)
+    return Recorder(
+        options.log,
+        robots,
+        source=source,
+        config={
+            "formation": str(options.formation),
+            "controller": options.controller,
+            "rate_hz": options.rate_hz,
+            "turn_gain": options.mapping.turn_gain,
+            "turn_limit_pct": options.mapping.turn_limit_pct,
+            "seed": options.seed,
+        },
+    )
