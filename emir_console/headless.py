@@ -146,7 +146,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
                     truth = world.formation_error(name, options.robots[i - 1], formation_name)
                     pair = (1, 2) if options.formation is FormationMode.BEHIND else (3, 4)
                     true_cm = world.true_distances_cm(name)
-                    visible = all(true_cm[j] <= LOST_CM for j in pair)
+                    visible = any(true_cm[j] <= LOST_CM for j in pair)
                     figures.followers[name].add_truth(truth.gap_cm, truth.bearing_deg, visible)
                     if recorder is not None:
                         recorder.truth(world.now_s, name, truth.gap_cm, truth.bearing_deg, visible)

@@ -19,7 +19,7 @@ IN_FORMATION_GAP_CM = 3.0
 IN_FORMATION_BEARING_DEG = 10.0
 """…and its bearing within this."""
 LOST_CM = 65.0
-"""A pair reading beyond this (the thesis's rule) means the leader is being lost."""
+"""A reading beyond this (the thesis's rule) does not see the leader."""
 LOSS_MIN_SAMPLES = 2
 """A loss must last this many status packets in a row (one noise spike is not a loss)."""
 
@@ -89,7 +89,9 @@ class FollowerMetrics:
         self.samples += 1
         i1, i2 = self.pairs.pair(mode)
         s1, s2 = t.distances_cm[i1], t.distances_cm[i2]
-        losing = s1 > LOST_CM or s2 > LOST_CM or s1 < IR_MIN_CM or s2 < IR_MIN_CM
+        # Lost = neither ranger of the pair sees the leader (one ray off the plate
+        # while the other holds it is still tracking).
+        losing = (s1 > LOST_CM or s1 < IR_MIN_CM) and (s2 > LOST_CM or s2 < IR_MIN_CM)
         self._loss_run = self._loss_run + 1 if losing else 0
         if self._loss_run == LOSS_MIN_SAMPLES:
             self.loss_events += 1

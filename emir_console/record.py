@@ -11,7 +11,7 @@ each with ``type`` and ``t`` (seconds on the run's clock):
   ``sent`` {robot: bool}, ``terms`` {follower: …}, ``period_s``, ``jitter_s``.
 * ``event`` — ``level``, ``message``.
 * ``truth`` — simulator ground truth per follower: ``robot``, ``gap_cm``, ``bearing_deg``,
-  ``visible`` (both rangers of the pair truly see the leader within 65 cm).
+  ``visible`` (a ranger of the pair truly sees the leader within 65 cm).
 * ``end`` — ``reason``.
 
 The file is flushed after every control step, so a crash loses at most one
