@@ -13,7 +13,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from emir_console import __version__, protocol
-from emir_console.config import ConfigError, parse_port_specs, parse_robot_names, positive
+from emir_console.config import (
+    ConfigError,
+    default_config_path,
+    load_config,
+    parse_port_specs,
+    parse_robot_names,
+    positive,
+)
 from emir_console.describe import frame_fields, stats_line, telemetry_line
 from emir_console.formation import CONTROLLERS, FormationMode
 from emir_console.headless import RunOptions, run_real_time, run_simulated
@@ -21,6 +28,7 @@ from emir_console.joystick import LeaderMapping, ScriptError, load_script
 from emir_console.link import LinkError, RobotLink, describe_ports, list_ports
 from emir_console.record import LogError
 from emir_console.replay import summarise_log
+from emir_console.theming import remembered_theme
 
 EXIT_USAGE = 2
 
@@ -199,9 +207,97 @@ def cmd_replay(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- console
 
 
+def session_options(args: argparse.Namespace):
+    """SessionOptions from the command line over the config file; raises ConfigError."""
+    from emir_console.gains import GainError, apply_all, default_config
+    from emir_console.session import SessionOptions
+
+    config_path = Path(args.config) if args.config else default_config_path()
+    file_cfg = load_config(config_path, required=bool(args.config))
+    ports = parse_port_specs(args.port) if args.port else (file_cfg.ports or None)
+    controller = args.controller or file_cfg.controller or "default"
+    if controller not in CONTROLLERS:
+        raise ConfigError(f"controller {controller!r}: choose one of {', '.join(CONTROLLERS)}")
+    rate = args.rate if args.rate is not None else (file_cfg.rate_hz or 5.0)
+    positive("--rate", rate, high=100.0)
+    limit = args.turn_limit if args.turn_limit is not None else file_cfg.turn_limit_pct
+    mapping = (
+        LeaderMapping()
+        if limit is None
+        else LeaderMapping(turn_limit_pct=positive("--turn-limit", limit, high=100.0))
+    )
+    configs: dict[str, object] = {}
+    for name, table in file_cfg.gains.items():
+        try:
+            configs[name] = apply_all(default_config(name), table, f"{config_path} [gains.{name}]")
+        except GainError as exc:
+            raise ConfigError(str(exc)) from None
+    options = SessionOptions(
+        ports=ports,
+        sim_robots=tuple(parse_robot_names(args.robots)),
+        formation=FormationMode(args.formation),
+        controller=controller,
+        rate_hz=rate,
+        mapping=mapping,
+        joystick_url=args.joystick,
+        gamepad=not args.no_gamepad,
+        seed=args.seed,
+        verify_checksum=not args.no_verify_checksum,
+        controller_configs=configs,
+        config_path=config_path,
+    )
+    if args.log_dir:
+        options.log_dir = Path(args.log_dir)
+    return options, (args.theme or file_cfg.theme or remembered_theme())
+
+
 def cmd_console(args: argparse.Namespace) -> int:
-    print("emir-console: the console UI is not built yet; try emir-console --help")
+    """The operator console (simulated robots unless ports are configured)."""
+    from emir_console.session import Session
+
+    try:
+        options, theme = session_options(args)
+    except ConfigError as exc:
+        return _fail(str(exc))
+    session = Session(options)
+    try:
+        session.start()
+    except LinkError as exc:
+        return _fail(str(exc), 1)
+    try:
+        from emir_console.app import GamepadButton, make_app
+
+        app = make_app(session, theme=theme)
+        session.on_gamepad_button = lambda action: app.post_message(GamepadButton(action))
+        app.run()
+    finally:
+        session.shutdown()
+    names = ", ".join(session.robot_names)
+    print(f"emir-console: every robot ({names}) was sent stop.")
     return 0
+
+
+def _add_console_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--port",
+        action="append",
+        metavar="NAME=URL",
+        help="a real robot, repeated, leader first (e.g. red=/dev/rfcomm0)",
+    )
+    p.add_argument(
+        "--config", metavar="FILE", help=f"config file (default {default_config_path()})"
+    )
+    p.add_argument("--theme", help="a Textual theme or one of the project's (emir-high-contrast…)")
+    p.add_argument("--formation", choices=[m.value for m in FormationMode], default="off")
+    p.add_argument("--controller", choices=list(CONTROLLERS))
+    p.add_argument("--rate", type=float, help="control loop rate, Hz (5, as the thesis)")
+    p.add_argument("--turn-limit", type=float, metavar="PCT", help="leader turn limit (10 %%)")
+    p.add_argument("--joystick", metavar="URL", help="the eMIR phone app on a serial URL")
+    p.add_argument("--no-gamepad", action="store_true", help="do not look for a gamepad")
+    p.add_argument("--robots", default="red,blue", help="simulated robots, leader first")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    p.add_argument("--no-verify-checksum", action="store_true", help="accept wrong checksums")
+    p.add_argument("--log-dir", metavar="DIR", help="where 'r' records logs (./runs)")
 
 
 # ---------------------------------------------------------------- parser
@@ -225,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
         " the console (on simulated robots unless --port or --config says otherwise).",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    _add_console_options(parser)
     parser.set_defaults(func=cmd_console)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 

@@ -7,12 +7,15 @@ and the fix. The config file is TOML; its default location is
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from emir_console.formation import CONTROLLERS
 
 ROBOT_COLOURS: dict[str, str] = {"red": "#d8363a", "blue": "#3a6fd8", "yellow": "#e8c21c"}
 """The three eMIRs and their top-plate colours."""
@@ -27,8 +30,14 @@ def default_config_path() -> Path:
     return Path(base) / "emir-console" / "config.toml"
 
 
-def parse_port_specs(specs: Iterable[str], known: Iterable[str] = ROBOT_COLOURS) -> dict[str, str]:
-    """``NAME=URL`` pairs (leader first) to an ordered {name: url}."""
+def parse_port_specs(
+    specs: Iterable[str], known: Iterable[str] = ROBOT_COLOURS, *, source: str = "--port"
+) -> dict[str, str]:
+    """``NAME=URL`` pairs (leader first) to an ordered {name: url}.
+
+    ``source`` says where the pairs came from, for the messages (``--port`` or
+    the config file's ``[robots]`` table).
+    """
     known = list(known)
     ports: dict[str, str] = {}
     for spec in specs:
@@ -36,20 +45,19 @@ def parse_port_specs(specs: Iterable[str], known: Iterable[str] = ROBOT_COLOURS)
         name, url = name.strip().lower(), url.strip()
         if not sep or not name or not url:
             raise ConfigError(
-                f"--port {spec!r}: expected NAME=URL, e.g. red=/dev/rfcomm0 or"
+                f"{source} {spec!r}: expected NAME=URL, e.g. red=/dev/rfcomm0 or"
                 " blue=socket://127.0.0.1:7002"
             )
         if name not in known:
             raise ConfigError(
-                f"--port {spec!r}: unknown robot {name!r}; known robots: {', '.join(known)}"
-                " (add others under [robots] in the config file)"
+                f"{source} {spec!r}: unknown robot {name!r}; known robots: {', '.join(known)}"
             )
         if name in ports:
-            raise ConfigError(f"--port {spec!r}: robot {name!r} is given twice")
+            raise ConfigError(f"{source} {spec!r}: robot {name!r} is given twice")
         for other, other_url in ports.items():
             if other_url == url:
                 raise ConfigError(
-                    f"--port {spec!r}: {url} is already given to {other}; each robot needs"
+                    f"{source} {spec!r}: {url} is already given to {other}; each robot needs"
                     " its own port"
                 )
         ports[name] = url
@@ -74,8 +82,8 @@ def parse_robot_names(text: str, known: Iterable[str] = ROBOT_COLOURS) -> list[s
 
 
 def positive(name: str, value: float, *, low: float = 0.0, high: float | None = None) -> float:
-    """Check ``low < value <= high``; the error names the option and range."""
-    if not value > low or (high is not None and value > high):
+    """Check ``low < value <= high`` (and finite); the error names the option and range."""
+    if not value > low or (high is not None and value > high) or not math.isfinite(value):
         limit = (
             f"between {low:g} (exclusive) and {high:g}" if high is not None else f"above {low:g}"
         )
@@ -121,6 +129,10 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
         return FileConfig(path=path)
     except OSError as exc:
         raise ConfigError(f"cannot read config {str(path)!r}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(
+            f"config {str(path)!r} is not a UTF-8 text file; save it as UTF-8 TOML"
+        ) from None
     try:
         data: dict[str, Any] = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -135,7 +147,15 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
     robots = data.get("robots", {})
     if not isinstance(robots, dict):
         raise ConfigError(f'{path}: [robots] must be a table of name = "URL"')
-    cfg.ports = parse_port_specs(f"{k}={v}" for k, v in robots.items())
+    for name, url in robots.items():
+        if not isinstance(url, str):
+            raise ConfigError(
+                f"{path}: [robots] {name} = {url!r} must be a port in quotes,"
+                f' e.g. {name} = "/dev/rfcomm0"'
+            )
+    cfg.ports = parse_port_specs(
+        (f"{k}={v}" for k, v in robots.items()), source=f"{path}: [robots]"
+    )
     if "theme" in data:
         if not isinstance(data["theme"], str):
             raise ConfigError(f"{path}: theme = {data['theme']!r} must be a name in quotes")
@@ -145,11 +165,56 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
             value = data[key]
             if not isinstance(value, int | float) or isinstance(value, bool):
                 raise ConfigError(f"{path}: {key} = {value!r} must be a number")
-            setattr(cfg, key, positive(f"{path}: {key}", float(value)))
+            # The same ranges as --rate and --turn-limit on the command line.
+            setattr(cfg, key, positive(f"{path}: {key}", float(value), high=100.0))
     if "controller" in data:
-        cfg.controller = str(data["controller"])
+        if data["controller"] not in CONTROLLERS:
+            raise ConfigError(
+                f"{path}: controller = {data['controller']!r} is unknown; use one of"
+                f" {', '.join(CONTROLLERS)} (in quotes)"
+            )
+        cfg.controller = data["controller"]
     gains = data.get("gains", {})
     if not isinstance(gains, dict) or not all(isinstance(v, dict) for v in gains.values()):
         raise ConfigError(f"{path}: [gains.NAME] tables expected, e.g. [gains.default]")
+    for controller, table in gains.items():
+        if controller not in CONTROLLERS:
+            raise ConfigError(
+                f"{path}: [gains.{controller}] names no controller; use"
+                f" {' or '.join(f'[gains.{c}]' for c in CONTROLLERS)}"
+            )
+        for key, value in table.items():
+            if not isinstance(value, int | float) or isinstance(value, bool):
+                raise ConfigError(
+                    f"{path}: [gains.{controller}] {key} = {value!r} must be a number"
+                )
     cfg.gains = gains
     return cfg
+
+
+def save_gains(path: Path, controller: str, table: str) -> None:
+    """Write the ``[gains.CONTROLLER]`` table into the config file, keeping the rest.
+
+    An existing table of that name is replaced; the file is created if needed.
+    """
+    header = f"[gains.{controller}]"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        text = ""
+    lines = text.splitlines()
+    out: list[str] = []
+    skipping = False
+    for line in lines:
+        stripped = line.strip()
+        if stripped.startswith("["):
+            skipping = stripped == header
+        if not skipping:
+            out.append(line)
+    while out and not out[-1].strip():
+        out.pop()
+    new_text = ("\n".join(out) + "\n\n" if out else "") + table
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(new_text, encoding="utf-8")
+    tmp.replace(path)

@@ -256,6 +256,18 @@ class ControlLoop:
         self._listeners.append(listener)
 
     @property
+    def controller_name(self) -> str:
+        """The controller in use now."""
+        return self._controller_name
+
+    def controller_config(self, name: str) -> object | None:
+        """The config given for controller ``name`` (None: its defaults)."""
+        config = self._controller_configs.get(name)
+        if config is None and name == self._controller_name and self._controllers:
+            config = getattr(self._controllers[0], "config", None)
+        return config
+
+    @property
     def period_s(self) -> float:
         return 1.0 / self.config.rate_hz
 

@@ -129,7 +129,16 @@ class FilterNoise:
     """Ranger noise at range_ref_cm."""
     range_ref_cm: float = 17.0
     position_sigma_cm_per_sqrt_s: float = 3.0
-    heading_sigma_deg_per_sqrt_s: float = 2.0
+    heading_sigma_deg_per_sqrt_s: float = 1.0
+    """Unmodelled turning of the leader (it rotates about its own axle)."""
+    follower_turn_sigma_deg_per_sqrt_s: float = 2.0
+    """Unmodelled turning of the follower itself (its wheel loop's asymmetries).
+
+    The follower turning by dθ swings the whole scene: the leader's pose moves
+    by (y·dθ, −x·dθ, −dθ). Modelled as correlated process noise, so a change of
+    the measured relative heading also moves the lateral estimate, which the
+    two parallel rays cannot see directly.
+    """
     gate_sigma: float = 3.5
     """Readings whose innovation exceeds this many sigmas are spikes."""
     spike_accept_after: int = 3
@@ -188,7 +197,17 @@ class LeaderPoseFilter:
         psi = rpsi + math.atan((s2_cm - s1_cm) / spacing)
         boresight = (r1.dir_x, r1.dir_y)
         excess = (s1_cm + s2_cm) / 2 - self.gap_cm(self.geometry.reference)
-        self.state = (rx + boresight[0] * excess, ry + boresight[1] * excess, psi)
+        x, y = rx + boresight[0] * excess, ry + boresight[1] * excess
+        # Prior: the face is centred on the pair (slide it along itself so the
+        # rays' mean hit is at its centre); the rays cannot tell where it is.
+        hits = [ray_hit(r, self.geometry.surface, (x, y, psi)) for r in self.geometry.rays]
+        if hits[0] is not None and hits[1] is not None:
+            shift = (hits[0][1] + hits[1][1]) / 2
+            t = self.geometry.surface
+            # ``along`` grows against the tangent (see ray_hit), so add.
+            x += shift * (math.cos(psi) * t.tangent_x - math.sin(psi) * t.tangent_y)
+            y += shift * (math.sin(psi) * t.tangent_x + math.cos(psi) * t.tangent_y)
+        self.state = (x, y, psi)
         along = self.noise.initial_along_sigma_cm**2
         self.cov = np.diag([along, along, math.radians(5.0) ** 2])
         self.initialized = True
@@ -210,7 +229,11 @@ class LeaderPoseFilter:
         n = self.noise
         q_pos = n.position_sigma_cm_per_sqrt_s**2 * dt_s
         q_psi = math.radians(n.heading_sigma_deg_per_sqrt_s) ** 2 * dt_s
-        self.cov = jac @ self.cov @ jac.T + np.diag([q_pos, q_pos, q_psi])
+        x, y, _ = self.state
+        swing = np.array([y, -x, -1.0])
+        q_turn = math.radians(n.follower_turn_sigma_deg_per_sqrt_s) ** 2 * dt_s
+        q = np.diag([q_pos, q_pos, q_psi]) + q_turn * np.outer(swing, swing)
+        self.cov = jac @ self.cov @ jac.T + q
         self.state = base  # type: ignore[assignment]
 
     def _scalar_update(
@@ -277,8 +300,10 @@ class LeaderPoseFilter:
     def _on_face_update(self) -> None:
         """Both rays hit the face, so its centre lies within ± (half − spacing/2) of theirs.
 
-        That uniform band is folded in as a Gaussian on the rays' mean along-face
-        position; it keeps the otherwise unobservable coordinate from wandering.
+        That is a bound, not a measurement: folding it in as a Gaussian at every
+        update would pull the (unobservable) along-face coordinate to the centre
+        again and again and overrule the motion model. So it acts only when the
+        estimate has left the band, pulling it back to the band's edge.
         """
         hits = self.predicted()
         if hits[0] is None or hits[1] is None:
@@ -286,7 +311,9 @@ class LeaderPoseFilter:
         r1, r2 = self.geometry.rays
         spacing = math.hypot(r1.origin_x_cm - r2.origin_x_cm, r1.origin_y_cm - r2.origin_y_cm)
         band = max(self.geometry.surface.half_length_cm - spacing / 2, 1.0)
-        self._mean_along_update(0.0, band / math.sqrt(3.0))
+        mean_along = (hits[0][1] + hits[1][1]) / 2
+        if abs(mean_along) > band:
+            self._mean_along_update(math.copysign(band, mean_along), self.noise.edge_sigma_cm)
 
     def _mean_along_update(self, value: float, sigma: float) -> None:
         """Scalar update of the mean along-face position of both rays' hits."""

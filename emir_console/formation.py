@@ -365,12 +365,16 @@ class DefaultConfig:
     reacquire_steps: int = 2
     search_rotation_pct: int = 15
     search_time_s: float = 4.0
-    slow_start_cm: float = 2.0
-    slow_span_cm: float = 8.0
-    slow_heading_start_deg: float = 25.0
-    slow_heading_span_deg: float = 20.0
-    slow_edge_margin_cm: float = 3.0
-    min_leader_scale: float = 0.2
+    slow_start_cm: float = 3.0
+    """Leader slow-down (moderate by design: a leader that crawls "wins" by standing
+    still). It starts once the gap error exceeds this (above the rangers' noise)…"""
+    slow_span_cm: float = 10.0
+    """…and reaches ``min_leader_scale`` this much further."""
+    slow_heading_start_deg: float = 30.0
+    slow_heading_span_deg: float = 30.0
+    slow_edge_margin_cm: float = 1.0
+    """Slow down when a ray's hit is estimated within this of the plate's edge."""
+    min_leader_scale: float = 0.5
 
     @property
     def cm_s_per_pct(self) -> float:

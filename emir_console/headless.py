@@ -134,7 +134,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
     formation_name = str(options.formation)
     while world.now_s < duration_s + SETTLE_S - 1e-9:
         if world.now_s >= next_step_s - 1e-9:
-            if world.now_s < duration_s:
+            if world.now_s < duration_s - 1e-9:  # the virtual clock sums 0.01 s steps
                 snap = loop.step_safely(world.now_s)
             else:
                 loop.stop_all_robots()

@@ -131,7 +131,8 @@ def parse_script(text: str, source: str = "<script>") -> list[ScriptRow]:
 def load_script(path: str | Path) -> list[ScriptRow]:
     """Read and parse a script file; errors name the file and the line."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        # utf-8-sig: spreadsheets save "CSV UTF-8" with a byte-order mark.
+        text = Path(path).read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise ScriptError(f"cannot read script {str(path)!r}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:

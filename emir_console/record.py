@@ -98,6 +98,7 @@ class Recorder:
             raise LogError(f"cannot write log {str(self.path)!r}: {exc.strerror or exc}") from None
         self._lock = threading.Lock()
         self._events_seen = 0
+        self._last_t = 0.0
         self.lines = 0
         self._write(
             {
@@ -119,6 +120,7 @@ class Recorder:
                 return
             self._file.write(line + "\n")
             self.lines += 1
+            self._last_t = max(self._last_t, record.get("t") or 0.0)
             if flush:
                 self._file.flush()
 
@@ -154,14 +156,15 @@ class Recorder:
                 "type": "truth",
                 "t": round(t_s, 4),
                 "robot": robot,
-                "gap_cm": round(gap_cm, 2),
-                "bearing_deg": round(bearing_deg, 2),
+                # Unrounded: replay must give the live run's figures to the last digit.
+                "gap_cm": gap_cm,
+                "bearing_deg": bearing_deg,
                 "visible": visible,
             }
         )
 
     def close(self, reason: str = "end of run") -> None:
-        self._write({"type": "end", "t": 0.0, "reason": reason}, flush=True)
+        self._write({"type": "end", "t": self._last_t, "reason": reason}, flush=True)
         with self._lock:
             if self._file is not None:
                 self._file.close()
@@ -198,19 +201,28 @@ def read_log(path: str | Path) -> Iterator[dict[str, Any]]:
             lines = handle.read().splitlines()
         except UnicodeDecodeError:
             raise LogError(f"{str(path)!r} is not a text log (not UTF-8)") from None
-    if not lines:
+    if not any(line.strip() for line in lines):
         raise LogError(f"{str(path)!r} is empty; expected an emir-console log")
+    header_seen = False
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         try:
             record = json.loads(line)
         except json.JSONDecodeError:
+            if not header_seen:
+                raise LogError(
+                    f"{path!s}:{number}: not an emir-console log (expected a JSON header"
+                    f" with schema {SCHEMA!r})"
+                ) from None
             if number == len(lines):
                 return  # the run was cut off mid-line: everything before is intact
             raise LogError(f"{path!s}:{number}: not a JSON object") from None
-        if number == 1 and (not isinstance(record, dict) or record.get("schema") != SCHEMA):
-            raise LogError(f"{path!s}:1: not an emir-console log (expected schema {SCHEMA!r})")
+        if not header_seen and (not isinstance(record, dict) or record.get("schema") != SCHEMA):
+            raise LogError(
+                f"{path!s}:{number}: not an emir-console log (expected schema {SCHEMA!r})"
+            )
+        header_seen = True
         if not isinstance(record, dict) or "type" not in record:
             raise LogError(f"{path!s}:{number}: a record needs a 'type'")
         yield record

@@ -53,11 +53,13 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         elif kind == "truth":
             metrics = followers.get(record.get("robot"))
             if metrics is not None:
-                metrics.add_truth(
-                    float(record["gap_cm"]),
-                    float(record["bearing_deg"]),
-                    bool(record.get("visible", True)),
-                )
+                try:
+                    gap_cm, bearing_deg = float(record["gap_cm"]), float(record["bearing_deg"])
+                except (KeyError, TypeError, ValueError):
+                    raise LogError(
+                        f"{path}:{number}: a truth record needs numbers gap_cm and bearing_deg"
+                    ) from None
+                metrics.add_truth(gap_cm, bearing_deg, bool(record.get("visible", True)))
         elif kind == "event":
             events += 1
         elif kind == "end":

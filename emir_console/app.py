@@ -1,0 +1,362 @@
+"""The operator console: a Textual app that renders snapshots and posts intents.
+
+The UI never writes bytes to a robot. It reads ``session.loop.snapshot`` a
+few times a second and redraws; every key becomes an intent for the control
+loop (design.md). The loop runs in its own thread, so a busy or frozen UI
+cannot stop the robots' heartbeat, and on any way out — q, a hang-up, a
+signal, a crash — every robot is sent ``stop``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from textual.app import App, ComposeResult, SystemCommand
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.message import Message
+from textual.screen import Screen
+from textual.widgets import Footer
+
+from emir_console import control
+from emir_console.config import save_gains
+from emir_console.formation import CONTROLLERS, FormationMode
+from emir_console.gains import default_config, to_toml
+from emir_console.screens import ConfirmScreen, GainsScreen, HelpScreen
+from emir_console.session import Session
+from emir_console.theming import DEFAULT_THEME, load_themes, remember_theme
+from emir_console.widgets.arena import ArenaView, world_source
+from emir_console.widgets.drive_status import DriveStatus
+from emir_console.widgets.formation_panel import FormationPanel
+from emir_console.widgets.plot import TimePlot
+from emir_console.widgets.robot_panel import RobotPanel
+
+REFRESH_HZ = 5.0
+"""Redraw rate: enough to follow a 5 Hz loop, modest over SSH."""
+
+
+@dataclass
+class GamepadButton(Message):
+    """A mapped gamepad button was pressed (posted from the gamepad thread)."""
+
+    action: str
+
+
+class ArenaScreen(Screen[None]):
+    """The simulated arena from above, full screen."""
+
+    BINDINGS = [Binding("v,escape", "app.pop_screen", "Back")]
+
+    def __init__(self, session: Session) -> None:
+        super().__init__()
+        self.session = session
+
+    def compose(self) -> ComposeResult:
+        yield ArenaView(world_source(self.session.server), id="arena")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self.set_interval(1 / REFRESH_HZ, self.query_one(ArenaView).refresh)
+
+
+class EmirConsole(App[None]):
+    """The eMIR operator console."""
+
+    TITLE = "emir-console"
+    CSS = """
+    Screen { layout: vertical; }
+    #main { height: 1fr; }
+    #robots { width: 1fr; min-width: 38; }
+    #side { width: 1fr; min-width: 40; }
+    TimePlot { height: 1fr; min-height: 5; max-height: 12; }
+    """
+    BINDINGS = [
+        Binding("q", "quit_console", "Quit", id="quit"),
+        Binding("space", "stop_all", "STOP", id="stop", priority=True),
+        Binding("b", "formation('behind')", "Behind", id="behind"),
+        Binding("n", "formation('beside')", "Beside", id="beside"),
+        Binding("o", "formation('off')", "Off", id="off"),
+        Binding("h", "beep", "Beep", id="beep"),
+        Binding("x", "turn_off", "Turn off", id="turn_off"),
+        Binding("r", "record", "Rec", id="record"),
+        Binding("question_mark,f1", "help", "Help", id="help"),
+        Binding("t", "toggle_controller", "Controller", id="controller", show=False),
+        Binding("g", "gains", "Gains", id="gains", show=False),
+        Binding("v", "arena", "Arena", id="arena", show=False),
+        Binding("up,w", "drive(0, 1)", "Faster", id="faster", show=False, priority=True),
+        Binding("down,s", "drive(0, -1)", "Slower", id="slower", show=False, priority=True),
+        Binding("left,a", "drive(1, 0)", "Left", id="left", show=False, priority=True),
+        Binding("right,d", "drive(-1, 0)", "Right", id="right", show=False, priority=True),
+        Binding("c", "straight", "Straight", id="straight", show=False),
+    ]
+
+    def __init__(self, session: Session, *, theme: str | None = None) -> None:
+        super().__init__()
+        self.session = session
+        self._requested_theme = theme
+        self._events_seen = 0
+        self._last_seq = -1
+        self._theme_failures: list[str] = []
+
+    # ---------------------------------------------------------------- layout
+
+    def compose(self) -> ComposeResult:
+        names = self.session.robot_names
+        with Horizontal(id="main"):
+            with Vertical(id="robots"):
+                for name in names:
+                    yield RobotPanel(name, id=f"robot-{name}")
+            with Vertical(id="side"):
+                yield FormationPanel(id="formation")
+                follower = names[1] if len(names) > 1 else names[0]
+                lead = names[0]
+                yield TimePlot(
+                    f"gap {follower} → {lead}",
+                    unit="cm",
+                    reference=17.0,
+                    band=2.0,
+                    span=(0.0, 40.0),
+                    id="gap-plot",
+                )
+                yield TimePlot(
+                    f"bearing {follower}",
+                    unit="°",
+                    reference=0.0,
+                    band=5.0,
+                    span=(-30.0, 30.0),
+                    id="bearing-plot",
+                )
+        yield DriveStatus(id="drive")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        loaded, self._theme_failures = load_themes()
+        for theme in loaded:
+            self.register_theme(theme)
+        wanted = self._requested_theme or DEFAULT_THEME
+        if wanted in self.available_themes:
+            self.theme = wanted
+        else:
+            self.notify(
+                f"theme {wanted!r} not found; choose one with Ctrl+P → Theme", severity="error"
+            )
+            self.theme = DEFAULT_THEME if DEFAULT_THEME in self.available_themes else self.theme
+        for failure in self._theme_failures:
+            self.notify(failure, severity="error")
+        self.theme_changed_signal.subscribe(self, lambda theme: remember_theme(theme.name))
+        self._install_signal_handlers()
+        self.set_interval(1 / REFRESH_HZ, self.redraw)
+        self._fit_to_size(self.size.width, self.size.height)
+        if self.session.simulated:
+            self.sub_title = "SIMULATED robots"
+
+    def _install_signal_handlers(self) -> None:
+        """A dropped SSH session (SIGHUP) or SIGTERM stops the robots and exits cleanly."""
+        loop = asyncio.get_running_loop()
+        for sig in (getattr(signal, "SIGHUP", None), signal.SIGTERM):
+            if sig is not None:
+                # Not on Windows, nor outside the main thread (tests): nothing to do.
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.add_signal_handler(sig, self._hang_up)
+
+    def _hang_up(self) -> None:
+        self._stop_robots_now()
+        self.exit()
+
+    def on_resize(self, event) -> None:
+        self._fit_to_size(event.size.width, event.size.height)
+
+    def _fit_to_size(self, width: int, height: int) -> None:
+        """Degrade gracefully on small terminals (80 × 24 over SSH)."""
+        many = len(self.session.robot_names) > 2
+        for panel in self.query(RobotPanel):
+            panel.set_compact((height < 30 and many) or height < 20)
+        self.query_one(FormationPanel).set_compact((height < 28 and many) or height < 22)
+
+    # ---------------------------------------------------------------- redraw
+
+    def redraw(self) -> None:
+        loop = self.session.loop
+        snap = None if loop is None else loop.snapshot
+        if snap is None or snap.seq == self._last_seq:
+            return
+        self._last_seq = snap.seq
+        for view in snap.robots:
+            self.query_one(f"#robot-{view.name}", RobotPanel).show(view, snap.formation)
+        self.query_one(FormationPanel).show(snap)
+        follower = snap.robots[1] if len(snap.robots) > 1 else None
+        terms = None if follower is None else follower.terms
+        gap_plot = self.query_one("#gap-plot", TimePlot)
+        bearing_plot = self.query_one("#bearing-plot", TimePlot)
+        gap_plot.add(snap.t_s, None if terms is None else terms.gap_cm)
+        bearing_plot.add(snap.t_s, None if terms is None else terms.bearing_deg)
+        gap_plot.refresh()
+        bearing_plot.refresh()
+        drive = self.session.drive
+        gamepad = self.session.gamepad
+        recorder = self.session.recorder
+        self.query_one(DriveStatus).show(
+            snap,
+            source=drive.active if drive is not None else "keyboard",
+            gamepad=gamepad.device_name if gamepad is not None else None,
+            recording=recorder.path.name if recorder is not None else None,
+            simulated=self.session.simulated,
+        )
+        for event in snap.events:
+            if event.seq > self._events_seen:
+                self._events_seen = event.seq
+                severity = {"error": "error", "warning": "warning"}.get(event.level, "information")
+                self.notify(
+                    event.message, severity=severity, timeout=6 if severity != "error" else 12
+                )
+
+    # ---------------------------------------------------------------- intents
+
+    def _post(self, intent: control.Intent) -> None:
+        if self.session.loop is not None:
+            self.session.loop.post(intent)
+
+    def _stop_robots_now(self) -> None:
+        self.session.keyboard.zero()
+        if self.session.loop is not None:
+            self.session.loop.post(control.StopAll("quit"))
+            self.session.loop.stop_all_robots()
+
+    def action_quit_console(self) -> None:
+        """Stop every robot, then leave."""
+        self._stop_robots_now()
+        self.exit()
+
+    def action_stop_all(self) -> None:
+        self.session.keyboard.zero()
+        self._post(control.StopAll("Space pressed"))
+
+    def action_formation(self, mode: str) -> None:
+        self._post(control.SetFormation(FormationMode(mode)))
+
+    def action_beep(self) -> None:
+        self._post(control.Beep(3))
+
+    def action_turn_off(self) -> None:
+        def answered(yes: bool | None) -> None:
+            if yes:
+                self.session.keyboard.zero()
+                self._post(control.TurnOff())
+
+        self.push_screen(
+            ConfirmScreen("Turn every robot OFF? They must be switched on by hand.", "Turn off"),
+            answered,
+        )
+
+    def action_record(self) -> None:
+        if self.session.recorder is None:
+            try:
+                path = self.session.start_recording()
+            except Exception as exc:  # a full disk must not take the console down
+                self.notify(f"cannot record: {exc}", severity="error")
+                return
+            self.notify(f"recording to {path}")
+        else:
+            path = self.session.stop_recording()
+            self.notify(f"recording saved: {path} (emir-console replay {path})")
+
+    def action_help(self) -> None:
+        self.push_screen(HelpScreen())
+
+    def action_toggle_controller(self) -> None:
+        snap = None if self.session.loop is None else self.session.loop.snapshot
+        current = snap.controller if snap is not None else self.session.options.controller
+        others = [c for c in CONTROLLERS if c != current]
+        self._post(control.SetController(others[0]))
+
+    def action_gains(self) -> None:
+        loop = self.session.loop
+        if loop is None:
+            return
+        name = loop.controller_name
+        config = loop.controller_config(name) or default_config(name)
+
+        def done(result: tuple[str, Any] | None) -> None:
+            if result is None:
+                return
+            how, new_config = result
+            self._post(control.SetControllerConfig(name, new_config))
+            if how == "save":
+                path = self.session.options.config_path
+                try:
+                    save_gains(path, name, to_toml(name, new_config))
+                except OSError as exc:
+                    self.notify(f"gains applied, not saved: {exc}", severity="error")
+                    return
+                self.notify(f"gains applied and saved to {path}")
+            else:
+                self.notify("gains applied")
+
+        self.push_screen(GainsScreen(name, config), done)
+
+    def action_arena(self) -> None:
+        if self.session.server is None:
+            self.notify("the arena view shows simulated robots only", severity="warning")
+            return
+        self.push_screen(ArenaScreen(self.session))
+
+    def action_drive(self, dx: int, dy: int) -> None:
+        self.session.keyboard.step(dx=dx, dy=dy)
+        self.redraw_drive_now()
+
+    def action_straight(self) -> None:
+        self.session.keyboard.zero_turn()
+
+    def redraw_drive_now(self) -> None:
+        """Key presses feel immediate even between snapshots."""
+        self.query_one(DriveStatus).refresh()
+
+    def on_gamepad_button(self, message: GamepadButton) -> None:
+        actions = {
+            "stop": self.action_stop_all,
+            "formation_behind": lambda: self.action_formation("behind"),
+            "formation_beside": lambda: self.action_formation("beside"),
+            "formation_off": lambda: self.action_formation("off"),
+            "beep": self.action_beep,
+            "turn_off": self.action_turn_off,
+        }
+        action = actions.get(message.action)
+        if action is not None:
+            action()
+
+    # ---------------------------------------------------------------- palette
+
+    def get_system_commands(self, screen: Screen) -> Iterable[SystemCommand]:
+        yield from super().get_system_commands(screen)
+        yield SystemCommand(
+            "Stop everything", "Every robot stops; formation off", self.action_stop_all
+        )
+        yield SystemCommand(
+            "Formation behind", "Followers drive behind", lambda: self.action_formation("behind")
+        )
+        yield SystemCommand(
+            "Formation beside",
+            "Followers drive on the left",
+            lambda: self.action_formation("beside"),
+        )
+        yield SystemCommand(
+            "Formation off", "Followers hold still", lambda: self.action_formation("off")
+        )
+        yield SystemCommand("Beep", "Every robot beeps", self.action_beep)
+        yield SystemCommand("Turn robots off", "Asks first", self.action_turn_off)
+        yield SystemCommand("Record start/stop", "A JSON Lines log of the run", self.action_record)
+        yield SystemCommand("Switch controller", "default ↔ thesis", self.action_toggle_controller)
+        yield SystemCommand("Tune gains", "Edit the controller's gains live", self.action_gains)
+        yield SystemCommand("Arena view", "Simulated robots from above", self.action_arena)
+        yield SystemCommand("Help: keys", "The driving scheme and every key", self.action_help)
+
+
+def make_app(session: Session, *, theme: str | None = None) -> EmirConsole:
+    """The app factory the CLI and the tests share."""
+    app = EmirConsole(session, theme=theme)
+    return app

@@ -1,0 +1,247 @@
+"""One console session: the robots' links, the joystick sources, the control loop.
+
+The UI builds a :class:`Session`, starts it, renders ``session.loop.snapshot``
+and posts intents to ``session.loop``; on the way out :meth:`Session.shutdown`
+stops every robot. With no ports configured the session serves simulated
+robots on loopback TCP and connects to them through the same RobotLink code
+as real robots.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from emir_console.config import default_config_path
+from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot
+from emir_console.formation import FormationMode
+from emir_console.joystick import (
+    JoystickReading,
+    JoystickSource,
+    KeyboardJoystick,
+    LeaderMapping,
+    PhoneJoystick,
+)
+from emir_console.link import RobotLink
+from emir_console.protocol import Frame
+from emir_console.record import Recorder
+
+NEUTRAL = 5
+
+
+@dataclass
+class SessionOptions:
+    """What the console runs on; the command line and config file fill it in."""
+
+    ports: dict[str, str] | None = None
+    """Robot name → URL, leader first; None serves simulated robots."""
+    sim_robots: tuple[str, ...] = ("red", "blue")
+    formation: FormationMode = FormationMode.OFF
+    controller: str = "default"
+    rate_hz: float = 5.0
+    mapping: LeaderMapping = field(default_factory=LeaderMapping)
+    joystick_url: str | None = None
+    gamepad: bool = True
+    seed: int = 0
+    verify_checksum: bool = True
+    controller_configs: dict[str, object] = field(default_factory=dict)
+    log_dir: Path = field(default_factory=lambda: Path.cwd() / "runs")
+    config_path: Path = field(default_factory=default_config_path)
+    """Where "save gains" writes."""
+    sim_world: dict[str, object] = field(default_factory=dict)
+
+
+class DriveSources:
+    """The leader's stick: a gamepad or the phone while off-centre, else the keyboard.
+
+    When another source takes over, the keyboard's latched set-point is
+    zeroed, so letting go of the gamepad stops the robot instead of resuming
+    an old keyboard speed.
+    """
+
+    name = "drive"
+
+    def __init__(self, keyboard: KeyboardJoystick, others: list[JoystickSource]) -> None:
+        self.keyboard = keyboard
+        self.others = others
+        self.active = keyboard.name
+
+    def read(self, now_s: float) -> JoystickReading | None:
+        for source in self.others:
+            reading = source.read(now_s)
+            if reading is not None and (abs(reading.x) > NEUTRAL or abs(reading.y) > NEUTRAL):
+                if self.keyboard.setpoint != (0, 0):
+                    self.keyboard.zero()
+                self.active = source.name
+                return reading
+        self.active = self.keyboard.name
+        return self.keyboard.read(now_s)
+
+
+class Session:
+    """Links, sources and loop for one run of the console."""
+
+    def __init__(
+        self,
+        options: SessionOptions,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.options = options
+        self.clock = clock
+        self.simulated = options.ports is None
+        self.server = None
+        self.keyboard = KeyboardJoystick()
+        self.gamepad = None
+        self.phone: PhoneJoystick | None = None
+        self.on_gamepad_button: Callable[[str], None] | None = None
+        """Called (from the gamepad thread) with a mapped button's action."""
+        self.links: list[RobotLink] = []
+        self.loop: ControlLoop | None = None
+        self.drive: DriveSources | None = None
+        self.recorder: Recorder | None = None
+        self._recorder_lock = threading.Lock()
+        self._shut = False
+
+    @property
+    def robot_names(self) -> list[str]:
+        return list(self.options.ports or self.options.sim_robots)
+
+    def start(self) -> Session:
+        """Serve the simulator (if any), open every link, start the sources and the loop.
+
+        A port that does not exist, or that this user may not open, raises a
+        LinkError here, before any UI opens; nothing is left running.
+        """
+        try:
+            self._start()
+        except BaseException:
+            self.shutdown()
+            raise
+        return self
+
+    def _start(self) -> None:
+        opts = self.options
+        if self.simulated:
+            from emir_console.sim.server import serve_in_background
+            from emir_console.sim.world import World, WorldConfig
+
+            world = World(
+                WorldConfig(robots=tuple(opts.sim_robots), seed=opts.seed, **opts.sim_world)
+            )
+            self.server = serve_in_background(world)
+            urls = self.server.urls
+        else:
+            assert opts.ports is not None
+            urls = opts.ports
+        for name in self.robot_names:
+            link = RobotLink(urls[name], name=name, verify_checksum=opts.verify_checksum)
+            link.add_listener(self._record_frame(name))
+            self.links.append(link)
+            link.start()
+        others: list[JoystickSource] = []
+        if opts.gamepad:
+            from emir_console.gamepad import Gamepad
+
+            self.gamepad = Gamepad(on_button=self._gamepad_button).start()
+            others.append(self.gamepad)
+        if opts.joystick_url:
+            self.phone = PhoneJoystick(opts.joystick_url, clock=self.clock).start()
+            others.append(self.phone)
+        self.drive = DriveSources(self.keyboard, others)
+        self.loop = ControlLoop(
+            self.links,
+            self.drive,
+            LoopConfig(
+                rate_hz=opts.rate_hz,
+                controller=opts.controller,
+                formation=opts.formation,
+                mapping=opts.mapping,
+            ),
+            clock=self.clock,
+            controller_configs=opts.controller_configs,
+        )
+        self.loop.add_listener(self._record_snapshot)
+        self.loop.start()
+
+    def _gamepad_button(self, action: str) -> None:
+        callback = self.on_gamepad_button
+        if callback is not None:
+            callback(action)
+
+    # ---------------------------------------------------------------- recording
+
+    def _record_frame(self, name: str) -> Callable[[Frame, float], None]:
+        def listen(frame: Frame, t_s: float) -> None:
+            recorder = self.recorder
+            if recorder is not None:
+                recorder.frame_listener(name)(frame, t_s)
+
+        return listen
+
+    def _record_snapshot(self, snapshot: LoopSnapshot) -> None:
+        recorder = self.recorder
+        if recorder is not None:
+            recorder.on_snapshot(snapshot)
+
+    def start_recording(self, path: Path | None = None) -> Path:
+        """Begin a log (a new file in ``log_dir`` unless given); returns its path."""
+        with self._recorder_lock:
+            if self.recorder is not None:
+                return self.recorder.path
+            if path is None:
+                stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+                self.options.log_dir.mkdir(parents=True, exist_ok=True)
+                path = self.options.log_dir / f"emir-{stamp}.jsonl"
+            snap = None if self.loop is None else self.loop.snapshot
+            self.recorder = Recorder(
+                path,
+                self.robot_names,
+                source="simulated" if self.simulated else "serial",
+                config={
+                    "formation": None if snap is None else str(snap.formation),
+                    "controller": None if snap is None else snap.controller,
+                    "rate_hz": self.options.rate_hz,
+                    "turn_gain": self.options.mapping.turn_gain,
+                    "turn_limit_pct": self.options.mapping.turn_limit_pct,
+                },
+            )
+            return path
+
+    def stop_recording(self) -> Path | None:
+        with self._recorder_lock:
+            recorder, self.recorder = self.recorder, None
+        if recorder is None:
+            return None
+        recorder.close("recording stopped")
+        return recorder.path
+
+    # ---------------------------------------------------------------- shutdown
+
+    def shutdown(self) -> None:
+        """Stop every robot, then every thread; safe to call more than once."""
+        if self._shut:
+            return
+        self._shut = True
+        if self.loop is not None:
+            self.loop.stop()  # sends stop to every robot on the way out
+        for link in self.links:
+            with contextlib.suppress(Exception):
+                link.send(b"#00000000/")
+        for closer in (self.gamepad, self.phone):
+            if closer is not None:
+                with contextlib.suppress(Exception):
+                    closer.close()
+        with contextlib.suppress(Exception):
+            self.stop_recording()
+        for link in self.links:
+            with contextlib.suppress(Exception):
+                link.close()
+        if self.server is not None:
+            with contextlib.suppress(Exception):
+                self.server.stop()

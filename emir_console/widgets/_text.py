@@ -1,0 +1,39 @@
+"""Small text-drawing helpers shared by the widgets (bars, signed numbers, colours)."""
+
+from __future__ import annotations
+
+from rich.text import Text
+
+from emir_console.config import ROBOT_COLOURS
+
+_EIGHTHS = " ▏▎▍▌▋▊▉"
+
+
+def bar(fraction: float, width: int) -> str:
+    """A horizontal bar of ``width`` cells filled to ``fraction`` (eighth-cell steps)."""
+    fraction = max(0.0, min(1.0, fraction))
+    eighths = round(fraction * width * 8)
+    full, part = divmod(eighths, 8)
+    text = "█" * full + (_EIGHTHS[part] if part and full < width else "")
+    return text.ljust(width)
+
+
+def robot_colour(name: str) -> str:
+    return ROBOT_COLOURS.get(name, "#a0a0a0")
+
+
+def robot_label(name: str) -> Text:
+    """The robot's name with a dot in its plate colour."""
+    return Text.assemble(("● ", robot_colour(name)), (name, "bold"))
+
+
+def signed(value: float | None, width: int = 4, digits: int = 0) -> str:
+    if value is None:
+        return "—".rjust(width)
+    return f"{value:+{width}.{digits}f}"
+
+
+def number(value: float | None, width: int = 5, digits: int = 1) -> str:
+    if value is None:
+        return "—".rjust(width)
+    return f"{value:{width}.{digits}f}"

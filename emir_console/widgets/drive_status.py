@@ -1,0 +1,73 @@
+"""The operator's stick at all times: source, X/Y, the leader's set-point, armed or not."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.widget import Widget
+
+from emir_console.control import LoopSnapshot
+
+
+class DriveStatus(Widget):
+    """One or two lines under the panels: what the leader is being told and why."""
+
+    DEFAULT_CSS = """
+    DriveStatus {
+        height: 1;
+        padding: 0 1;
+        background: $panel;
+    }
+    """
+
+    def __init__(self, *, id: str | None = None) -> None:
+        super().__init__(id=id)
+        self.snapshot: LoopSnapshot | None = None
+        self.source = "keyboard"
+        self.gamepad: str | None = None
+        self.recording: str | None = None
+        self.simulated = False
+
+    def show(
+        self,
+        snapshot: LoopSnapshot,
+        *,
+        source: str,
+        gamepad: str | None,
+        recording: str | None,
+        simulated: bool,
+    ) -> None:
+        self.snapshot = snapshot
+        self.source = source
+        self.gamepad = gamepad
+        self.recording = recording
+        self.simulated = simulated
+        self.refresh()
+
+    def _colour(self, attribute: str, fallback: str) -> str:
+        return getattr(self.app.current_theme, attribute, None) or fallback
+
+    def render(self) -> Text:
+        snap = self.snapshot
+        text = Text()
+        if self.simulated:
+            text.append(" SIMULATED ", style=f"bold reverse {self._colour('accent', 'yellow')}")
+            text.append(" ")
+        if snap is None:
+            text.append("starting…", style="dim")
+            return text
+        stick = snap.joystick
+        x, y = (0, 0) if stick is None else (stick.x, stick.y)
+        v, r = snap.leader_command
+        text.append(f"{self.source} ", style="bold")
+        text.append(f"X{x:+4d} Y{y:+4d} ", style="")
+        text.append("→ ", style="dim")
+        text.append(f"v{v:+4d} r{r:+3d} %", style="bold")
+        if not snap.armed:
+            text.append(
+                "  stick to neutral to drive", style=f"bold {self._colour('warning', 'yellow')}"
+            )
+        if self.gamepad:
+            text.append(f"  gamepad: {self.gamepad}", style="dim")
+        if self.recording:
+            text.append(f"  ● REC {self.recording}", style=f"bold {self._colour('error', 'red')}")
+        return text

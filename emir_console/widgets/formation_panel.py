@@ -1,0 +1,121 @@
+"""The formation at a glance: mode, controller, gap and bearing, PID terms, state, loop rate."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.widget import Widget
+
+from emir_console.control import LoopSnapshot
+from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
+from emir_console.widgets._text import number, robot_label
+
+REFERENCE_GAP_CM = 17.0
+
+
+class FormationPanel(Widget):
+    """Shows each follower's controller terms from the snapshot."""
+
+    DEFAULT_CSS = """
+    FormationPanel {
+        height: auto;
+        border: round $primary;
+        border-title-color: $foreground;
+        border-title-style: bold;
+        padding: 0 1;
+    }
+    FormationPanel.-broken { border: heavy $error; }
+    FormationPanel.-off { border: round $panel-lighten-2; }
+    """
+
+    def __init__(self, *, id: str | None = None) -> None:
+        super().__init__(id=id)
+        self.snapshot: LoopSnapshot | None = None
+        self.compact = False
+
+    def show(self, snapshot: LoopSnapshot) -> None:
+        self.snapshot = snapshot
+        self.set_class(snapshot.broken is not None, "-broken")
+        self.set_class(snapshot.formation is FormationMode.OFF, "-off")
+        self.border_title = f"formation {snapshot.formation} · {snapshot.controller}"
+        rate = ""
+        if snapshot.period_s:
+            jitter_ms = (snapshot.jitter_s or 0.0) * 1000
+            rate = f"loop {1 / snapshot.period_s:4.1f} Hz ±{jitter_ms:.1f} ms"
+        self.border_subtitle = rate
+        self.refresh(layout=True)
+
+    def set_compact(self, compact: bool) -> None:
+        if compact != self.compact:
+            self.compact = compact
+            self.refresh(layout=True)
+
+    def get_content_height(self, container, viewport, width: int) -> int:
+        snap = self.snapshot
+        followers = 1 if snap is None else max(1, len(snap.robots) - 1)
+        per = 2 if self.compact else 4
+        return 1 + per * followers
+
+    def _colour(self, attribute: str, fallback: str) -> str:
+        return getattr(self.app.current_theme, attribute, None) or fallback
+
+    def render(self) -> Text:
+        snap = self.snapshot
+        if snap is None:
+            return Text("starting…", style="dim")
+        lines = [self._status_line(snap)]
+        for view in snap.robots[1:]:
+            lines += self._follower_lines(view.name, view.terms)
+        return Text("\n").join(lines)
+
+    def _status_line(self, snap: LoopSnapshot) -> Text:
+        if snap.broken:
+            return Text(snap.broken, style=f"bold {self._colour('error', 'red')}")
+        if snap.holding:
+            return Text(snap.holding, style=f"bold {self._colour('warning', 'yellow')}")
+        if snap.formation is FormationMode.OFF:
+            return Text("off: followers hold still · b behind  n beside", style="dim")
+        return Text.assemble(("on", "bold"), f" · reference gap {REFERENCE_GAP_CM:g} cm")
+
+    def _state_style(self, state: ControlState) -> str:
+        return {
+            ControlState.TRACKING: f"bold {self._colour('success', 'green')}",
+            ControlState.CORRECTING: f"bold {self._colour('accent', 'yellow')}",
+            ControlState.LEADER_LOST: f"bold reverse {self._colour('error', 'red')}",
+            ControlState.STOPPED: "bold",
+        }.get(state, "")
+
+    def _follower_lines(self, name: str, terms: ControlTerms | None) -> list[Text]:
+        head = robot_label(name)
+        per = 2 if self.compact else 4
+        if terms is None:
+            head.append("  stopped", style="dim")
+            return [head] + [Text("")] * (per - 1)
+        head.append("  ")
+        head.append(str(terms.state), style=self._state_style(terms.state))
+        if terms.reason:
+            head.append(f"  {terms.reason}", style="dim")
+        measures = Text.assemble(
+            ("gap ", "dim"),
+            number(terms.gap_cm, 5, 1),
+            " cm ",
+            ("bearing ", "dim"),
+            number(terms.bearing_deg, 5, 1),
+            "°",
+        )
+        if self.compact:
+            return [head, measures]
+        return [
+            head,
+            measures,
+            self._terms_line("dist ", terms.distance),
+            self._terms_line("angle", terms.angle),
+        ]
+
+    @staticmethod
+    def _terms_line(label: str, t: PidTerms) -> Text:
+        return Text.assemble(
+            (label, "dim"),
+            f" e{t.error:+5.1f} P{t.p:+5.1f} I{t.i:+5.1f} D{t.d:+5.1f}",
+            (" →", "dim"),
+            (f"{t.output:+4.0f}", "bold"),
+        )

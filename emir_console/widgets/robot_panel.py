@@ -1,0 +1,171 @@
+"""One robot's live state: link, six IR bars, battery, speeds, PWM, mode, inputs."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.widget import Widget
+
+from emir_console.control import BATTERY_CRITICAL_V, BATTERY_WARNING_V, RobotView
+from emir_console.describe import SENSOR_NAMES
+from emir_console.formation import FormationMode, SensorPairs
+from emir_console.link import LinkState
+from emir_console.protocol import IR_MAX_CM, Telemetry
+from emir_console.widgets._text import bar, robot_colour, robot_label
+
+BAR_CELLS = 8
+
+
+class RobotPanel(Widget):
+    """A robot's panel, redrawn from each snapshot's :class:`RobotView`.
+
+    Compact mode (class ``-compact``, for small terminals with many robots)
+    keeps the link, battery, speeds and the formation pair on three lines.
+    """
+
+    DEFAULT_CSS = """
+    RobotPanel {
+        height: auto;
+        border: round $panel-lighten-2;
+        border-title-color: $foreground;
+        padding: 0 1;
+    }
+    RobotPanel.-lost { border: round $error; }
+    RobotPanel.-warning { border: round $warning; }
+    """
+
+    def __init__(self, name: str, *, id: str | None = None) -> None:
+        super().__init__(id=id)
+        self.robot = name
+        """The robot's name (``red``)."""
+        self.view: RobotView | None = None
+        """The latest view; None until the first snapshot."""
+        self.formation = FormationMode.OFF
+        self.pairs = SensorPairs()
+        self.compact = False
+
+    def on_mount(self) -> None:
+        self.border_title = self.robot
+
+    def show(self, view: RobotView, formation: FormationMode) -> None:
+        """Take a new snapshot of this robot and redraw."""
+        self.view = view
+        self.formation = formation
+        lost = view.link.state is not LinkState.CONNECTED or (
+            view.telemetry_age_s is not None and view.telemetry_age_s > 0.5
+        )
+        self.set_class(lost, "-lost")
+        self.set_class(not lost and view.battery != "ok", "-warning")
+        self.border_title = f"{self.robot} · {view.role}"
+        self.border_subtitle = self._link_word(view)
+        self.refresh(layout=True)
+
+    def set_compact(self, compact: bool) -> None:
+        if compact != self.compact:
+            self.compact = compact
+            self.refresh(layout=True)
+
+    def get_content_height(self, container, viewport, width: int) -> int:
+        return 3 if self.compact else 6
+
+    # ---------------------------------------------------------------- render
+
+    def _link_word(self, view: RobotView) -> str:
+        state = view.link.state
+        if state is LinkState.CONNECTED:
+            age = view.telemetry_age_s
+            if age is None:
+                return "connected, no telemetry yet"
+            return "connected" if age <= 0.5 else f"silent {age:.1f} s"
+        return str(state)
+
+    def _theme(self, attribute: str, fallback: str) -> str:
+        theme = self.app.current_theme
+        return getattr(theme, attribute, None) or fallback
+
+    def render(self) -> Text:
+        view = self.view
+        if view is None:
+            return Text.assemble(robot_label(self.robot), "  waiting for the first snapshot…")
+        lines = [self._link_line(view)]
+        t = view.telemetry
+        if t is None:
+            lines.append(Text("no telemetry yet", style="dim"))
+            return Text("\n").join(lines)
+        if self.compact:
+            lines += [self._battery_line(view, t), self._pair_line(t)]
+        else:
+            lines += self._ir_lines(t)
+            lines += [self._battery_line(view, t), self._mode_line(view, t)]
+        return Text("\n").join(lines)
+
+    def _link_line(self, view: RobotView) -> Text:
+        s = view.link
+        age = "—" if view.telemetry_age_s is None else f"{view.telemetry_age_s:4.2f} s"
+        style = "" if s.state is LinkState.CONNECTED else f"bold {self._theme('error', 'red')}"
+        text = Text.assemble(
+            ("●", robot_colour(self.robot)),
+            f" {s.packets_per_s:4.1f} pkt/s  age {age}  bad {s.bad_total}",
+        )
+        if s.state is not LinkState.CONNECTED:
+            text.append(f"  {s.state}", style=style)
+        if s.checksum_suspect:
+            text.append("  checksums all fail!", style=f"bold {self._theme('error', 'red')}")
+        elif s.state is not LinkState.CONNECTED and s.last_error:
+            text.append(f"  {s.last_error}", style="dim")
+        return text
+
+    def _pair(self) -> tuple[int, ...]:
+        if self.formation is FormationMode.OFF:
+            return ()
+        return self.pairs.pair(self.formation)
+
+    def _ir_cell(self, index: int, distance_cm: int) -> Text:
+        highlight = index in self._pair()
+        label_style = f"bold {self._theme('accent', 'yellow')}" if highlight else "dim"
+        cell = Text(SENSOR_NAMES[index], style=label_style)
+        if Telemetry.in_range(distance_cm):
+            cell.append(" " + bar(distance_cm / IR_MAX_CM, BAR_CELLS))
+            cell.append(f" {distance_cm:3d}")
+        else:
+            word = ">80" if distance_cm > IR_MAX_CM else "<10"
+            cell.append(" " + "·" * BAR_CELLS, style="dim")
+            cell.append(f" {word}", style="dim italic")
+        return cell
+
+    def _ir_lines(self, t: Telemetry) -> list[Text]:
+        d = t.distances_cm
+        # Left column: front-left corner, front-left, front-right; right: sides and rear.
+        return [
+            Text.assemble(self._ir_cell(i, d[i]), "  ", self._ir_cell(i + 3, d[i + 3]))
+            for i in range(3)
+        ]
+
+    def _pair_line(self, t: Telemetry) -> Text:
+        pair = self._pair() or (1, 2)
+        return Text("  ").join(self._ir_cell(i, t.distances_cm[i]) for i in pair)
+
+    def _battery_line(self, view: RobotView, t: Telemetry) -> Text:
+        if t.battery_v < BATTERY_CRITICAL_V:
+            style = f"bold reverse {self._theme('error', 'red')}"
+        elif t.battery_v < BATTERY_WARNING_V:
+            style = f"bold {self._theme('warning', 'yellow')}"
+        else:
+            style = ""
+        cmd = "stop" if view.command is None else f"{view.command[0]:+d}/{view.command[1]:+d}"
+        if not view.sent:
+            cmd += " (not sent)"
+        return Text.assemble(
+            (f"{t.battery_v:4.1f} V", style),
+            f"  v {t.speed_pct:+4d} r {t.rotation_pct:+4d} %",
+            "  cmd ",
+            (cmd, "bold"),
+        )
+
+    def _mode_line(self, view: RobotView, t: Telemetry) -> Text:
+        return Text.assemble(
+            (f"{t.mode.label:<9}", "bold"),
+            (" pwm ", "dim"),
+            f"{t.left_pwm_pct:+4d}/{t.right_pwm_pct:+4d}",
+            ("  in ", "dim"),
+            f"{t.digital_inputs:08b}",
+        )
