@@ -74,6 +74,8 @@ class EmirConsole(App[None]):
     #robots { width: 1fr; min-width: 38; }
     #side { width: 1fr; min-width: 40; }
     TimePlot { height: 1fr; min-height: 5; max-height: 12; }
+    /* Toasts at the top right, so they never hide the drive line. */
+    ToastRack { dock: top; align: right top; margin-bottom: 0; margin-top: 1; }
     """
     BINDINGS = [
         Binding("q", "quit_console", "Quit", id="quit"),

@@ -184,10 +184,14 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
                 f" {' or '.join(f'[gains.{c}]' for c in CONTROLLERS)}"
             )
         for key, value in table.items():
-            if not isinstance(value, int | float) or isinstance(value, bool):
-                raise ConfigError(
-                    f"{path}: [gains.{controller}] {key} = {value!r} must be a number"
-                )
+            # A dotted key (distance.kp = 2) or a sub-table is one level deeper.
+            entries = value.items() if isinstance(value, dict) else [("", value)]
+            for sub, number in entries:
+                if not isinstance(number, int | float) or isinstance(number, bool):
+                    name = f"{key}.{sub}" if sub else key
+                    raise ConfigError(
+                        f"{path}: [gains.{controller}] {name} = {number!r} must be a number"
+                    )
     cfg.gains = gains
     return cfg
 

@@ -176,6 +176,8 @@ class LoopSnapshot:
     jitter_s: float | None
     """Standard deviation of the measured period."""
     turn_limit_pct: float
+    leader_scale: float = 1.0
+    """How much the followers let the leader go (1 = full speed; 0 = waiting for them)."""
     events: tuple[Event, ...] = ()
     error: str | None = None
 
@@ -243,6 +245,8 @@ class ControlLoop:
         self._stop = threading.Event()
         self.snapshot: LoopSnapshot | None = None
         """The newest snapshot (replaced atomically each step)."""
+        self.disarm_listeners: list[Callable[[], None]] = []
+        """Called on every disarm (a latched keyboard set-point zeroes itself)."""
 
     # ---------------------------------------------------------------- API
 
@@ -315,7 +319,7 @@ class ControlLoop:
             self.stop_all_robots()
             self._error = f"{type(exc).__name__}: {exc}"
             self._broken = f"internal error, robots stopped: {self._error}"
-            self._armed = False
+            self._disarm()
             self._event(now_s, "error", self._broken)
             self._event(now_s, "error", traceback.format_exc(limit=3).strip().splitlines()[-1])
             return None
@@ -363,12 +367,12 @@ class ControlLoop:
         leader_cmd = self._mapping.command(reading)
         leader_ok = stats[0].connected
         if not leader_ok and self._armed:
-            self._armed = False  # when it is back, driving resumes only from neutral
+            self._disarm()  # when it is back, driving resumes only from neutral
             self._event(now_s, "error", f"{self.links[0].name}'s link is {stats[0].state}")
         drive = self._armed and not halted and leader_ok
-        if drive and formation_on and self._leader_scale < 1.0:
-            scale = self._leader_scale
-            leader_cmd = (int(leader_cmd[0] * scale), int(leader_cmd[1] * scale))
+        applied_scale = self._leader_scale if formation_on else 1.0
+        if drive and applied_scale < 1.0:
+            leader_cmd = (int(leader_cmd[0] * applied_scale), int(leader_cmd[1] * applied_scale))
         if not drive:
             leader_cmd = (0, 0)
         commands: list[tuple[int, int] | None] = [leader_cmd if leader_cmd != (0, 0) else None]
@@ -404,7 +408,17 @@ class ControlLoop:
 
         sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
         snapshot = self._publish(
-            now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms, holding
+            now_s,
+            reading,
+            leader_cmd,
+            stats,
+            telemetry,
+            ages,
+            commands,
+            sent,
+            terms,
+            holding,
+            applied_scale,
         )
         return snapshot
 
@@ -442,7 +456,7 @@ class ControlLoop:
 
     def _break(self, now_s: float, problem: str) -> None:
         self._broken = f"formation broken: {problem}; robots stopped"
-        self._armed = False
+        self._disarm()
         self._event(now_s, "error", self._broken + " — press b/n to retry or o for off")
 
     def _check_batteries(self, now_s: float, telemetry: list[Telemetry | None]) -> None:
@@ -473,9 +487,10 @@ class ControlLoop:
 
     def _apply(self, now_s: float, intent: Intent) -> None:
         if isinstance(intent, SetFormation):
+            if self._broken is not None:
+                self._disarm()  # re-arming a broken formation starts from a neutral stick
             self._formation = intent.mode
             self._broken = None
-            self._armed = False  # a new formation starts from a neutral stick
             for controller in self._controllers:
                 controller.reset()
             self._event(now_s, "info", f"formation {intent.mode}")
@@ -499,22 +514,40 @@ class ControlLoop:
             self.stop_all_robots()
             self._formation = FormationMode.OFF
             self._broken = None
-            self._armed = False
+            self._disarm()
             self._event(now_s, "warning", f"all robots stopped ({intent.reason}); formation off")
         elif isinstance(intent, TurnOff):
             self.stop_all_robots()
             for link in self.links:
                 link.send(protocol.turn_off())
             self._formation = FormationMode.OFF
-            self._armed = False
+            self._disarm()
             self._event(now_s, "warning", "turn-off sent to every robot")
+
+    def _disarm(self) -> None:
+        """The leader stops until the stick is back at neutral; tell the sources."""
+        self._armed = False
+        for listener in self.disarm_listeners:
+            with contextlib.suppress(Exception):
+                listener()
 
     def _event(self, now_s: float, level: str, message: str) -> None:
         self._event_count += 1
         self._events.append(Event(now_s, level, message, self._event_count))
 
     def _publish(
-        self, now_s, reading, leader_cmd, stats, telemetry, ages, commands, sent, terms, holding
+        self,
+        now_s,
+        reading,
+        leader_cmd,
+        stats,
+        telemetry,
+        ages,
+        commands,
+        sent,
+        terms,
+        holding,
+        applied_scale,
     ):
         robots = tuple(
             RobotView(
@@ -547,6 +580,7 @@ class ControlLoop:
             period_s=statistics.fmean(periods) if periods else None,
             jitter_s=statistics.pstdev(periods) if len(periods) > 1 else None,
             turn_limit_pct=self._mapping.turn_limit_pct,
+            leader_scale=applied_scale,
             events=tuple(self._events),
             error=self._error,
         )

@@ -11,6 +11,7 @@ The gamepad source lives in :mod:`emir_console.gamepad` (it needs pygame).
 from __future__ import annotations
 
 import bisect
+import contextlib
 import csv
 import math
 import threading
@@ -327,6 +328,8 @@ class PhoneJoystick:
                 data = port.read(64)  # type: ignore[attr-defined]
             except Exception as exc:
                 self.last_error = f"read failed: {exc}"
+                with contextlib.suppress(Exception):  # never leak the descriptor
+                    port.close()  # type: ignore[attr-defined]
                 port = None
                 continue
             if data:

@@ -167,6 +167,9 @@ class Session:
             controller_configs=opts.controller_configs,
         )
         self.loop.add_listener(self._record_snapshot)
+        # After any stop the keyboard's latched set-point is zeroed: driving
+        # resumes only from a fresh key press (a gamepad must be centred).
+        self.loop.disarm_listeners.append(self.keyboard.zero)
         self.loop.start()
 
     def _gamepad_button(self, action: str) -> None:

@@ -266,7 +266,9 @@ def test_default_asks_the_leader_to_slow_when_lagging():
     near = run_pairs(DefaultController(), [(17, 17)] * 5, leader=(50, 0))
     far = run_pairs(DefaultController(), [(17, 17)] * 3 + [(28, 28)] * 6, leader=(50, 0))
     assert near[-1].leader_speed_scale == 1.0
-    assert far[-1].leader_speed_scale < 0.5
+    # Moderate by design (benchmark: the leader must keep >= 90 % of its path):
+    # a growing lag slows the leader clearly, but never below min_leader_scale.
+    assert DefaultConfig().min_leader_scale <= far[-1].leader_speed_scale < 0.85
 
 
 def test_default_stops_on_stale_or_missing_status():

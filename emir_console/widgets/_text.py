@@ -37,3 +37,10 @@ def number(value: float | None, width: int = 5, digits: int = 1) -> str:
     if value is None:
         return "—".rjust(width)
     return f"{value:{width}.{digits}f}"
+
+
+def clip(text: Text) -> Text:
+    """Lines end in an ellipsis rather than wrap: panels keep their shape on small screens."""
+    text.no_wrap = True
+    text.overflow = "ellipsis"
+    return text

@@ -6,6 +6,7 @@ from rich.text import Text
 from textual.widget import Widget
 
 from emir_console.control import LoopSnapshot
+from emir_console.widgets._text import clip as _clip
 
 
 class DriveStatus(Widget):
@@ -13,6 +14,8 @@ class DriveStatus(Widget):
 
     DEFAULT_CSS = """
     DriveStatus {
+        text-wrap: nowrap;
+        text-overflow: ellipsis;
         height: 1;
         padding: 0 1;
         background: $panel;
@@ -54,7 +57,7 @@ class DriveStatus(Widget):
             text.append(" ")
         if snap is None:
             text.append("starting…", style="dim")
-            return text
+            return _clip(text)
         stick = snap.joystick
         x, y = (0, 0) if stick is None else (stick.x, stick.y)
         v, r = snap.leader_command
@@ -62,6 +65,11 @@ class DriveStatus(Widget):
         text.append(f"X{x:+4d} Y{y:+4d} ", style="")
         text.append("→ ", style="dim")
         text.append(f"v{v:+4d} r{r:+3d} %", style="bold")
+        if snap.armed and snap.leader_scale < 0.99 and (x or y):
+            text.append(
+                f"  leader held to {snap.leader_scale:.0%} for the followers",
+                style=f"bold {self._colour('warning', 'yellow')}",
+            )
         if not snap.armed:
             text.append(
                 "  stick to neutral to drive", style=f"bold {self._colour('warning', 'yellow')}"
@@ -70,4 +78,4 @@ class DriveStatus(Widget):
             text.append(f"  gamepad: {self.gamepad}", style="dim")
         if self.recording:
             text.append(f"  ● REC {self.recording}", style=f"bold {self._colour('error', 'red')}")
-        return text
+        return _clip(text)

@@ -7,6 +7,7 @@ from textual.widget import Widget
 
 from emir_console.control import LoopSnapshot
 from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
+from emir_console.widgets._text import clip as _clip
 from emir_console.widgets._text import number, robot_label
 
 REFERENCE_GAP_CM = 17.0
@@ -17,6 +18,8 @@ class FormationPanel(Widget):
 
     DEFAULT_CSS = """
     FormationPanel {
+        text-wrap: nowrap;
+        text-overflow: ellipsis;
         height: auto;
         border: round $primary;
         border-title-color: $foreground;
@@ -65,7 +68,7 @@ class FormationPanel(Widget):
         lines = [self._status_line(snap)]
         for view in snap.robots[1:]:
             lines += self._follower_lines(view.name, view.terms)
-        return Text("\n").join(lines)
+        return _clip(Text("\n").join(lines))
 
     def _status_line(self, snap: LoopSnapshot) -> Text:
         if snap.broken:
@@ -92,7 +95,7 @@ class FormationPanel(Widget):
             return [head] + [Text("")] * (per - 1)
         head.append("  ")
         head.append(str(terms.state), style=self._state_style(terms.state))
-        if terms.reason:
+        if terms.reason and terms.state is not ControlState.TRACKING:
             head.append(f"  {terms.reason}", style="dim")
         measures = Text.assemble(
             ("gap ", "dim"),

@@ -11,6 +11,7 @@ from emir_console.formation import FormationMode, SensorPairs
 from emir_console.link import LinkState
 from emir_console.protocol import IR_MAX_CM, Telemetry
 from emir_console.widgets._text import bar, robot_colour, robot_label
+from emir_console.widgets._text import clip as _clip
 
 BAR_CELLS = 8
 
@@ -24,6 +25,8 @@ class RobotPanel(Widget):
 
     DEFAULT_CSS = """
     RobotPanel {
+        text-wrap: nowrap;
+        text-overflow: ellipsis;
         height: auto;
         border: round $panel-lighten-2;
         border-title-color: $foreground;
@@ -90,13 +93,13 @@ class RobotPanel(Widget):
         t = view.telemetry
         if t is None:
             lines.append(Text("no telemetry yet", style="dim"))
-            return Text("\n").join(lines)
+            return _clip(Text("\n").join(lines))
         if self.compact:
             lines += [self._battery_line(view, t), self._pair_line(t)]
         else:
             lines += self._ir_lines(t)
             lines += [self._battery_line(view, t), self._mode_line(view, t)]
-        return Text("\n").join(lines)
+        return _clip(Text("\n").join(lines))
 
     def _link_line(self, view: RobotView) -> Text:
         s = view.link

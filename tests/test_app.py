@@ -1,0 +1,259 @@
+"""The console UI: keys become intents the robots obey; quitting stops every robot.
+
+Live tests run the real app on simulated robots served on loopback TCP and
+reached through the real RobotLink; snapshot tests render a frozen run
+(seeded simulator, virtual clock) at 80 × 24 and 120 × 36.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import pytest
+
+from emir_console.app import make_app
+from emir_console.control import ControlLoop, LoopConfig
+from emir_console.formation import FormationMode
+from emir_console.joystick import KeyboardJoystick, ScriptedJoystick, ScriptRow
+from emir_console.link import VirtualLink
+from emir_console.session import DriveSources, Session, SessionOptions
+from emir_console.widgets.formation_panel import FormationPanel
+from emir_console.widgets.robot_panel import RobotPanel
+
+
+@pytest.fixture(autouse=True)
+def _private_config(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+
+
+def live_session(tmp_path: Path, **options) -> Session:
+    return Session(
+        SessionOptions(
+            gamepad=False, log_dir=tmp_path / "runs", config_path=tmp_path / "c.toml", **options
+        )
+    ).start()
+
+
+async def until(pilot, condition, timeout_s: float = 5.0) -> bool:
+    waited = 0.0
+    while waited < timeout_s:
+        if condition():
+            return True
+        await pilot.pause(0.05)
+        waited += 0.05
+    return condition()
+
+
+def firmware(session: Session, name: str):
+    return session.server.world.firmware(name)
+
+
+async def test_keys_drive_the_leader_and_the_formation_follows(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            loop = session.loop
+            assert await until(pilot, lambda: loop.snapshot is not None)
+            await pilot.press("b")
+            assert await until(pilot, lambda: loop.snapshot.formation is FormationMode.BEHIND)
+            assert await until(pilot, lambda: loop.snapshot.armed)
+            await pilot.press("up", "up", "up", "left")
+            assert await until(pilot, lambda: loop.snapshot.leader_command == (30, 10))
+            assert await until(pilot, lambda: loop.snapshot.robots[1].terms is not None)
+            # What the robots received: moves for the leader and the follower.
+            assert await until(
+                pilot, lambda: firmware(session, "red").commands_received["move"] > 0
+            )
+            assert await until(
+                pilot, lambda: firmware(session, "blue").commands_received["move"] > 0
+            )
+            # What the screen shows.
+            formation_panel = app.query_one(FormationPanel)
+            assert await until(pilot, lambda: "behind" in str(formation_panel.border_title))
+            drive = app.query_one("#drive")
+            assert await until(pilot, lambda: "X +20 Y +30 → v +30 r+10" in drive.render().plain)
+            panel = app.query_one("#robot-red", RobotPanel)
+            assert await until(pilot, lambda: "cmd +30/+10" in panel.render().plain)
+            # Space stops everything at once.
+            await pilot.press("space")
+            assert await until(pilot, lambda: loop.snapshot.leader_command == (0, 0))
+            assert loop.snapshot.formation is FormationMode.OFF
+            assert session.keyboard.setpoint == (0, 0)
+            await pilot.press("up")
+            await pilot.press("q")
+    finally:
+        session.shutdown()
+    with session.server.lock:
+        for name in ("red", "blue"):
+            assert firmware(session, name).mode == 0
+            assert firmware(session, name).commands_received["stop"] > 0
+
+
+async def test_quit_while_driving_stops_every_robot(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            loop = session.loop
+            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
+            await pilot.press("b", "up", "up", "up", "up", "up")
+            assert await until(pilot, lambda: loop.snapshot.leader_command[0] >= 40)
+            await pilot.pause(0.6)
+            await pilot.press("q")
+    finally:
+        session.shutdown()
+    assert not session.loop._thread.is_alive()  # the loop never outlives the app
+    with session.server.lock:
+        for name in ("red", "blue"):
+            assert firmware(session, name).commands_received["stop"] > 0
+            assert firmware(session, name).mode == 0
+
+
+async def test_turn_off_asks_first(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.press("x")
+            await pilot.pause(0.1)
+            assert app.screen.__class__.__name__ == "ConfirmScreen"
+            await pilot.press("n")  # cancelled: nothing sent
+            await pilot.pause(0.5)
+            with session.server.lock:
+                assert firmware(session, "red").commands_received["turn-off"] == 0
+            await pilot.press("x")
+            await pilot.pause(0.1)
+            await pilot.press("y")
+            assert await until(
+                pilot, lambda: firmware(session, "red").commands_received["turn-off"] == 1
+            )
+            assert firmware(session, "blue").commands_received["turn-off"] == 1
+    finally:
+        session.shutdown()
+
+
+async def test_record_key_writes_a_log_that_replays(tmp_path) -> None:
+    from emir_console.replay import summarise_log
+
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.press("r")
+            assert await until(pilot, lambda: session.recorder is not None)
+            path = session.recorder.path
+            await pilot.press("b")
+            await pilot.pause(1.5)
+            assert "REC" in app.query_one("#drive").render().plain
+            await pilot.press("r")
+            assert await until(pilot, lambda: session.recorder is None)
+    finally:
+        session.shutdown()
+    summary = summarise_log(path)
+    assert summary["complete"] and summary["steps"] >= 5
+    assert summary["followers"]["blue"]["status_packets"] > 5
+
+
+async def test_help_and_beep_and_palette_actions(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.press("question_mark")
+            await pilot.pause(0.1)
+            assert app.screen.__class__.__name__ == "HelpScreen"
+            await pilot.press("escape")
+            await pilot.press("h")
+            assert await until(
+                pilot, lambda: firmware(session, "blue").commands_received["beep"] == 1
+            )
+            titles = [c.title for c in app.get_system_commands(app.screen)]
+            for title in ("Stop everything", "Formation behind", "Turn robots off", "Theme"):
+                assert title in titles
+    finally:
+        session.shutdown()
+
+
+# ---------------------------------------------------------------- snapshots
+
+
+class FrozenSession:
+    """A session whose loop ran on the virtual clock and then stopped: a still frame."""
+
+    simulated = True
+    server = None
+    gamepad = None
+    phone = None
+    recorder = None
+
+    def __init__(self, robots=("red", "blue"), seconds: float = 12.0) -> None:
+        from emir_console.sim.world import World, WorldConfig
+
+        self.options = SessionOptions(gamepad=False)
+        self.robot_names = list(robots)
+        self.keyboard = KeyboardJoystick()
+        self.drive = DriveSources(self.keyboard, [])
+        world = World(WorldConfig(robots=tuple(robots), seed=7))
+        clock = lambda: world.now_s  # noqa: E731
+        links = [
+            VirtualLink(
+                n, functools.partial(world.write, n), functools.partial(world.read, n), clock
+            )
+            for n in robots
+        ]
+        script = [ScriptRow(0, 0, 40), ScriptRow(6, 20, 40), ScriptRow(seconds + 1, 0, 0)]
+        self.loop = ControlLoop(
+            links,
+            ScriptedJoystick(script),
+            # The thesis controller: its behaviour is fixed, so the picture only
+            # changes when the UI does.
+            LoopConfig(formation=FormationMode.BEHIND, controller="thesis", start_armed=True),
+            clock=clock,
+        )
+        self.history = []
+        next_s = 0.0
+        while world.now_s < seconds:
+            if world.now_s >= next_s:
+                self.history.append(self.loop.step(world.now_s))
+                next_s += 0.2
+            world.step(0.01)
+            for link in links:
+                link.pump()
+
+    def start_recording(self, path=None):
+        raise OSError("not in a frozen session")
+
+    def stop_recording(self):
+        return None
+
+
+def _frozen_app(robots=("red", "blue")):
+    session = FrozenSession(robots)
+    app = make_app(session)
+
+    async def run_before(pilot) -> None:
+        app._events_seen = 10**9  # no toasts: their timing is not part of the look
+        for snap in session.history:
+            follower = snap.robots[1].terms
+            app.query_one("#gap-plot").add(snap.t_s, follower.gap_cm if follower else None)
+            app.query_one("#bearing-plot").add(snap.t_s, follower.bearing_deg if follower else None)
+        await pilot.pause(0.3)
+
+    return app, run_before
+
+
+def test_snapshot_main_screen_80x24(snap_compare) -> None:
+    app, run_before = _frozen_app()
+    assert snap_compare(app, terminal_size=(80, 24), run_before=run_before)
+
+
+def test_snapshot_main_screen_120x36(snap_compare) -> None:
+    app, run_before = _frozen_app()
+    assert snap_compare(app, terminal_size=(120, 36), run_before=run_before)
+
+
+def test_snapshot_three_robots_80x24(snap_compare) -> None:
+    app, run_before = _frozen_app(("red", "blue", "yellow"))
+    assert snap_compare(app, terminal_size=(80, 24), run_before=run_before)

@@ -1,0 +1,295 @@
+"""Robots, ports and the TOML config file: every bad value is named, with the fix."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+from emir_console.config import (
+    ConfigError,
+    FileConfig,
+    default_config_path,
+    load_config,
+    parse_port_specs,
+    parse_robot_names,
+    positive,
+)
+
+
+def write(tmp_path: Path, text: str | bytes, name: str = "config.toml") -> Path:
+    path = tmp_path / name
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text, encoding="utf-8")
+    return path
+
+
+# ---------------------------------------------------------------- --port NAME=URL
+
+
+def test_port_specs_keep_the_leader_first() -> None:
+    ports = parse_port_specs(["Blue = socket://127.0.0.1:7002", "red=/dev/rfcomm0"])
+    assert list(ports.items()) == [
+        ("blue", "socket://127.0.0.1:7002"),
+        ("red", "/dev/rfcomm0"),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("specs", "needles"),
+    [
+        (["pink=/dev/rfcomm0"], ["'pink'", "known robots: red, blue, yellow"]),
+        (
+            ["red=/dev/rfcomm0", "red=/dev/rfcomm1"],
+            ["'red=/dev/rfcomm1'", "robot 'red' is given twice"],
+        ),
+        (
+            ["red=/dev/rfcomm0", "blue=/dev/rfcomm0"],
+            ["/dev/rfcomm0 is already given to red", "each robot needs its own port"],
+        ),
+        (["/dev/rfcomm0"], ["'/dev/rfcomm0'", "expected NAME=URL", "red=/dev/rfcomm0"]),
+        (["red="], ["'red='", "expected NAME=URL"]),
+        (["=/dev/rfcomm0"], ["'=/dev/rfcomm0'", "expected NAME=URL"]),
+    ],
+)
+def test_bad_port_specs_name_the_value_and_the_fix(specs: list[str], needles: list[str]) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_port_specs(specs)
+    message = str(info.value)
+    assert message.startswith("--port ")
+    for needle in needles:
+        assert needle in message
+
+
+def test_unknown_robot_does_not_promise_a_config_fix_that_does_not_exist() -> None:
+    """Regression: the message said "add others under [robots] in the config file",
+    but the config file's [robots] table rejects unknown names too."""
+    with pytest.raises(ConfigError) as info:
+        parse_port_specs(["pink=/dev/rfcomm0"])
+    assert "add others" not in str(info.value)
+
+
+# ---------------------------------------------------------------- robot names
+
+
+def test_robot_names_are_normalised() -> None:
+    assert parse_robot_names(" Red, blue ,yellow") == ["red", "blue", "yellow"]
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("red,pink", ["unknown robot 'pink'", "known robots: red, blue, yellow"]),
+        ("red,blue,red", ["robot 'red' is given twice", "'red,blue,red'"]),
+        (" , ", ["give at least one name", "red,blue"]),
+    ],
+)
+def test_bad_robot_names(text: str, needles: list[str]) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_robot_names(text)
+    for needle in needles:
+        assert needle in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("value", "high", "needle"),
+    [
+        (0.0, 100.0, "--rate = 0 is out of range; use a value between 0 (exclusive) and 100"),
+        (-1.0, None, "--rate = -1 is out of range; use a value above 0"),
+        (200.0, 100.0, "--rate = 200 is out of range"),
+        (float("nan"), None, "--rate = nan is out of range"),
+    ],
+)
+def test_positive_names_the_option_and_range(value: float, high: float | None, needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        positive("--rate", value, high=high)
+
+
+def test_infinity_is_not_a_positive_number() -> None:
+    """Regression: ``--duration inf`` passed validation and the simulated run never ended."""
+    with pytest.raises(ConfigError, match="--duration = inf is out of range"):
+        positive("--duration", float("inf"))
+
+
+def test_positive_accepts_the_upper_limit() -> None:
+    assert positive("--turn-limit", 100.0, high=100.0) == 100.0
+
+
+# ---------------------------------------------------------------- the config file
+
+
+def test_missing_default_file_is_an_empty_config(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
+    assert default_config_path() == tmp_path / "emir-console" / "config.toml"
+    cfg = load_config(None)
+    assert cfg == FileConfig(path=tmp_path / "emir-console" / "config.toml")
+
+
+def test_default_path_falls_back_to_dot_config(monkeypatch) -> None:
+    monkeypatch.delenv("XDG_CONFIG_HOME", raising=False)
+    assert default_config_path() == Path.home() / ".config" / "emir-console" / "config.toml"
+
+
+def test_missing_file_given_with_config_is_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "nope.toml"
+    with pytest.raises(ConfigError, match=f"config file '{re.escape(str(path))}' does not exist"):
+        load_config(path, required=True)
+
+
+def test_full_config_reads_back(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+theme = "emir-high-contrast"
+rate_hz = 10
+turn_limit_pct = 25.5
+controller = "thesis"
+[robots]
+blue = "/dev/rfcomm1"
+red = "socket://127.0.0.1:7001"
+[gains.default]
+gap_kp = 3
+"distance.kp" = 2.5
+angle.ki = 0.1
+""",
+    )
+    cfg = load_config(path)
+    assert list(cfg.ports.items()) == [("blue", "/dev/rfcomm1"), ("red", "socket://127.0.0.1:7001")]
+    assert cfg.theme == "emir-high-contrast"
+    assert cfg.rate_hz == 10.0 and isinstance(cfg.rate_hz, float)
+    assert cfg.turn_limit_pct == 25.5
+    assert cfg.controller == "thesis"
+    assert cfg.gains == {"default": {"gap_kp": 3, "distance.kp": 2.5, "angle": {"ki": 0.1}}}
+    assert cfg.path == path
+
+
+def test_bad_toml_names_the_file_and_the_line(tmp_path: Path) -> None:
+    path = write(tmp_path, 'theme = "a"\nrate_hz 5\n')
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: not valid TOML")
+    assert "line 2" in message
+
+
+def test_unknown_keys_are_listed_with_the_known_ones(tmp_path: Path) -> None:
+    path = write(tmp_path, "rate = 5\nthem = 'x'\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = str(info.value)
+    assert "unknown setting(s) rate, them" in message
+    assert "known: controller, gains, rate_hz, robots, theme, turn_limit_pct" in message
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("rate_hz = 'fast'", "rate_hz = 'fast' must be a number"),
+        ("rate_hz = true", "rate_hz = True must be a number"),
+        ("turn_limit_pct = [10]", "turn_limit_pct = [10] must be a number"),
+        ("rate_hz = 0", "rate_hz = 0 is out of range"),
+        ("turn_limit_pct = -5", "turn_limit_pct = -5 is out of range"),
+        ("theme = 3", "theme = 3 must be a name in quotes"),
+        ("robots = 'red'", '[robots] must be a table of name = "URL"'),
+        ("gains = 1", "[gains.NAME] tables expected, e.g. [gains.default]"),
+        ("[gains]\ndefault = 1", "[gains.NAME] tables expected"),
+    ],
+)
+def test_wrong_types_and_ranges_name_the_value(tmp_path: Path, text: str, needle: str) -> None:
+    path = write(tmp_path, text + "\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert str(info.value).startswith(f"{path}: ")
+    assert needle in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        (
+            "[robots]\nred = 5",
+            '[robots] red = 5 must be a port in quotes, e.g. red = "/dev/rfcomm0"',
+        ),
+        ("[robots]\nred = {path = 'x'}", "[robots] red = {'path': 'x'} must be a port in quotes"),
+        ("controller = 5", "controller = 5 is unknown; use one of thesis, default"),
+        ("controller = 'fancy'", "controller = 'fancy' is unknown; use one of thesis, default"),
+        ("turn_limit_pct = 500", "turn_limit_pct = 500 is out of range"),
+        ("rate_hz = 1000", "rate_hz = 1000 is out of range"),
+        ("rate_hz = inf", "rate_hz = inf is out of range"),
+        ("[gains.fancy]\nkp = 1", "[gains.fancy] names no controller; use [gains.thesis] or"),
+        ("[gains.default]\ngap_kp = 'x'", "[gains.default] gap_kp = 'x' must be a number"),
+        (
+            "[gains.thesis]\ndistance.kp = true",
+            "[gains.thesis] distance.kp = True must be a number",
+        ),
+    ],
+)
+def test_values_that_used_to_slip_through(tmp_path: Path, text: str, needle: str) -> None:
+    """Regression: a number as a port (``red = 5`` became the URL "5"), an unknown or
+    non-string controller, a turn limit above 100 % (the CLI refuses it), an infinite
+    rate and non-numeric gains were all accepted by load_config."""
+    path = write(tmp_path, text + "\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert str(info.value).startswith(f"{path}: ")
+    assert needle in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("robots", "needles"),
+    [
+        ('pink = "/dev/rfcomm0"', ["unknown robot 'pink'"]),
+        ('red = "/dev/rfcomm0"\nblue = "/dev/rfcomm0"', ["already given to red"]),
+        ('red = ""', ["expected NAME=URL"]),
+    ],
+)
+def test_robots_table_errors_name_the_file_not_a_flag(
+    tmp_path: Path, robots: str, needles: list[str]
+) -> None:
+    """Regression: errors in the file's [robots] table said "--port …", a flag the
+    user never typed, and did not name the file."""
+    path = write(tmp_path, "[robots]\n" + robots + "\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: [robots] ")
+    assert "--port" not in message
+    for needle in needles:
+        assert needle in message
+
+
+def test_robot_given_twice_in_the_file_differing_only_in_case(tmp_path: Path) -> None:
+    path = write(tmp_path, '[robots]\nred = "/dev/rfcomm0"\nRED = "/dev/rfcomm1"\n')
+    with pytest.raises(ConfigError, match="robot 'red' is given twice"):
+        load_config(path)
+
+
+def test_unreadable_config_says_why(tmp_path: Path) -> None:
+    path = tmp_path / "config.toml"
+    path.mkdir()  # a directory where the file should be
+    with pytest.raises(
+        ConfigError, match=f"cannot read config '{re.escape(str(path))}': Is a directory"
+    ):
+        load_config(path)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root reads any file")
+def test_config_without_permission_says_why(tmp_path: Path) -> None:
+    path = write(tmp_path, "rate_hz = 5\n")
+    path.chmod(0)
+    try:
+        with pytest.raises(ConfigError, match="Permission denied"):
+            load_config(path)
+    finally:
+        path.chmod(0o600)
+
+
+def test_non_utf8_config_is_a_config_error(tmp_path: Path) -> None:
+    """Regression: a config saved in Latin-1 crashed with a UnicodeDecodeError traceback."""
+    path = write(tmp_path, 'theme = "caf\xe9"\n'.encode("latin-1"))
+    with pytest.raises(ConfigError, match="is not a UTF-8 text file; save it as UTF-8"):
+        load_config(path)
