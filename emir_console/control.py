@@ -372,7 +372,11 @@ class ControlLoop:
         drive = self._armed and not halted and leader_ok
         applied_scale = self._leader_scale if formation_on else 1.0
         if drive and applied_scale < 1.0:
-            leader_cmd = (int(leader_cmd[0] * applied_scale), int(leader_cmd[1] * applied_scale))
+            # Speed and turn scale together: the leader keeps its path, only slower.
+            leader_cmd = (
+                round(leader_cmd[0] * applied_scale),
+                round(leader_cmd[1] * applied_scale),
+            )
         if not drive:
             leader_cmd = (0, 0)
         commands: list[tuple[int, int] | None] = [leader_cmd if leader_cmd != (0, 0) else None]
