@@ -79,6 +79,7 @@ class EmirConsole(App[None]):
     """
     BINDINGS = [
         Binding("q", "quit_console", "Quit", id="quit"),
+        Binding("ctrl+c", "quit_console", "Quit", id="quit_ctrl_c", show=False, priority=True),
         Binding("space", "stop_all", "STOP", id="stop", priority=True),
         Binding("b", "formation('behind')", "Behind", id="behind"),
         Binding("n", "formation('beside')", "Beside", id="beside"),
@@ -158,9 +159,9 @@ class EmirConsole(App[None]):
             self.sub_title = "SIMULATED robots"
 
     def _install_signal_handlers(self) -> None:
-        """A dropped SSH session (SIGHUP) or SIGTERM stops the robots and exits cleanly."""
+        """A dropped SSH session (SIGHUP), SIGTERM or SIGINT stops the robots, exits cleanly."""
         loop = asyncio.get_running_loop()
-        for sig in (getattr(signal, "SIGHUP", None), signal.SIGTERM):
+        for sig in (getattr(signal, "SIGHUP", None), signal.SIGTERM, signal.SIGINT):
             if sig is not None:
                 # Not on Windows, nor outside the main thread (tests): nothing to do.
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):

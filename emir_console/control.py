@@ -365,10 +365,25 @@ class ControlLoop:
 
         # Leader.
         leader_cmd = self._mapping.command(reading)
-        leader_ok = stats[0].connected
-        if not leader_ok and self._armed:
-            self._disarm()  # when it is back, driving resumes only from neutral
-            self._event(now_s, "error", f"{self.links[0].name}'s link is {stats[0].state}")
+        leader_age = ages[0]
+        leader_ok = (
+            stats[0].connected
+            and leader_age is not None
+            and leader_age <= self.config.stale_after_s
+        )
+        if not leader_ok:
+            # A robot we cannot see is not driven, formation or not.
+            name = self.links[0].name
+            if not stats[0].connected:
+                why = f"{name}'s link is {stats[0].state}"
+            elif leader_age is None:
+                why = f"waiting for the first telemetry from {name}"
+            else:
+                why = f"{name}'s telemetry is {leader_age:.1f} s old"
+            holding = holding or f"{why}: leader stopped"
+            if self._armed and leader_age is not None:
+                self._disarm()  # when it is back, driving resumes only from neutral
+                self._event(now_s, "error", f"{why}: leader stopped")
         drive = self._armed and not halted and leader_ok
         applied_scale = self._leader_scale if formation_on else 1.0
         if drive and applied_scale < 1.0:

@@ -229,9 +229,11 @@ class Receiver:
     listeners: list[Listener] = field(default_factory=list)
     listener_error: str | None = None
     _arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=512))
+    _rate_since: float = 0.0
 
     def __post_init__(self) -> None:
         self.parser = FrameParser(scales=self.scales, verify_checksum=self.verify_checksum)
+        self._rate_since = self.clock()
 
     def feed(self, data: bytes) -> list[Frame]:
         now = self.clock()
@@ -248,11 +250,17 @@ class Receiver:
                     self.listener_error = f"{type(exc).__name__}: {exc}"
         return frames
 
+    def restart_rate(self, now: float) -> None:
+        """A new connection: the rate is counted from now (not over a window it was down)."""
+        self._arrivals.clear()
+        self._rate_since = now
+
     def packets_per_s(self, now: float) -> float:
         arrivals = self._arrivals
         while arrivals and now - arrivals[0] > RATE_WINDOW_S:
             arrivals.popleft()
-        return len(arrivals) / RATE_WINDOW_S
+        span = min(RATE_WINDOW_S, max(0.5, now - self._rate_since))
+        return len(arrivals) / span
 
     def telemetry_age_s(self, now: float) -> float | None:
         latest = self.latest
@@ -446,6 +454,7 @@ class RobotLink:
             self._fault = None
         self._rx.parser.reset()
         self._connected_at = self._clock()
+        self._rx.restart_rate(self._connected_at)
         self._state = LinkState.CONNECTED
         for packet in self.on_connect:
             self.send(packet)
@@ -465,6 +474,15 @@ class RobotLink:
             self._reconnects += 1
 
     def _run(self) -> None:
+        """The reader thread: never dies while the link is open (a bug becomes a fault)."""
+        while not self._stop.is_set():
+            try:
+                self._read_loop()
+            except Exception as exc:  # an unexpected bug: report it, reconnect, go on
+                self._drop(f"internal error in the reader: {type(exc).__name__}: {exc}")
+                self._stop.wait(self.backoff_initial_s)
+
+    def _read_loop(self) -> None:
         backoff = self.backoff_initial_s
         while not self._stop.is_set():
             port = self._port

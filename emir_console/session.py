@@ -242,9 +242,20 @@ class Session:
                     closer.close()
         with contextlib.suppress(Exception):
             self.stop_recording()
-        for link in self.links:
-            with contextlib.suppress(Exception):
-                link.close()
+        # Closing a socket:// port sleeps 0.3 s inside pyserial: close them together.
+        closers = [
+            threading.Thread(target=_close_quietly, args=(link,), daemon=True)
+            for link in self.links
+        ]
+        for closer in closers:
+            closer.start()
+        for closer in closers:
+            closer.join(timeout=2.0)
         if self.server is not None:
             with contextlib.suppress(Exception):
                 self.server.stop()
+
+
+def _close_quietly(link: RobotLink) -> None:
+    with contextlib.suppress(Exception):
+        link.close()

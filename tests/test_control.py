@@ -6,6 +6,7 @@ parser, on a hand-advanced clock, so every step is exact.
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -237,10 +238,41 @@ def test_threaded_loop_keeps_rate_and_stops_robots_on_exit() -> None:
     ]
     stick = StickAt(0, 40)
     loop = ControlLoop(links, stick, LoopConfig(rate_hz=20, start_armed=True))
+    done = threading.Event()
+
+    def pump() -> None:  # the robots' status packets arrive meanwhile
+        while not done.wait(0.02):
+            for link in links:
+                link.pump()
+
+    pumper = threading.Thread(target=pump, daemon=True)
+    pumper.start()
     loop.start()
     time.sleep(0.5)
     loop.stop()
+    done.set()
+    pumper.join()
     moves = [f for f in endpoints[0].received if f.name == "move"]
     assert len(moves) >= 5
     assert endpoints[0].last().name == "stop" and endpoints[1].last().name == "stop"
     assert loop.snapshot.period_s == pytest.approx(0.05, abs=0.02)
+
+
+def test_leader_with_stale_telemetry_is_stopped_even_without_formation() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+    stick.y = 40
+    tick(clock, links, loop)
+    assert endpoints[0].last().args() == (40, 0)
+    endpoints[0].silent = True
+    tick(clock, links, loop, 0.3)
+    snap = tick(clock, links, loop, 0.3)
+    assert endpoints[0].last().name == "stop" and not snap.armed
+    assert "red's telemetry is 0.6 s old: leader stopped" in snap.holding
+    endpoints[0].silent = False
+    tick(clock, links, loop)
+    assert endpoints[0].last().name == "stop"  # back, but the stick was never released
+    stick.y = 0
+    tick(clock, links, loop)
+    stick.y = 20
+    tick(clock, links, loop)
+    assert endpoints[0].last().args() == (20, 0)
