@@ -38,6 +38,8 @@ from emir_console.widgets.robot_panel import RobotPanel
 
 REFRESH_HZ = 5.0
 """Redraw rate: enough to follow a 5 Hz loop, modest over SSH."""
+PLOT_PERIOD_S = 0.5
+"""The plots scroll slowly; redrawing them at 2 Hz halves what SSH must carry."""
 
 
 @dataclass
@@ -104,6 +106,7 @@ class EmirConsole(App[None]):
         self._requested_theme = theme
         self._events_seen = 0
         self._last_seq = -1
+        self._plots_drawn_s = float("-inf")
         self._theme_failures: list[str] = []
 
     # ---------------------------------------------------------------- layout
@@ -198,8 +201,11 @@ class EmirConsole(App[None]):
         bearing_plot = self.query_one("#bearing-plot", TimePlot)
         gap_plot.add(snap.t_s, None if terms is None else terms.gap_cm)
         bearing_plot.add(snap.t_s, None if terms is None else terms.bearing_deg)
-        gap_plot.refresh()
-        bearing_plot.refresh()
+        if snap.t_s - self._plots_drawn_s >= PLOT_PERIOD_S:
+            # 30 s across ~90 dot columns: a column every 0.3 s; 2 Hz redraw is smooth.
+            self._plots_drawn_s = snap.t_s
+            gap_plot.redraw()
+            bearing_plot.redraw()
         drive = self.session.drive
         gamepad = self.session.gamepad
         recorder = self.session.recorder

@@ -44,3 +44,31 @@ def clip(text: Text) -> Text:
     text.no_wrap = True
     text.overflow = "ellipsis"
     return text
+
+
+def line_keys(text: Text) -> list[tuple]:
+    """A comparable key per line of ``text`` (its characters and styles)."""
+    return [
+        (line.plain, tuple((s.start, s.end, str(s.style)) for s in line.spans))
+        for line in text.split("\n", allow_blank=True)
+    ]
+
+
+class ChangedLines:
+    """Remembers a widget's last lines; says which lines a new text changes.
+
+    Refreshing only those lines is what keeps the console within what an SSH
+    link carries: a widget refresh re-sends every line of the widget, though
+    most of a panel (labels, a far sensor) does not change between snapshots.
+    """
+
+    def __init__(self) -> None:
+        self.keys: list[tuple] = []
+
+    def changed(self, text: Text) -> list[int] | None:
+        """Indices of changed lines, or None if the line count changed (full refresh)."""
+        keys = line_keys(text)
+        old, self.keys = self.keys, keys
+        if len(old) != len(keys):
+            return None
+        return [y for y, (a, b) in enumerate(zip(old, keys, strict=True)) if a != b]

@@ -7,6 +7,7 @@ from textual.widget import Widget
 
 from emir_console.control import LoopSnapshot
 from emir_console.widgets._text import clip as _clip
+from emir_console.widgets._text import line_keys
 
 
 class DriveStatus(Widget):
@@ -29,6 +30,7 @@ class DriveStatus(Widget):
         self.gamepad: str | None = None
         self.recording: str | None = None
         self.simulated = False
+        self._key: list[tuple] = []
 
     def show(
         self,
@@ -44,7 +46,10 @@ class DriveStatus(Widget):
         self.gamepad = gamepad
         self.recording = recording
         self.simulated = simulated
-        self.refresh()
+        key = line_keys(self.render())
+        if key != self._key:
+            self._key = key
+            self.refresh()
 
     def _colour(self, attribute: str, fallback: str) -> str:
         return getattr(self.app.current_theme, attribute, None) or fallback

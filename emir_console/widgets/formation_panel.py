@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from rich.text import Text
+from textual.geometry import Region
 from textual.widget import Widget
 
 from emir_console.control import LoopSnapshot
 from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
+from emir_console.widgets._text import ChangedLines, number, robot_label
 from emir_console.widgets._text import clip as _clip
-from emir_console.widgets._text import number, robot_label
 
 REFERENCE_GAP_CM = 17.0
 
@@ -34,23 +35,32 @@ class FormationPanel(Widget):
         super().__init__(id=id)
         self.snapshot: LoopSnapshot | None = None
         self.compact = False
+        self._text: Text | None = None
+        self._lines = ChangedLines()
 
     def show(self, snapshot: LoopSnapshot) -> None:
         self.snapshot = snapshot
         self.set_class(snapshot.broken is not None, "-broken")
         self.set_class(snapshot.formation is FormationMode.OFF, "-off")
-        self.border_title = f"formation {snapshot.formation} · {snapshot.controller}"
-        rate = ""
-        if snapshot.period_s:
-            jitter_ms = (snapshot.jitter_s or 0.0) * 1000
-            rate = f"loop {1 / snapshot.period_s:4.1f} Hz ±{jitter_ms:.1f} ms"
-        self.border_subtitle = rate
-        self.refresh(layout=True)
+        title = f"formation {snapshot.formation} · {snapshot.controller}"
+        if self.border_title != title:
+            self.border_title = title
+        self._redraw()
+
+    def _redraw(self) -> None:
+        """Rebuild the text; refresh only the lines that changed."""
+        self._text = self._build()
+        changed = self._lines.changed(self._text)
+        if changed is None:
+            self.refresh(layout=True)
+        elif changed:
+            width = self.size.width
+            self.refresh(*(Region(0, y, width, 1) for y in changed))
 
     def set_compact(self, compact: bool) -> None:
         if compact != self.compact:
             self.compact = compact
-            self.refresh(layout=True)
+            self._redraw()
 
     def get_content_height(self, container, viewport, width: int) -> int:
         snap = self.snapshot
@@ -62,6 +72,11 @@ class FormationPanel(Widget):
         return getattr(self.app.current_theme, attribute, None) or fallback
 
     def render(self) -> Text:
+        if self._text is None:
+            self._text = self._build()
+        return self._text
+
+    def _build(self) -> Text:
         snap = self.snapshot
         if snap is None:
             return Text("starting…", style="dim")
@@ -71,13 +86,20 @@ class FormationPanel(Widget):
         return _clip(Text("\n").join(lines))
 
     def _status_line(self, snap: LoopSnapshot) -> Text:
+        line = self._status_words(snap)
+        if snap.period_s:
+            jitter_ms = (snap.jitter_s or 0.0) * 1000
+            line.append(f"  loop {1 / snap.period_s:3.1f} Hz ±{jitter_ms:.0f} ms", style="dim")
+        return line
+
+    def _status_words(self, snap: LoopSnapshot) -> Text:
         if snap.broken:
             return Text(snap.broken, style=f"bold {self._colour('error', 'red')}")
         if snap.holding:
             return Text(snap.holding, style=f"bold {self._colour('warning', 'yellow')}")
         if snap.formation is FormationMode.OFF:
             return Text("off: followers hold still · b behind  n beside", style="dim")
-        return Text.assemble(("on", "bold"), f" · reference gap {REFERENCE_GAP_CM:g} cm")
+        return Text.assemble(("on", "bold"), f" · ref {REFERENCE_GAP_CM:g} cm")
 
     def _state_style(self, state: ControlState) -> str:
         return {
@@ -118,7 +140,7 @@ class FormationPanel(Widget):
     def _terms_line(label: str, t: PidTerms) -> Text:
         return Text.assemble(
             (label, "dim"),
-            f" e{t.error:+5.1f} P{t.p:+5.1f} I{t.i:+5.1f} D{t.d:+5.1f}",
+            f" e{t.error:+5.1f} P{t.p:+4.0f} I{t.i:+4.0f} D{t.d:+4.0f}",
             (" →", "dim"),
-            (f"{t.output:+4.0f}", "bold"),
+            (f"{t.output:+4.0f} %", "bold"),
         )

@@ -12,7 +12,10 @@ import math
 from collections import deque
 
 from rich.text import Text
+from textual.geometry import Region
 from textual.widget import Widget
+
+from emir_console.widgets._text import ChangedLines
 
 _BRAILLE_BASE = 0x2800
 # Dot bits by (row 0..3, column 0..1) inside one braille cell.
@@ -52,9 +55,15 @@ class TimePlot(Widget):
         """The y range shown (values beyond are drawn on the edge)."""
         self.window_s = window_s
         self.samples: deque[tuple[float, float | None]] = deque(maxlen=2000)
+        self._text: Text | None = None
+        self._lines = ChangedLines()
 
     def on_mount(self) -> None:
         self.border_title = self.title
+        band = f" ±{self.band:g}" if self.band else ""
+        self.border_subtitle = (
+            f"ref {self.reference:g}{band} {self.unit} · last {self.window_s:.0f} s"
+        )
 
     def add(self, t_s: float, value: float | None) -> None:
         """Append a sample (None: no measurement, drawn as a gap)."""
@@ -64,16 +73,27 @@ class TimePlot(Widget):
 
     def clear(self) -> None:
         self.samples.clear()
-        self.refresh()
+        self.redraw()
+
+    def redraw(self) -> None:
+        """Redraw the trace, sending only the rows that changed."""
+        self._text = self._draw(max(4, self.size.width), max(1, self.size.height))
+        changed = self._lines.changed(self._text)
+        if changed is None:
+            self.refresh()
+        elif changed:
+            width = self.size.width
+            self.refresh(*(Region(0, y, width, 1) for y in changed))
+
+    def on_resize(self) -> None:
+        self._text = None
+        self._lines = ChangedLines()
 
     def render(self) -> Text:
-        width = max(4, self.size.width)
-        height = max(1, self.size.height)
-        latest = next((v for _, v in reversed(self.samples) if v is not None), None)
-        self.border_subtitle = (
-            f"{latest:+.1f} {self.unit}" if latest is not None else "no reading"
-        ) + f" · last {self.window_s:.0f} s"
-        return self._draw(width, height)
+        if self._text is None:
+            self._text = self._draw(max(4, self.size.width), max(1, self.size.height))
+            self._lines.changed(self._text)
+        return self._text
 
     def _row_of(self, value: float, dots_high: int) -> int:
         low, high = self.span
@@ -115,15 +135,21 @@ class TimePlot(Widget):
         line_colour = theme.primary or "cyan"
         band_style = f"on {theme.panel or '#303030'}" if theme.panel else ""
         text = Text()
+        line_style = f"bold {line_colour}"
         for y, row in enumerate(cells):
             in_band = min(band_rows) <= y <= max(band_rows)
+            blank = ("·", "dim") if y == ref_row else (" ", band_style if in_band else "")
+            # One span per run of same-styled cells: far fewer escape codes to send.
+            run, run_style = [], None
             for cell in row:
-                if cell:
-                    text.append(chr(_BRAILLE_BASE + cell), style=f"bold {line_colour}")
-                elif y == ref_row:
-                    text.append("·", style="dim")
-                else:
-                    text.append(" ", style=band_style if in_band else "")
+                char, style = (chr(_BRAILLE_BASE + cell), line_style) if cell else blank
+                if style != run_style and run:
+                    text.append("".join(run), style=run_style)
+                    run = []
+                run_style = style
+                run.append(char)
+            if run:
+                text.append("".join(run), style=run_style)
             if y < height - 1:
                 text.append("\n")
         return text

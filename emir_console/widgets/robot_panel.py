@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from rich.text import Text
+from textual.geometry import Region
 from textual.widget import Widget
 
 from emir_console.control import BATTERY_CRITICAL_V, BATTERY_WARNING_V, RobotView
@@ -10,7 +11,7 @@ from emir_console.describe import SENSOR_NAMES
 from emir_console.formation import FormationMode, SensorPairs
 from emir_console.link import LinkState
 from emir_console.protocol import IR_MAX_CM, Telemetry
-from emir_console.widgets._text import bar, robot_colour, robot_label
+from emir_console.widgets._text import ChangedLines, bar, robot_colour, robot_label
 from emir_console.widgets._text import clip as _clip
 
 BAR_CELLS = 8
@@ -45,6 +46,8 @@ class RobotPanel(Widget):
         self.formation = FormationMode.OFF
         self.pairs = SensorPairs()
         self.compact = False
+        self._text: Text | None = None
+        self._lines = ChangedLines()
 
     def on_mount(self) -> None:
         self.border_title = self.robot
@@ -58,14 +61,28 @@ class RobotPanel(Widget):
         )
         self.set_class(lost, "-lost")
         self.set_class(not lost and view.battery != "ok", "-warning")
-        self.border_title = f"{self.robot} · {view.role}"
-        self.border_subtitle = self._link_word(view)
-        self.refresh(layout=True)
+        title = f"{self.robot} · {view.role}"
+        if self.border_title != title:
+            self.border_title = title
+        subtitle = self._link_word(view)
+        if self.border_subtitle != subtitle:
+            self.border_subtitle = subtitle
+        self._redraw()
+
+    def _redraw(self) -> None:
+        """Rebuild the text; refresh only the lines that changed."""
+        self._text = self._build()
+        changed = self._lines.changed(self._text)
+        if changed is None:
+            self.refresh(layout=True)
+        elif changed:
+            width = self.size.width
+            self.refresh(*(Region(0, y, width, 1) for y in changed))
 
     def set_compact(self, compact: bool) -> None:
         if compact != self.compact:
             self.compact = compact
-            self.refresh(layout=True)
+            self._redraw()
 
     def get_content_height(self, container, viewport, width: int) -> int:
         return 3 if self.compact else 6
@@ -86,6 +103,11 @@ class RobotPanel(Widget):
         return getattr(theme, attribute, None) or fallback
 
     def render(self) -> Text:
+        if self._text is None:
+            self._text = self._build()
+        return self._text
+
+    def _build(self) -> Text:
         view = self.view
         if view is None:
             return Text.assemble(robot_label(self.robot), "  waiting for the first snapshot…")
@@ -103,11 +125,13 @@ class RobotPanel(Widget):
 
     def _link_line(self, view: RobotView) -> Text:
         s = view.link
-        age = "—" if view.telemetry_age_s is None else f"{view.telemetry_age_s:4.2f} s"
+        age_s = view.telemetry_age_s
+        # Fresh ages flicker every snapshot; only a late packet is worth a number.
+        age = "—" if age_s is None else ("≤0.2 s" if age_s <= 0.2 else f"{age_s:.1f} s")
         style = "" if s.state is LinkState.CONNECTED else f"bold {self._theme('error', 'red')}"
         text = Text.assemble(
             ("●", robot_colour(self.robot)),
-            f" {s.packets_per_s:4.1f} pkt/s  age {age}  bad {s.bad_total}",
+            f" {s.packets_per_s:3.0f} pkt/s  age {age}  bad {s.bad_total}",
         )
         if s.state is not LinkState.CONNECTED:
             text.append(f"  {s.state}", style=style)
