@@ -60,7 +60,11 @@ def run_console(args: list[str], seconds: float, cols: int, rows: int) -> dict[s
     started = time.monotonic()
     proc = subprocess.Popen(
         [sys.executable, "-m", "emir_console.cli", "--no-gamepad", *args],
-        stdin=slave, stdout=slave, stderr=slave, env=env, start_new_session=True,
+        stdin=slave,
+        stdout=slave,
+        stderr=slave,
+        env=env,
+        start_new_session=True,
     )
     os.close(slave)
     screen = b""
@@ -107,7 +111,8 @@ def main() -> None:
 
     sim = subprocess.Popen(
         [sys.executable, "-m", "emir_console.cli", "sim", "--port", "7301"],
-        stdout=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     urls = {}
     while len(urls) < 2:
@@ -116,7 +121,9 @@ def main() -> None:
     try:
         served = run_console(
             ["--port", f"red={urls['red']}", "--port", f"blue={urls['blue']}"],
-            opts.seconds, cols, rows,
+            opts.seconds,
+            cols,
+            rows,
         )
     finally:
         sim.terminate()
@@ -127,7 +134,8 @@ def main() -> None:
     for label, r in (("robots served apart", served), ("simulator in-process", in_process)):
         print(
             f"{label:22s} CPU {r['cpu_pct']:5.1f} % of a core   "
-            f"terminal {r['bytes_per_s'] / 1000:5.1f} kB/s   first screen {r['first_screen_s']:.2f} s"
+            f"terminal {r['bytes_per_s'] / 1000:5.1f} kB/s"
+            f"   first screen {r['first_screen_s']:.2f} s"
         )
     print("targets: CPU < 15 % (console alone), terminal < 20 kB/s, first screen < 2 s")
 

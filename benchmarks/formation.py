@@ -29,6 +29,7 @@ from typing import Any
 from emir_console.formation import FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import ScriptRow, load_script
+from emir_console.protocol import Scales
 from emir_console.sim.model import RobotParams
 from emir_console.sim.sensors import SharpParams
 
@@ -93,6 +94,16 @@ VARIANTS: tuple[Variant, ...] = (
         {"start_gap_error_cm": 5.0, "start_heading_error_deg": 5.0},
     ),
     Variant("20 Hz loop", "control loop at 20 Hz instead of 5 Hz", rate_hz=20.0),
+    Variant(
+        "30-digit status",
+        "the manual's 30-digit status form: no path/angle counters",
+        {"long_status": False},
+    ),
+    Variant(
+        "azimuth always 0",
+        "a firmware whose azimuth field kk is always 0 (counters still sent)",
+        _params(scales=Scales(azimuth_deg_per_unit=360.0)),
+    ),
 )
 
 

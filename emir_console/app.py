@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import signal
+import subprocess
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -107,6 +109,8 @@ class EmirConsole(App[None]):
         self._events_seen = 0
         self._last_seq = -1
         self._plots_drawn_s = float("-inf")
+        self._tmux_attached = False
+        """True once a tmux client was seen attached (a detach then stops the robots)."""
         self._theme_failures: list[str] = []
 
     # ---------------------------------------------------------------- layout
@@ -157,6 +161,8 @@ class EmirConsole(App[None]):
         self.theme_changed_signal.subscribe(self, lambda theme: remember_theme(theme.name))
         self._install_signal_handlers()
         self.set_interval(1 / REFRESH_HZ, self.redraw)
+        if os.environ.get("TMUX"):
+            self.set_interval(1.0, self._check_tmux_attached)
         self._fit_to_size(self.size.width, self.size.height)
         if self.session.simulated:
             self.sub_title = "SIMULATED robots"
@@ -173,6 +179,33 @@ class EmirConsole(App[None]):
     def _hang_up(self) -> None:
         self._stop_robots_now()
         self.exit()
+
+    def _check_tmux_attached(self) -> None:
+        """Inside tmux a dropped SSH session sends no SIGHUP: stop when nobody is attached."""
+        try:
+            out = subprocess.run(
+                [
+                    "tmux",
+                    "display-message",
+                    "-p",
+                    "-t",
+                    os.environ.get("TMUX_PANE", ""),
+                    "#{session_attached}",
+                ],
+                capture_output=True,
+                text=True,
+                timeout=1.0,
+                check=False,
+            ).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return
+        if not out.isdigit():
+            return
+        attached = int(out) > 0
+        if self._tmux_attached and not attached:  # the last client went away
+            self.session.keyboard.zero()
+            self._post(control.StopAll("tmux session detached: nobody is watching"))
+        self._tmux_attached = attached
 
     def on_resize(self, event) -> None:
         self._fit_to_size(event.size.width, event.size.height)

@@ -413,6 +413,7 @@ class ControlLoop:
                         leader_command=predecessor,
                         leader_telemetry=telemetry[k - 1],
                         joystick_y=predecessor[0],
+                        leader_telemetry_age_s=ages[k - 1],
                     )
                 )
                 scale = min(scale, max(0.0, min(1.0, result.leader_speed_scale)))

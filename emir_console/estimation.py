@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from emir_console.odometry import compose, inverse
+
 State = tuple[float, float, float]
 """Leader pose in the follower's frame: x_cm, y_cm, heading_rad."""
 
@@ -146,6 +148,13 @@ class FilterNoise:
     edge_sigma_cm: float = 2.0
     """Uncertainty of the "this ray just left the face" pseudo-measurement."""
     initial_along_sigma_cm: float = 3.0
+    odometry_position_sigma_cm_per_sqrt_s: float = 3.0
+    """With odometry increments (``predict_motion``), scaled by their quality."""
+    odometry_heading_sigma_deg_per_sqrt_s: float = 1.0
+    odometry_slip_fraction: float = 0.03
+    """Position noise per cm travelled (counter quantisation, scale errors)."""
+    odometry_turn_fraction: float = 0.05
+    """Heading noise per radian turned."""
 
 
 @dataclass
@@ -235,6 +244,41 @@ class LeaderPoseFilter:
         q = np.diag([q_pos, q_pos, q_psi]) + q_turn * np.outer(swing, swing)
         self.cov = jac @ self.cov @ jac.T + q
         self.state = base  # type: ignore[assignment]
+
+    def predict_motion(
+        self, follower: State, leader: State, dt_s: float, noise_scale: float = 1.0
+    ) -> None:
+        """Move the estimate by both robots' odometry increments (each in its own frame).
+
+        The leader's pose becomes inverse(follower) ∘ pose ∘ leader: exact rigid
+        motion, so the follower's own turning swings the leader sideways as it
+        really does. ``noise_scale`` < 1 says the increments came from
+        counters rather than from commands.
+        """
+        if not self.initialized or dt_s <= 0:
+            return
+
+        def moved(state: State) -> State:
+            return compose(compose(inverse(follower), state), leader)
+
+        base = moved(self.state)
+        jac = np.zeros((3, 3))
+        for k in range(3):
+            bumped = list(self.state)
+            bumped[k] += 1e-4
+            jac[:, k] = (np.array(moved(tuple(bumped))) - base) / 1e-4  # type: ignore[arg-type]
+        n = self.noise
+        travel = abs(follower[0]) + abs(leader[0])
+        turn = abs(follower[2]) + abs(leader[2])
+        q_pos = (n.odometry_position_sigma_cm_per_sqrt_s * noise_scale) ** 2 * dt_s
+        q_pos += (n.odometry_slip_fraction * travel) ** 2
+        q_psi = (math.radians(n.odometry_heading_sigma_deg_per_sqrt_s) * noise_scale) ** 2 * dt_s
+        q_psi += (n.odometry_turn_fraction * turn) ** 2
+        # No follower-turn coupling here (unlike ``predict``): the follower's own
+        # turning is measured by its counters, not guessed from its command.
+        q = np.diag([q_pos, q_pos, q_psi])
+        self.cov = jac @ self.cov @ jac.T + q
+        self.state = base
 
     def _scalar_update(
         self, index: int, value: float, sigma: float, gate: float | None, along: bool = False

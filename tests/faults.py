@@ -9,6 +9,7 @@ checksums, truncated packets). Everything runs on loopback.
 
 from __future__ import annotations
 
+import contextlib
 import random
 import selectors
 import socket
@@ -49,10 +50,8 @@ class FaultProxy:
             pairs, self._pairs = self._pairs, []
         for client, upstream in pairs:
             for s in (client, upstream):
-                try:
+                with contextlib.suppress(OSError):
                     s.close()
-                except OSError:
-                    pass
 
     def heal(self) -> None:
         self.silent = False
@@ -97,10 +96,8 @@ class FaultProxy:
                 pairs = list(self._pairs)
             for client, upstream in pairs:
                 for s in (client, upstream):
-                    try:
+                    with contextlib.suppress(KeyError, ValueError, OSError):  # closed meanwhile
                         sel.register(s, selectors.EVENT_READ, (client, upstream))
-                    except (KeyError, ValueError, OSError):
-                        pass
             for key, _ in sel.select(timeout=0.01):
                 if key.data is None:
                     self._accept()
@@ -150,7 +147,5 @@ class FaultProxy:
             if (client, upstream) in self._pairs:
                 self._pairs.remove((client, upstream))
         for s in (client, upstream):
-            try:
+            with contextlib.suppress(OSError):
                 s.close()
-            except OSError:
-                pass

@@ -1,0 +1,150 @@
+"""The formation controllers' shared vocabulary: modes, sensor pairs, inputs, terms.
+
+Pure data and two helpers; :mod:`emir_console.formation` re-exports all of it.
+
+Sign conventions (shared docs, emir-robot.md): ``move(v, r)`` mixes left =
+v − r, right = v + r, so positive r turns the robot left (counter-clockwise).
+A bearing/relative heading is positive when the leader is turned
+counter-clockwise relative to the follower.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Protocol
+
+from emir_console.protocol import Telemetry
+
+
+class FormationMode(enum.StrEnum):
+    """How followers sit relative to their predecessor."""
+
+    OFF = "off"
+    BEHIND = "behind"
+    BESIDE = "beside"
+
+
+class ControlState(enum.StrEnum):
+    """What a controller is doing this step, for display and logs."""
+
+    TRACKING = "tracking"
+    CORRECTING = "correcting"
+    LEADER_LOST = "leader lost"
+    STOPPED = "stopped"
+
+
+@dataclass(frozen=True)
+class SensorPairs:
+    """Which rangers (indices into ``Telemetry.distances_cm``) each formation uses.
+
+    ``behind``: (bb front-left, cc front-right); ``beside``: (dd right-front,
+    ee right-rear). ``spacing_cm`` is L, the distance between the two rays.
+    """
+
+    behind: tuple[int, int] = (1, 2)
+    beside: tuple[int, int] = (3, 4)
+    spacing_cm: float = 14.0
+
+    def pair(self, mode: FormationMode) -> tuple[int, int]:
+        """The (s1, s2) indices for ``mode``."""
+        if mode is FormationMode.BEHIND:
+            return self.behind
+        if mode is FormationMode.BESIDE:
+            return self.beside
+        raise ValueError(f"formation mode {mode!s} has no sensor pair; use behind or beside")
+
+    @staticmethod
+    def names(mode: FormationMode) -> tuple[str, str]:
+        """Human names of s1 and s2 in ``mode``."""
+        return ("left", "right") if mode is FormationMode.BEHIND else ("front", "rear")
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """Gains of one PID channel and the clamp on its output."""
+
+    kp: float
+    ki: float
+    kd: float
+    out_limit: float
+
+
+@dataclass(frozen=True)
+class PidTerms:
+    """One channel's error and its P, I, D parts and output, as computed this step."""
+
+    error: float = 0.0
+    p: float = 0.0
+    i: float = 0.0
+    d: float = 0.0
+    output: float = 0.0
+
+
+@dataclass(frozen=True)
+class ControlTerms:
+    """Everything a step computed, for the UI and the log.
+
+    ``distance`` is the speed channel and ``angle`` the rotation channel;
+    for the default controller ``output`` also holds the feed-forward part
+    (``output − p − i − d``).
+    """
+
+    gap_cm: float | None
+    bearing_deg: float | None
+    distance: PidTerms
+    angle: PidTerms
+    state: ControlState
+    reason: str
+
+
+@dataclass(frozen=True)
+class FollowerInputs:
+    """What the loop knows about one follower and its predecessor at one step."""
+
+    now_s: float
+    dt_s: float
+    mode: FormationMode
+    telemetry: Telemetry | None
+    telemetry_age_s: float
+    telemetry_fresh: bool
+    leader_command: tuple[int, int]
+    """(speed_pct, rotation_pct) sent to the predecessor this step."""
+    leader_telemetry: Telemetry | None
+    joystick_y: int
+    leader_telemetry_age_s: float | None = None
+    """Age of ``leader_telemetry`` (None: unknown, or none yet)."""
+
+
+@dataclass(frozen=True)
+class FollowerCommand:
+    """The move to send to a follower, and why."""
+
+    speed_pct: int
+    rotation_pct: int
+    terms: ControlTerms
+    leader_speed_scale: float = 1.0
+    """0..1: the loop should scale the leader's command (speed and turn) by this."""
+
+
+class Controller(Protocol):
+    """A formation controller for one follower."""
+
+    name: str
+
+    def step(self, inputs: FollowerInputs) -> FollowerCommand: ...
+
+    def reset(self) -> None: ...
+
+
+def clamp(value: float, limit: float) -> float:
+    """``value`` limited to ±``limit``."""
+    return max(-limit, min(limit, value))
+
+
+def stopped(
+    reason: str, state: ControlState = ControlState.STOPPED, leader_speed_scale: float = 1.0
+) -> FollowerCommand:
+    """A zero command with empty terms."""
+    terms = ControlTerms(None, None, PidTerms(), PidTerms(), state, reason)
+    return FollowerCommand(0, 0, terms, leader_speed_scale)
