@@ -195,12 +195,22 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Print the summary of a recorded run."""
+    """Open a recorded run in the console's panels, or print its figures."""
+    if args.summary or not sys.stdout.isatty():
+        try:
+            summary = summarise_log(args.log)
+        except LogError as exc:
+            return _fail(str(exc), 1)
+        print(json.dumps(summary), flush=True)
+        return 0
+    from emir_console.replay_view import RecordedRun, ReplayApp, ReplaySession
+
     try:
-        summary = summarise_log(args.log)
+        run = RecordedRun.load(args.log)
     except LogError as exc:
         return _fail(str(exc), 1)
-    print(json.dumps(summary), flush=True)
+    ReplayApp(ReplaySession(run), theme=args.theme or remembered_theme()).run()
+    print(json.dumps(summarise_log(args.log)), flush=True)
     return 0
 
 
@@ -387,10 +397,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "replay",
-        help="summarise a recorded run",
-        description="Print the figures of a run recorded with --log (or 'r' in the console).",
+        help="replay a recorded run (viewer), or print its figures",
+        description="Open a run recorded with --log (or 'r' in the console) in the console's"
+        " panels and plots, with play/pause and seeking; with --summary, or when the output"
+        " is not a terminal, print its figures as one JSON line.",
     )
     p.add_argument("log", help="a JSON Lines log written by emir-console")
+    p.add_argument("--summary", action="store_true", help="print the figures, open no viewer")
+    p.add_argument("--theme", help="the viewer's theme")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser(

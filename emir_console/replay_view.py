@@ -1,0 +1,378 @@
+"""A recorded run played back in the console's own panels and plots.
+
+:class:`RecordedRun` indexes a log by time and rebuilds, for any moment, the
+same :class:`~emir_console.control.LoopSnapshot` the live console rendered;
+:class:`ReplayApp` is the console with a player instead of robots:
+Space plays and pauses, ←/→ seek 5 s, Home/End jump, +/- change the speed.
+"""
+
+from __future__ import annotations
+
+import bisect
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from textual.binding import Binding
+from textual.widgets import Static
+
+from emir_console.app import EmirConsole
+from emir_console.control import Event, LoopSnapshot, RobotView
+from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
+from emir_console.joystick import JoystickReading, KeyboardJoystick
+from emir_console.link import LinkState, LinkStats
+from emir_console.protocol import PacketError, Telemetry, decode_packet
+from emir_console.record import LogError, read_log
+from emir_console.session import DriveSources, SessionOptions
+
+SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+
+
+def _terms(record: dict[str, Any]) -> ControlTerms:
+    def pid(part: dict[str, Any] | None) -> PidTerms:
+        part = part or {}
+        return PidTerms(
+            **{k: float(part.get(k) or 0.0) for k in ("error", "p", "i", "d", "output")}
+        )
+
+    try:
+        state = ControlState(record.get("state", "stopped"))
+    except ValueError:
+        state = ControlState.STOPPED
+    return ControlTerms(
+        record.get("gap_cm"),
+        record.get("bearing_deg"),
+        pid(record.get("distance")),
+        pid(record.get("angle")),
+        state,
+        str(record.get("reason", "")),
+    )
+
+
+@dataclass
+class RecordedRun:
+    """A log, indexed by time: steps, each robot's telemetry, events."""
+
+    path: Path
+    robots: list[str]
+    source: str
+    step_times: list[float] = field(default_factory=list)
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    telemetry: dict[str, tuple[list[float], list[Telemetry]]] = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)
+
+    @classmethod
+    def load(cls, path: str | Path) -> RecordedRun:
+        """Read a log; LogError names the file and line of anything unusable."""
+        path = Path(path)
+        records = read_log(path)
+        header = next(records, None)
+        if header is None or header.get("type") != "header":
+            raise LogError(f"{str(path)!r}: no header line; not an emir-console log")
+        robots = [str(r) for r in header.get("robots", [])]
+        if not robots:
+            raise LogError(f"{path}:1: the header names no robots")
+        run = cls(path, robots, str(header.get("source", "")))
+        run.telemetry = {name: ([], []) for name in robots}
+        for number, record in enumerate(records, start=2):
+            kind, t = record["type"], record.get("t")
+            if kind == "step" and isinstance(t, int | float):
+                run.step_times.append(float(t))
+                run.steps.append(record)
+            elif kind == "telemetry" and record.get("robot") in run.telemetry:
+                try:
+                    frame = decode_packet(record["raw"], verify_checksum=False)
+                except (KeyError, PacketError) as exc:
+                    raise LogError(f"{path}:{number}: unreadable telemetry: {exc}") from None
+                if isinstance(frame, Telemetry) and isinstance(t, int | float):
+                    times, frames = run.telemetry[record["robot"]]
+                    times.append(float(t))
+                    frames.append(frame)
+            elif kind == "event" and isinstance(t, int | float):
+                run.events.append(
+                    Event(
+                        float(t),
+                        str(record.get("level")),
+                        str(record.get("message")),
+                        len(run.events) + 1,
+                    )
+                )
+        if not run.steps:
+            raise LogError(f"{path}: the log has no control steps to replay")
+        return run
+
+    @property
+    def start_s(self) -> float:
+        return self.step_times[0]
+
+    @property
+    def end_s(self) -> float:
+        return self.step_times[-1]
+
+    def step_index(self, t_s: float) -> int:
+        return max(0, bisect.bisect_right(self.step_times, t_s) - 1)
+
+    def snapshot_at(self, t_s: float) -> LoopSnapshot:
+        """What the console showed at ``t_s`` (the last step at or before it)."""
+        index = self.step_index(t_s)
+        step = self.steps[index]
+        now = self.step_times[index]
+        views = []
+        for i, name in enumerate(self.robots):
+            times, frames = self.telemetry[name]
+            j = bisect.bisect_right(times, now) - 1
+            latest = frames[j] if j >= 0 else None
+            age = now - times[j] if j >= 0 else None
+            recent = bisect.bisect_right(times, now) - bisect.bisect_right(times, now - 2.0)
+            command = step.get("commands", {}).get(name)
+            terms = step.get("terms", {}).get(name)
+            stats = LinkStats(
+                name=name,
+                url=str(self.path),
+                state=LinkState.CONNECTED,
+                packets_per_s=recent / 2.0,
+                frames_ok=max(j + 1, 0),
+                bytes_rx=0,
+                bytes_tx=0,
+                bad_frames=MappingProxyType({}),
+                last_error=None,
+                last_frame_error=None,
+                reconnects=0,
+                telemetry_age_s=age,
+                tx_dropped=0,
+            )
+            battery = "ok"
+            if latest is not None:
+                battery = (
+                    "critical"
+                    if latest.battery_v < 10.7
+                    else ("warning" if latest.battery_v < 11.0 else "ok")
+                )
+            views.append(
+                RobotView(
+                    name=name,
+                    role="leader" if i == 0 else f"follower {i}",
+                    link=stats,
+                    telemetry=latest,
+                    telemetry_age_s=age,
+                    command=None if command is None else (int(command[0]), int(command[1])),
+                    sent=bool(step.get("sent", {}).get(name, True)),
+                    terms=None if terms is None else _terms(terms),
+                    battery=battery,
+                )
+            )
+        stick = step.get("joystick")
+        leader = views[0].command or (0, 0)
+        try:
+            formation = FormationMode(step.get("formation", "off"))
+        except ValueError:
+            formation = FormationMode.OFF
+        shown = [e for e in self.events if e.t_s <= now][-50:]
+        return LoopSnapshot(
+            t_s=now,
+            seq=index + 1,
+            formation=formation,
+            controller=str(step.get("controller", "")),
+            broken=step.get("broken"),
+            holding=None,
+            armed=bool(step.get("armed", True)),
+            joystick=None
+            if stick is None
+            else JoystickReading(int(stick[0]), int(stick[1]), "log"),
+            leader_command=leader,
+            robots=tuple(views),
+            rate_hz=0.0,
+            period_s=step.get("period_s"),
+            jitter_s=step.get("jitter_s"),
+            turn_limit_pct=0.0,
+            events=tuple(shown),
+        )
+
+
+class Player:
+    """Playback time over a run: play/pause, speed, seeking. Time comes from ``clock``."""
+
+    def __init__(self, run: RecordedRun, clock=time.monotonic) -> None:
+        self.run = run
+        self.clock = clock
+        self.t_s = run.start_s
+        self.playing = True
+        self.speed = 1.0
+        self._wall = clock()
+
+    def position_s(self) -> float:
+        if self.playing:
+            now = self.clock()
+            self.t_s = min(self.run.end_s, self.t_s + (now - self._wall) * self.speed)
+            self._wall = now
+            if self.t_s >= self.run.end_s:
+                self.playing = False
+        return self.t_s
+
+    def toggle(self) -> None:
+        self.position_s()
+        self.playing = not self.playing
+        self._wall = self.clock()
+        if self.playing and self.t_s >= self.run.end_s:
+            self.t_s = self.run.start_s
+
+    def seek(self, t_s: float) -> None:
+        self.position_s()
+        self.t_s = max(self.run.start_s, min(self.run.end_s, t_s))
+        self._wall = self.clock()
+
+    def faster(self, steps: int) -> None:
+        i = min(range(len(SPEEDS)), key=lambda k: abs(SPEEDS[k] - self.speed))
+        self.speed = SPEEDS[max(0, min(len(SPEEDS) - 1, i + steps))]
+
+
+class _ReplayLoop:
+    """Stands where the control loop is: its snapshot is the player's moment."""
+
+    def __init__(self, player: Player) -> None:
+        self.player = player
+
+    @property
+    def snapshot(self) -> LoopSnapshot:
+        return self.player.run.snapshot_at(self.player.position_s())
+
+    def post(self, intent: object) -> None:  # a recording takes no orders
+        pass
+
+    def stop_all_robots(self) -> None:
+        pass
+
+
+class ReplaySession:
+    """What the app needs of a session, read from a log."""
+
+    gamepad = None
+    phone = None
+    recorder = None
+    server = None
+
+    def __init__(self, run: RecordedRun, clock=time.monotonic) -> None:
+        self.run = run
+        self.player = Player(run, clock)
+        self.loop = _ReplayLoop(self.player)
+        self.robot_names = list(run.robots)
+        self.simulated = run.source == "simulated"
+        self.keyboard = KeyboardJoystick()
+        self.drive = DriveSources(self.keyboard, [])
+        self.drive.active = "replay"
+        self.options = SessionOptions(gamepad=False)
+
+    def shutdown(self) -> None:
+        pass
+
+
+class ReplayApp(EmirConsole, inherit_bindings=False):
+    """The console's panels and plots over a recorded run."""
+
+    CSS = (
+        EmirConsole.CSS
+        + """
+    #replay-bar { height: 1; background: $accent; color: $text; text-style: bold; }
+    """
+    )
+    BINDINGS = [
+        Binding("space", "play_pause", "Play/pause", priority=True),
+        Binding("left", "seek(-5)", "-5 s", priority=True),
+        Binding("right", "seek(5)", "+5 s", priority=True),
+        Binding("home", "seek_to('start')", "Start"),
+        Binding("end", "seek_to('end')", "End"),
+        Binding("plus,equals_sign", "speed(1)", "Faster"),
+        Binding("minus", "speed(-1)", "Slower"),
+        Binding("q,ctrl+c", "quit_replay", "Quit", priority=True),
+    ]
+
+    def __init__(self, session: ReplaySession, *, theme: str | None = None) -> None:
+        super().__init__(session, theme=theme)  # type: ignore[arg-type]
+        self.replay = session
+
+    def compose(self):
+        yield Static(id="replay-bar")
+        yield from super().compose()
+
+    def on_mount(self) -> None:
+        super().on_mount()
+        self._plot_index = -1
+
+    def redraw(self) -> None:
+        player = self.replay.player
+        run = self.replay.run
+        index = run.step_index(player.position_s())
+        if index < self._plot_index:
+            self._refill_plots()
+        else:
+            # Playing faster than the redraw rate skips steps: plot them all.
+            follower = run.robots[1] if len(run.robots) > 1 else None
+            for k in range(self._plot_index + 1, index):
+                self._plot_step(k, follower)
+        self._plot_index = index
+        super().redraw()
+        state = "playing" if player.playing else "paused"
+        self.query_one("#replay-bar", Static).update(
+            f" REPLAY {run.path.name}  {state}  {player.t_s - run.start_s:6.1f} /"
+            f" {run.end_s - run.start_s:.1f} s  ×{player.speed:g}"
+            "   Space play/pause  ←/→ 5 s  Home/End  +/- speed  q quit"
+        )
+
+    def _plot_step(self, k: int, follower: str | None) -> None:
+        run = self.replay.run
+        terms = run.steps[k].get("terms", {}).get(follower) if follower else None
+        t_s = run.step_times[k]
+        self.query_one("#gap-plot").add(t_s, None if not terms else terms.get("gap_cm"))
+        self.query_one("#bearing-plot").add(t_s, None if not terms else terms.get("bearing_deg"))
+
+    def _refill_plots(self) -> None:
+        """After a seek the plots show the 30 s before the new position."""
+        run = self.replay.run
+        t_now = self.replay.player.t_s
+        gap_plot = self.query_one("#gap-plot")
+        bearing_plot = self.query_one("#bearing-plot")
+        gap_plot.samples.clear()
+        bearing_plot.samples.clear()
+        follower = run.robots[1] if len(run.robots) > 1 else None
+        index = run.step_index(t_now)
+        for k in range(run.step_index(t_now - gap_plot.window_s), index):
+            self._plot_step(k, follower)
+        self._plot_index = index - 1
+        self._last_seq = -1
+        self._plots_drawn_s = float("-inf")
+        # Events before the new position were told already; do not toast them again.
+        self._events_seen = max((e.seq for e in run.events if e.t_s <= t_now), default=0)
+
+    def action_play_pause(self) -> None:
+        self.replay.player.toggle()
+        self.redraw()
+
+    def action_seek(self, delta_s: float) -> None:
+        player = self.replay.player
+        player.seek(player.position_s() + delta_s)
+        self._refill_plots()
+        self.redraw()
+
+    def action_seek_to(self, where: str) -> None:
+        run = self.replay.run
+        self.replay.player.seek(run.start_s if where == "start" else run.end_s)
+        self._refill_plots()
+        self.redraw()
+
+    def action_speed(self, steps: int) -> None:
+        self.replay.player.faster(steps)
+        self.redraw()
+
+    def action_quit_replay(self) -> None:
+        self.exit()
+
+    def get_system_commands(self, screen):  # the robots' actions do not apply to a log
+        yield from super(EmirConsole, self).get_system_commands(screen)
+
+
+def run_viewer(path: str | Path, theme: str | None = None) -> None:
+    """Open the viewer on a log (blocks until the operator quits)."""
+    session = ReplaySession(RecordedRun.load(path))
+    ReplayApp(session, theme=theme).run()
