@@ -257,3 +257,100 @@ def test_snapshot_main_screen_120x36(snap_compare) -> None:
 def test_snapshot_three_robots_80x24(snap_compare) -> None:
     app, run_before = _frozen_app(("red", "blue", "yellow"))
     assert snap_compare(app, terminal_size=(80, 24), run_before=run_before)
+
+
+async def test_gains_dialog_applies_live_and_saves_to_the_config(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(120, 40)) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            await pilot.press("t")  # the thesis controller: its gains are easy to name
+            assert await until(pilot, lambda: session.loop.controller_name == "thesis")
+            await pilot.press("g")
+            assert await until(pilot, lambda: app.screen.query("#gain-distance--kp"))
+            assert app.screen.__class__.__name__ == "GainsScreen"
+            field = app.screen.query_one("#gain-distance--kp")
+            field.value = "3.5"
+            app.screen.query_one("#save").press()
+            assert await until(
+                pilot, lambda: session.loop._controllers[0].config.distance.kp == 3.5
+            )
+    finally:
+        session.shutdown()
+    text = (tmp_path / "c.toml").read_text()
+    assert "[gains.thesis]" in text and '"distance.kp" = 3.5' in text
+    from emir_console.config import load_config
+    from emir_console.gains import apply_all, default_config
+
+    table = load_config(tmp_path / "c.toml").gains["thesis"]
+    assert apply_all(default_config("thesis"), table).distance.kp == 3.5  # next start uses it
+
+
+async def test_gains_dialog_rejects_a_bad_number(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(120, 40)) as pilot:
+            await pilot.press("t")
+            assert await until(pilot, lambda: session.loop.controller_name == "thesis")
+            await pilot.press("g")
+            assert await until(pilot, lambda: app.screen.query("#gain-distance--kp"))
+            app.screen.query_one("#gain-distance--kp").value = "fast"
+            app.screen.query_one("#apply").press()
+            await pilot.pause(0.2)
+            assert "distance.kp = 'fast' is not a number" in str(
+                app.screen.query_one("#error").render()
+            )
+    finally:
+        session.shutdown()
+
+
+async def test_arena_view_draws_the_simulated_robots(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.press("v")
+            await pilot.pause(0.4)
+            assert app.screen.__class__.__name__ == "ArenaScreen"
+            drawing = app.screen.query_one("#arena").render().plain
+            assert sum(1 for ch in drawing if 0x2800 < ord(ch) <= 0x28FF) > 20
+            await pilot.press("v")
+            await pilot.pause(0.1)
+            assert app.screen.__class__.__name__ != "ArenaScreen"
+    finally:
+        session.shutdown()
+
+
+async def test_project_themes_load_and_the_choice_is_remembered(tmp_path) -> None:
+    from emir_console.theming import load_themes, remembered_theme
+
+    themes, failed = load_themes(tmp_path / "no-user-themes")
+    names = {t.name for t in themes}
+    assert {"emir-polygon", "emir-high-contrast", "emir-night"} <= names and not failed
+    bad_dir = tmp_path / "user-themes"
+    bad_dir.mkdir()
+    (bad_dir / "broken.toml").write_text('name = "x"\nprimary = \n')
+    _, failed = load_themes(bad_dir)
+    assert failed and "broken.toml" in failed[0]
+    session = live_session(tmp_path)
+    app = make_app(session, theme="emir-high-contrast")
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            assert app.theme == "emir-high-contrast"
+            app.theme = "emir-night"
+            await pilot.pause(0.1)
+    finally:
+        session.shutdown()
+    assert remembered_theme() == "emir-night"
+
+
+def test_console_with_a_mistyped_port_fails_before_the_ui(capsys) -> None:
+    from emir_console.cli import main
+
+    status = main(["--no-gamepad", "--port", "red=/dev/rfcomm-typo"])
+    err = capsys.readouterr().err
+    assert status == 1
+    assert "no such port '/dev/rfcomm-typo'" in err
+    assert "ports here" in err or "rfcomm bind" in err
