@@ -349,14 +349,9 @@ class EmirConsole(App[None]):
 
     def action_drive(self, dx: int, dy: int) -> None:
         self.session.keyboard.step(dx=dx, dy=dy)
-        self.redraw_drive_now()
 
     def action_straight(self) -> None:
         self.session.keyboard.zero_turn()
-
-    def redraw_drive_now(self) -> None:
-        """Key presses feel immediate even between snapshots."""
-        self.query_one(DriveStatus).refresh()
 
     def on_gamepad_button(self, message: GamepadButton) -> None:
         actions = {

@@ -102,27 +102,9 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
         )
         for name in options.robots
     ]
-    loop = ControlLoop(
-        links,
-        ScriptedJoystick(options.script),
-        LoopConfig(
-            rate_hz=options.rate_hz,
-            controller=options.controller,
-            formation=options.formation,
-            mapping=options.mapping,
-            start_armed=True,
-        ),
-        clock=clock,
-        controller_configs=options.controller_configs,
+    loop, figures, recorder = _assemble(
+        options, links, ScriptedJoystick(options.script), clock, "simulated"
     )
-    figures = _Figures(loop, options.robots)
-    recorder = _recorder(options, "simulated")
-    for link in links:
-        link.add_listener(figures.listener(link.name))
-        if recorder is not None:
-            link.add_listener(recorder.frame_listener(link.name))
-    if recorder is not None:
-        loop.add_listener(recorder.on_snapshot)
 
     duration_s = options.duration_s or options.script[-1].t_s
     leader = options.robots[0]
@@ -185,26 +167,7 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
         for link in links:
             started.append(link.start())
         joystick = ScriptedJoystick(options.script, start_s=time.monotonic())
-        loop = ControlLoop(
-            links,
-            joystick,
-            LoopConfig(
-                rate_hz=options.rate_hz,
-                controller=options.controller,
-                formation=options.formation,
-                mapping=options.mapping,
-                start_armed=True,
-            ),
-            controller_configs=options.controller_configs,
-        )
-        figures = _Figures(loop, list(options.ports))
-        recorder = _recorder(options, "serial")
-        for link in links:
-            link.add_listener(figures.listener(link.name))
-            if recorder is not None:
-                link.add_listener(recorder.frame_listener(link.name))
-        if recorder is not None:
-            loop.add_listener(recorder.on_snapshot)
+        loop, figures, recorder = _assemble(options, links, joystick, time.monotonic, "serial")
         duration_s = options.duration_s or options.script[-1].t_s
         loop.start()
         try:
@@ -229,6 +192,32 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
         "loop": _loop_figures(snap, steps),
         "log": None if options.log is None else str(options.log),
     }
+
+
+def _assemble(options: RunOptions, links, joystick, clock, source: str):
+    """The loop, the figures and the recorder of a run, wired to its links."""
+    loop = ControlLoop(
+        links,
+        joystick,
+        LoopConfig(
+            rate_hz=options.rate_hz,
+            controller=options.controller,
+            formation=options.formation,
+            mapping=options.mapping,
+            start_armed=True,  # the script is the operator's explicit action
+        ),
+        clock=clock,
+        controller_configs=options.controller_configs,
+    )
+    figures = _Figures(loop, [link.name for link in links])
+    recorder = _recorder(options, source)
+    for link in links:
+        link.add_listener(figures.listener(link.name))
+        if recorder is not None:
+            link.add_listener(recorder.frame_listener(link.name))
+    if recorder is not None:
+        loop.add_listener(recorder.on_snapshot)
+    return loop, figures, recorder
 
 
 def _recorder(options: RunOptions, source: str) -> Recorder | None:

@@ -309,7 +309,49 @@ class Receiver:
         return None if err is None else f"{err.reason}: {err.message}"
 
 
-class RobotLink:
+class _LinkBase:
+    """What every link shares: a Receiver, counters, the latest telemetry, stats."""
+
+    name: str
+    url: str
+
+    def __init__(self, clock: Clock, scales: Scales, verify_checksum: bool) -> None:
+        self._clock = clock
+        self._rx = Receiver(clock, scales, verify_checksum)
+        self._state = LinkState.CONNECTING
+        self._last_error: str | None = None
+        self._reconnects = 0
+        self._bytes_tx = 0
+        self._tx_dropped = 0
+
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener(frame, arrival_time)`` for every frame (from the reading thread)."""
+        self._rx.listeners.append(listener)
+
+    def latest(self) -> tuple[Telemetry, float] | None:
+        """The newest telemetry and its arrival time (on this link's clock)."""
+        return self._rx.latest
+
+    def telemetry_age_s(self) -> float | None:
+        return self._rx.telemetry_age_s(self._clock())
+
+    @property
+    def state(self) -> LinkState:
+        return self._state
+
+    def stats(self) -> LinkStats:
+        return self._rx.stats(
+            self.name,
+            self.url,
+            self._state,
+            bytes_tx=self._bytes_tx,
+            last_error=self._last_error,
+            reconnects=self._reconnects,
+            tx_dropped=self._tx_dropped,
+        )
+
+
+class RobotLink(_LinkBase):
     """One robot's serial link, with a reader thread and automatic reconnection.
 
     Use as a context manager, or call :meth:`start` and :meth:`close`.
@@ -337,20 +379,14 @@ class RobotLink:
         self.silence_timeout_s = silence_timeout_s
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
-        self._clock = clock
+        super().__init__(clock, scales, verify_checksum)
         self._opener = opener
-        self._rx = Receiver(clock, scales, verify_checksum)
         self._port: serial.SerialBase | None = None
-        self._state = LinkState.CONNECTING
         self._write_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._fault: str | None = None
-        self._last_error: str | None = None
         self._connected_at = 0.0
-        self._reconnects = 0
-        self._bytes_tx = 0
-        self._tx_dropped = 0
         self._sent_motion = False
 
     # ---------------------------------------------------------------- life
@@ -418,32 +454,6 @@ class RobotLink:
             if packet[:3] in MOTION_PREFIXES:
                 self._sent_motion = True
             return True
-
-    def add_listener(self, listener: Listener) -> None:
-        """Call ``listener(frame, arrival_time)`` from the reader thread for every frame."""
-        self._rx.listeners.append(listener)
-
-    def latest(self) -> tuple[Telemetry, float] | None:
-        """The newest telemetry and its arrival time (on this link's clock)."""
-        return self._rx.latest
-
-    def telemetry_age_s(self) -> float | None:
-        return self._rx.telemetry_age_s(self._clock())
-
-    @property
-    def state(self) -> LinkState:
-        return self._state
-
-    def stats(self) -> LinkStats:
-        return self._rx.stats(
-            self.name,
-            self.url,
-            self._state,
-            bytes_tx=self._bytes_tx,
-            last_error=self._last_error,
-            reconnects=self._reconnects,
-            tx_dropped=self._tx_dropped,
-        )
 
     # ---------------------------------------------------------------- thread
 
@@ -521,7 +531,7 @@ class RobotLink:
             self._drop(f"no status packet for {now - last:.1f} s (robot off or out of range?)")
 
 
-class VirtualLink:
+class VirtualLink(_LinkBase):
     """A link to a robot reached through plain callables, on any clock.
 
     The simulator's virtual-time runs use it: ``write`` hands bytes to the
@@ -541,22 +551,14 @@ class VirtualLink:
         verify_checksum: bool = True,
         on_connect: Sequence[bytes] = (protocol.telemetry(True),),
     ) -> None:
+        super().__init__(clock, scales, verify_checksum)
         self.name = name
         self.url = f"virtual://{name}"
         self._write = write
         self._read = read
-        self._clock = clock
-        self._rx = Receiver(clock, scales, verify_checksum)
-        self._bytes_tx = 0
         self._state = LinkState.CONNECTED
-        self._last_error: str | None = None
-        self._tx_dropped = 0
         for packet in on_connect:
             self.send(packet)
-
-    @property
-    def state(self) -> LinkState:
-        return self._state
 
     def set_connected(self, connected: bool, reason: str = "disconnected by test") -> None:
         """Simulate the link going down (sends are dropped) or coming back."""
@@ -579,27 +581,7 @@ class VirtualLink:
             return []
         return self._rx.feed(data)
 
-    def add_listener(self, listener: Listener) -> None:
-        self._rx.listeners.append(listener)
-
-    def latest(self) -> tuple[Telemetry, float] | None:
-        return self._rx.latest
-
-    def telemetry_age_s(self) -> float | None:
-        return self._rx.telemetry_age_s(self._clock())
-
     def close(self, *, stop_robot: bool = True) -> None:
         if stop_robot:
             self.send(protocol.stop())
         self._state = LinkState.CLOSED
-
-    def stats(self) -> LinkStats:
-        return self._rx.stats(
-            self.name,
-            self.url,
-            self._state,
-            bytes_tx=self._bytes_tx,
-            last_error=self._last_error,
-            reconnects=0,
-            tx_dropped=self._tx_dropped,
-        )

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 from rich.text import Text
-from textual.widget import Widget
 
 from emir_console.control import LoopSnapshot
+from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import clip as _clip
-from emir_console.widgets._text import line_keys
 
 
-class DriveStatus(Widget):
+class DriveStatus(LinesWidget):
     """One or two lines under the panels: what the leader is being told and why."""
 
     DEFAULT_CSS = """
@@ -30,7 +29,6 @@ class DriveStatus(Widget):
         self.gamepad: str | None = None
         self.recording: str | None = None
         self.simulated = False
-        self._key: list[tuple] = []
 
     def show(
         self,
@@ -46,19 +44,13 @@ class DriveStatus(Widget):
         self.gamepad = gamepad
         self.recording = recording
         self.simulated = simulated
-        key = line_keys(self.render())
-        if key != self._key:
-            self._key = key
-            self.refresh()
+        self.redraw()
 
-    def _colour(self, attribute: str, fallback: str) -> str:
-        return getattr(self.app.current_theme, attribute, None) or fallback
-
-    def render(self) -> Text:
+    def build(self) -> Text:
         snap = self.snapshot
         text = Text()
         if self.simulated:
-            text.append(" SIMULATED ", style=f"bold reverse {self._colour('accent', 'yellow')}")
+            text.append(" SIMULATED ", style=f"bold reverse {self.colour('accent', 'yellow')}")
             text.append(" ")
         if snap is None:
             text.append("starting…", style="dim")
@@ -73,14 +65,14 @@ class DriveStatus(Widget):
         if snap.armed and snap.leader_scale < 0.99 and (x or y):
             text.append(
                 f"  leader held to {snap.leader_scale:.0%} for the followers",
-                style=f"bold {self._colour('warning', 'yellow')}",
+                style=f"bold {self.colour('warning', 'yellow')}",
             )
         if not snap.armed:
             text.append(
-                "  stick to neutral to drive", style=f"bold {self._colour('warning', 'yellow')}"
+                "  stick to neutral to drive", style=f"bold {self.colour('warning', 'yellow')}"
             )
         if self.gamepad:
             text.append(f"  gamepad: {self.gamepad}", style="dim")
         if self.recording:
-            text.append(f"  ● REC {self.recording}", style=f"bold {self._colour('error', 'red')}")
+            text.append(f"  ● REC {self.recording}", style=f"bold {self.colour('error', 'red')}")
         return _clip(text)

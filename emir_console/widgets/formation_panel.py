@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 from rich.text import Text
-from textual.geometry import Region
-from textual.widget import Widget
 
 from emir_console.control import LoopSnapshot
 from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
-from emir_console.widgets._text import ChangedLines, number, robot_label
+from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import clip as _clip
+from emir_console.widgets._text import number, robot_label
 
 REFERENCE_GAP_CM = 17.0
 
 
-class FormationPanel(Widget):
+class FormationPanel(LinesWidget):
     """Shows each follower's controller terms from the snapshot."""
 
     DEFAULT_CSS = """
@@ -35,8 +34,6 @@ class FormationPanel(Widget):
         super().__init__(id=id)
         self.snapshot: LoopSnapshot | None = None
         self.compact = False
-        self._text: Text | None = None
-        self._lines = ChangedLines()
 
     def show(self, snapshot: LoopSnapshot) -> None:
         self.snapshot = snapshot
@@ -45,22 +42,12 @@ class FormationPanel(Widget):
         title = f"formation {snapshot.formation} · {snapshot.controller}"
         if self.border_title != title:
             self.border_title = title
-        self._redraw()
-
-    def _redraw(self) -> None:
-        """Rebuild the text; refresh only the lines that changed."""
-        self._text = self._build()
-        changed = self._lines.changed(self._text)
-        if changed is None:
-            self.refresh(layout=True)
-        elif changed:
-            width = self.size.width
-            self.refresh(*(Region(0, y, width, 1) for y in changed))
+        self.redraw()
 
     def set_compact(self, compact: bool) -> None:
         if compact != self.compact:
             self.compact = compact
-            self._redraw()
+            self.redraw()
 
     def get_content_height(self, container, viewport, width: int) -> int:
         snap = self.snapshot
@@ -68,15 +55,7 @@ class FormationPanel(Widget):
         per = 2 if self.compact else 4
         return 1 + per * followers
 
-    def _colour(self, attribute: str, fallback: str) -> str:
-        return getattr(self.app.current_theme, attribute, None) or fallback
-
-    def render(self) -> Text:
-        if self._text is None:
-            self._text = self._build()
-        return self._text
-
-    def _build(self) -> Text:
+    def build(self) -> Text:
         snap = self.snapshot
         if snap is None:
             return Text("starting…", style="dim")
@@ -94,18 +73,18 @@ class FormationPanel(Widget):
 
     def _status_words(self, snap: LoopSnapshot) -> Text:
         if snap.broken:
-            return Text(snap.broken, style=f"bold {self._colour('error', 'red')}")
+            return Text(snap.broken, style=f"bold {self.colour('error', 'red')}")
         if snap.holding:
-            return Text(snap.holding, style=f"bold {self._colour('warning', 'yellow')}")
+            return Text(snap.holding, style=f"bold {self.colour('warning', 'yellow')}")
         if snap.formation is FormationMode.OFF:
             return Text("off: followers hold still · b behind  n beside", style="dim")
         return Text.assemble(("on", "bold"), f" · ref {REFERENCE_GAP_CM:g} cm")
 
     def _state_style(self, state: ControlState) -> str:
         return {
-            ControlState.TRACKING: f"bold {self._colour('success', 'green')}",
-            ControlState.CORRECTING: f"bold {self._colour('accent', 'yellow')}",
-            ControlState.LEADER_LOST: f"bold reverse {self._colour('error', 'red')}",
+            ControlState.TRACKING: f"bold {self.colour('success', 'green')}",
+            ControlState.CORRECTING: f"bold {self.colour('accent', 'yellow')}",
+            ControlState.LEADER_LOST: f"bold reverse {self.colour('error', 'red')}",
             ControlState.STOPPED: "bold",
         }.get(state, "")
 

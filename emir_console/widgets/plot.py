@@ -12,17 +12,15 @@ import math
 from collections import deque
 
 from rich.text import Text
-from textual.geometry import Region
-from textual.widget import Widget
 
-from emir_console.widgets._text import ChangedLines
+from emir_console.widgets._lines import LinesWidget
 
 _BRAILLE_BASE = 0x2800
 # Dot bits by (row 0..3, column 0..1) inside one braille cell.
 _DOTS = ((0x01, 0x08), (0x02, 0x10), (0x04, 0x20), (0x40, 0x80))
 
 
-class TimePlot(Widget):
+class TimePlot(LinesWidget):
     """The last ``window_s`` of a signal, with a reference line and a band."""
 
     DEFAULT_CSS = """
@@ -55,8 +53,6 @@ class TimePlot(Widget):
         """The y range shown (values beyond are drawn on the edge)."""
         self.window_s = window_s
         self.samples: deque[tuple[float, float | None]] = deque(maxlen=2000)
-        self._text: Text | None = None
-        self._lines = ChangedLines()
 
     def on_mount(self) -> None:
         self.border_title = self.title
@@ -75,25 +71,8 @@ class TimePlot(Widget):
         self.samples.clear()
         self.redraw()
 
-    def redraw(self) -> None:
-        """Redraw the trace, sending only the rows that changed."""
-        self._text = self._draw(max(4, self.size.width), max(1, self.size.height))
-        changed = self._lines.changed(self._text)
-        if changed is None:
-            self.refresh()
-        elif changed:
-            width = self.size.width
-            self.refresh(*(Region(0, y, width, 1) for y in changed))
-
-    def on_resize(self) -> None:
-        self._text = None
-        self._lines = ChangedLines()
-
-    def render(self) -> Text:
-        if self._text is None:
-            self._text = self._draw(max(4, self.size.width), max(1, self.size.height))
-            self._lines.changed(self._text)
-        return self._text
+    def build(self) -> Text:
+        return self._draw(max(4, self.size.width), max(1, self.size.height))
 
     def _row_of(self, value: float, dots_high: int) -> int:
         low, high = self.span

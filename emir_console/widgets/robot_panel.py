@@ -3,21 +3,20 @@
 from __future__ import annotations
 
 from rich.text import Text
-from textual.geometry import Region
-from textual.widget import Widget
 
 from emir_console.control import BATTERY_CRITICAL_V, BATTERY_WARNING_V, RobotView
 from emir_console.describe import SENSOR_NAMES
 from emir_console.formation import FormationMode, SensorPairs
 from emir_console.link import LinkState
 from emir_console.protocol import IR_MAX_CM, Telemetry
-from emir_console.widgets._text import ChangedLines, bar, robot_colour, robot_label
+from emir_console.widgets._lines import LinesWidget
+from emir_console.widgets._text import bar, robot_colour, robot_label
 from emir_console.widgets._text import clip as _clip
 
 BAR_CELLS = 8
 
 
-class RobotPanel(Widget):
+class RobotPanel(LinesWidget):
     """A robot's panel, redrawn from each snapshot's :class:`RobotView`.
 
     Compact mode (class ``-compact``, for small terminals with many robots)
@@ -46,8 +45,6 @@ class RobotPanel(Widget):
         self.formation = FormationMode.OFF
         self.pairs = SensorPairs()
         self.compact = False
-        self._text: Text | None = None
-        self._lines = ChangedLines()
 
     def on_mount(self) -> None:
         self.border_title = self.robot
@@ -67,22 +64,12 @@ class RobotPanel(Widget):
         subtitle = self._link_word(view)
         if self.border_subtitle != subtitle:
             self.border_subtitle = subtitle
-        self._redraw()
-
-    def _redraw(self) -> None:
-        """Rebuild the text; refresh only the lines that changed."""
-        self._text = self._build()
-        changed = self._lines.changed(self._text)
-        if changed is None:
-            self.refresh(layout=True)
-        elif changed:
-            width = self.size.width
-            self.refresh(*(Region(0, y, width, 1) for y in changed))
+        self.redraw()
 
     def set_compact(self, compact: bool) -> None:
         if compact != self.compact:
             self.compact = compact
-            self._redraw()
+            self.redraw()
 
     def get_content_height(self, container, viewport, width: int) -> int:
         return 3 if self.compact else 6
@@ -98,16 +85,7 @@ class RobotPanel(Widget):
             return "connected" if age <= 0.5 else f"silent {age:.1f} s"
         return str(state)
 
-    def _theme(self, attribute: str, fallback: str) -> str:
-        theme = self.app.current_theme
-        return getattr(theme, attribute, None) or fallback
-
-    def render(self) -> Text:
-        if self._text is None:
-            self._text = self._build()
-        return self._text
-
-    def _build(self) -> Text:
+    def build(self) -> Text:
         view = self.view
         if view is None:
             return Text.assemble(robot_label(self.robot), "  waiting for the first snapshot…")
@@ -128,7 +106,7 @@ class RobotPanel(Widget):
         age_s = view.telemetry_age_s
         # Fresh ages flicker every snapshot; only a late packet is worth a number.
         age = "—" if age_s is None else ("≤0.2 s" if age_s <= 0.2 else f"{age_s:.1f} s")
-        style = "" if s.state is LinkState.CONNECTED else f"bold {self._theme('error', 'red')}"
+        style = "" if s.state is LinkState.CONNECTED else f"bold {self.colour('error', 'red')}"
         text = Text.assemble(
             ("●", robot_colour(self.robot)),
             f" {s.packets_per_s:3.0f} pkt/s  age {age}  bad {s.bad_total}",
@@ -136,7 +114,7 @@ class RobotPanel(Widget):
         if s.state is not LinkState.CONNECTED:
             text.append(f"  {s.state}", style=style)
         if s.checksum_suspect:
-            text.append("  checksums all fail!", style=f"bold {self._theme('error', 'red')}")
+            text.append("  checksums all fail!", style=f"bold {self.colour('error', 'red')}")
         elif s.state is not LinkState.CONNECTED and s.last_error:
             text.append(f"  {s.last_error}", style="dim")
         return text
@@ -148,7 +126,7 @@ class RobotPanel(Widget):
 
     def _ir_cell(self, index: int, distance_cm: int) -> Text:
         highlight = index in self._pair()
-        label_style = f"bold {self._theme('accent', 'yellow')}" if highlight else "dim"
+        label_style = f"bold {self.colour('accent', 'yellow')}" if highlight else "dim"
         cell = Text(SENSOR_NAMES[index], style=label_style)
         if Telemetry.in_range(distance_cm):
             cell.append(" " + bar(distance_cm / IR_MAX_CM, BAR_CELLS))
@@ -173,9 +151,9 @@ class RobotPanel(Widget):
 
     def _battery_line(self, view: RobotView, t: Telemetry) -> Text:
         if t.battery_v < BATTERY_CRITICAL_V:
-            style = f"bold reverse {self._theme('error', 'red')}"
+            style = f"bold reverse {self.colour('error', 'red')}"
         elif t.battery_v < BATTERY_WARNING_V:
-            style = f"bold {self._theme('warning', 'yellow')}"
+            style = f"bold {self.colour('warning', 'yellow')}"
         else:
             style = ""
         cmd = "stop" if view.command is None else f"{view.command[0]:+d}/{view.command[1]:+d}"
