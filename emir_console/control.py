@@ -39,9 +39,38 @@ from emir_console.formation import (
     FormationMode,
     make_controller,
 )
+from emir_console.intents import (
+    Beep,
+    Intent,
+    SetController,
+    SetControllerConfig,
+    SetFormation,
+    SetTurnLimit,
+    StopAll,
+    TurnOff,
+)
 from emir_console.joystick import JoystickReading, JoystickSource, LeaderMapping
 from emir_console.link import LinkState, LinkStats
 from emir_console.protocol import Telemetry
+from emir_console.snapshot import Event, LoopSnapshot, RobotView
+
+__all__ = [
+    "BATTERY_CRITICAL_V",
+    "BATTERY_WARNING_V",
+    "Beep",
+    "ControlLoop",
+    "Event",
+    "Intent",
+    "LoopConfig",
+    "LoopSnapshot",
+    "RobotView",
+    "SetController",
+    "SetControllerConfig",
+    "SetFormation",
+    "SetTurnLimit",
+    "StopAll",
+    "TurnOff",
+]
 
 BATTERY_WARNING_V = 11.0
 BATTERY_CRITICAL_V = 10.7
@@ -63,127 +92,6 @@ class Link(Protocol):
 
     @property
     def state(self) -> LinkState: ...
-
-
-# ---------------------------------------------------------------- intents
-
-
-@dataclass(frozen=True)
-class SetFormation:
-    """Operator: formation off, behind or beside (also re-arms a broken formation)."""
-
-    mode: FormationMode
-
-
-@dataclass(frozen=True)
-class SetController:
-    """Operator: use the named controller (``thesis`` or ``default``) from now on."""
-
-    name: str
-
-
-@dataclass(frozen=True)
-class SetControllerConfig:
-    """Operator: new gains for a controller (its state restarts)."""
-
-    name: str
-    config: object
-
-
-@dataclass(frozen=True)
-class SetTurnLimit:
-    turn_limit_pct: float
-
-
-@dataclass(frozen=True)
-class Beep:
-    """Every robot beeps for ``duration_ds`` tenths of a second."""
-
-    duration_ds: int = 3
-
-
-@dataclass(frozen=True)
-class StopAll:
-    """Everything stops at once; formation off; the stick must return to neutral."""
-
-    reason: str = "stop pressed"
-
-
-@dataclass(frozen=True)
-class TurnOff:
-    """Every robot is stopped and switched off."""
-
-
-Intent = (
-    SetFormation | SetController | SetControllerConfig | SetTurnLimit | Beep | StopAll | TurnOff
-)
-
-
-# ---------------------------------------------------------------- snapshot
-
-
-@dataclass(frozen=True)
-class Event:
-    """Something the operator should read: a failsafe, a warning, a change."""
-
-    t_s: float
-    level: str
-    """info, warning or error."""
-    message: str
-    seq: int = 0
-    """Counts up over the run, so a reader can tell new events from seen ones."""
-
-
-@dataclass(frozen=True)
-class RobotView:
-    """One robot as the loop saw it at one step."""
-
-    name: str
-    role: str
-    """``leader`` or ``follower k``."""
-    link: LinkStats
-    telemetry: Telemetry | None
-    telemetry_age_s: float | None
-    command: tuple[int, int] | None
-    """The (speed, rotation) sent this step; None means ``stop`` was sent."""
-    sent: bool
-    """False if the link was down and nothing could be sent."""
-    terms: ControlTerms | None = None
-    battery: str = "ok"
-    """ok, warning (< 11.0 V) or critical (< 10.7 V)."""
-
-
-@dataclass(frozen=True)
-class LoopSnapshot:
-    """Everything the UI and the recorder need, immutable."""
-
-    t_s: float
-    seq: int
-    formation: FormationMode
-    controller: str
-    broken: str | None
-    """Why the formation is broken (everything stopped until the operator acts), or None."""
-    holding: str | None
-    """Why the formation is waiting (everything stopped until the reason clears), or None."""
-    armed: bool
-    """False until the stick has returned to neutral after a stop."""
-    joystick: JoystickReading | None
-    leader_command: tuple[int, int]
-    robots: tuple[RobotView, ...]
-    rate_hz: float
-    period_s: float | None
-    """Measured mean period over the last steps."""
-    jitter_s: float | None
-    """Standard deviation of the measured period."""
-    turn_limit_pct: float
-    leader_scale: float = 1.0
-    """How much the followers let the leader go (1 = full speed; 0 = waiting for them)."""
-    events: tuple[Event, ...] = ()
-    error: str | None = None
-
-    @property
-    def leader(self) -> RobotView:
-        return self.robots[0]
 
 
 # ---------------------------------------------------------------- loop

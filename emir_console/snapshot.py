@@ -1,0 +1,74 @@
+"""Immutable snapshots the control loop publishes each step, for the UI and the recorder."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from emir_console.formation import ControlTerms, FormationMode
+from emir_console.joystick import JoystickReading
+from emir_console.link import LinkStats
+from emir_console.protocol import Telemetry
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the operator should read: a failsafe, a warning, a change."""
+
+    t_s: float
+    level: str
+    """info, warning or error."""
+    message: str
+    seq: int = 0
+    """Counts up over the run, so a reader can tell new events from seen ones."""
+
+
+@dataclass(frozen=True)
+class RobotView:
+    """One robot as the loop saw it at one step."""
+
+    name: str
+    role: str
+    """``leader`` or ``follower k``."""
+    link: LinkStats
+    telemetry: Telemetry | None
+    telemetry_age_s: float | None
+    command: tuple[int, int] | None
+    """The (speed, rotation) sent this step; None means ``stop`` was sent."""
+    sent: bool
+    """False if the link was down and nothing could be sent."""
+    terms: ControlTerms | None = None
+    battery: str = "ok"
+    """ok, warning (< 11.0 V) or critical (< 10.7 V)."""
+
+
+@dataclass(frozen=True)
+class LoopSnapshot:
+    """Everything the UI and the recorder need, immutable."""
+
+    t_s: float
+    seq: int
+    formation: FormationMode
+    controller: str
+    broken: str | None
+    """Why the formation is broken (everything stopped until the operator acts), or None."""
+    holding: str | None
+    """Why the formation is waiting (everything stopped until the reason clears), or None."""
+    armed: bool
+    """False until the stick has returned to neutral after a stop."""
+    joystick: JoystickReading | None
+    leader_command: tuple[int, int]
+    robots: tuple[RobotView, ...]
+    rate_hz: float
+    period_s: float | None
+    """Measured mean period over the last steps."""
+    jitter_s: float | None
+    """Standard deviation of the measured period."""
+    turn_limit_pct: float
+    leader_scale: float = 1.0
+    """How much the followers let the leader go (1 = full speed; 0 = waiting for them)."""
+    events: tuple[Event, ...] = ()
+    error: str | None = None
+
+    @property
+    def leader(self) -> RobotView:
+        return self.robots[0]
