@@ -7,15 +7,14 @@ telemetry with its arrival time, and reconnects with back-off when the device
 vanishes or goes silent. Sending is thread-safe and never blocks for long.
 
 The frame bookkeeping lives in :class:`Receiver`, shared with links that are
-not serial ports (the simulator's virtual-time link).
+not serial ports (the simulator's virtual-time link); opening ports and their
+errors live in :mod:`emir_console.ports` (re-exported here).
 """
 
 from __future__ import annotations
 
 import contextlib
 import enum
-import errno
-import os
 import threading
 import time
 from collections import deque
@@ -27,6 +26,19 @@ import serial
 import serial.tools.list_ports
 
 from emir_console import protocol
+from emir_console.ports import (
+    BAUD_RATE,
+    LinkError,
+    PortBusyError,
+    PortInfo,
+    PortNotFoundError,
+    PortPermissionError,
+    classify_open_error,
+    describe_ports,
+    is_device_path,
+    list_ports,
+    open_port,
+)
 from emir_console.protocol import (
     DEFAULT_SCALES,
     Frame,
@@ -36,11 +48,6 @@ from emir_console.protocol import (
     Telemetry,
 )
 
-BAUD_RATE = 57600
-READ_TIMEOUT_S = 0.1
-"""How long one blocking read waits; bounds how fast close() returns."""
-WRITE_TIMEOUT_S = 0.2
-"""A write that cannot complete this fast is a link fault, never a stalled loop."""
 RATE_WINDOW_S = 2.0
 """Packets per second are counted over this window."""
 MOTION_PREFIXES = frozenset({b"#01", b"#02", b"#03"})
@@ -48,6 +55,25 @@ MOTION_PREFIXES = frozenset({b"#01", b"#02", b"#03"})
 
 Clock = Callable[[], float]
 Listener = Callable[[Frame, float], None]
+
+__all__ = [
+    "BAUD_RATE",
+    "LinkError",
+    "LinkState",
+    "LinkStats",
+    "PortBusyError",
+    "PortInfo",
+    "PortNotFoundError",
+    "PortPermissionError",
+    "Receiver",
+    "RobotLink",
+    "VirtualLink",
+    "classify_open_error",
+    "describe_ports",
+    "is_device_path",
+    "list_ports",
+    "open_port",
+]
 
 
 class LinkState(enum.StrEnum):
@@ -57,124 +83,6 @@ class LinkState(enum.StrEnum):
     CONNECTED = "connected"
     RECONNECTING = "reconnecting"
     CLOSED = "closed"
-
-
-class LinkError(Exception):
-    """A port that cannot be used; the message says what to do."""
-
-
-class PortNotFoundError(LinkError):
-    """The device does not exist (often a typo); lists the ports that do."""
-
-
-class PortPermissionError(LinkError):
-    """The user may not open the device; names the group that grants access."""
-
-
-class PortBusyError(LinkError):
-    """Another program holds the port."""
-
-
-@dataclass(frozen=True, slots=True)
-class PortInfo:
-    """A serial port the OS knows of."""
-
-    device: str
-    description: str
-    hwid: str
-
-
-def list_ports() -> list[PortInfo]:
-    """Serial ports on this machine (ttyS, ttyUSB, ttyACM, rfcomm, COM…), sorted."""
-    ports = [
-        PortInfo(p.device, p.description or "", p.hwid or "")
-        for p in serial.tools.list_ports.comports()
-    ]
-    # rfcomm devices are listed by pyserial only when bound; add any that exist.
-    known = {p.device for p in ports}
-    with contextlib.suppress(OSError):
-        for entry in sorted(os.listdir("/dev")):
-            if entry.startswith("rfcomm") and f"/dev/{entry}" not in known:
-                ports.append(PortInfo(f"/dev/{entry}", "Bluetooth RFCOMM", ""))
-    return sorted(ports, key=lambda p: p.device)
-
-
-def describe_ports(ports: Sequence[PortInfo] | None = None) -> str:
-    """One line naming the ports that exist, or what to check when there are none."""
-    ports = list_ports() if ports is None else ports
-    if not ports:
-        return (
-            "no serial ports found: pair the robot and bind it"
-            " (sudo rfcomm bind 0 <robot's Bluetooth address>), or plug in the USB adapter"
-        )
-    return "ports here: " + ", ".join(
-        f"{p.device} ({p.description})" if p.description and p.description != "n/a" else p.device
-        for p in ports
-    )
-
-
-def is_device_path(url: str) -> bool:
-    """True for a plain device name (``/dev/rfcomm0``, ``COM5``), False for a URL."""
-    return "://" not in url
-
-
-def _group_of(path: str) -> str | None:
-    try:
-        import grp
-
-        return grp.getgrgid(os.stat(path).st_gid).gr_name
-    except (ImportError, KeyError, OSError):
-        return None
-
-
-def classify_open_error(url: str, exc: BaseException) -> LinkError:
-    """Turn pyserial's open failure into an error that says what to do."""
-    text = str(exc)
-    code = getattr(exc, "errno", None)
-    if code == errno.ENOENT or "FileNotFoundError" in text or "No such file" in text:
-        return PortNotFoundError(f"no such port {url!r}; {describe_ports()}")
-    if (
-        code in (errno.EACCES, errno.EPERM)
-        or "PermissionError" in text
-        or "ermission denied" in text
-    ):
-        group = _group_of(url) or "dialout"
-        return PortPermissionError(
-            f"permission denied opening {url!r}: it belongs to the group {group!r};"
-            f" add yourself with 'sudo usermod -aG {group} $USER' and log in again"
-        )
-    if code == errno.EBUSY or "exclusively lock" in text or "Access is denied" in text:
-        return PortBusyError(
-            f"{url!r} is busy: another program holds it (find it with 'fuser {url}';"
-            " close minicom, screen, another emir-console, or stop ModemManager)"
-        )
-    return LinkError(f"cannot open {url!r}: {text}")
-
-
-def open_port(url: str) -> serial.SerialBase:
-    """Open ``url`` at 57600 8N1, exclusively where the OS supports it.
-
-    Raises a :class:`LinkError` subclass that says what to do.
-    """
-    if is_device_path(url) and url.startswith("/") and not os.path.exists(url):
-        raise PortNotFoundError(f"no such port {url!r}; {describe_ports()}")
-    try:
-        port = serial.serial_for_url(
-            url,
-            baudrate=BAUD_RATE,
-            bytesize=serial.EIGHTBITS,
-            parity=serial.PARITY_NONE,
-            stopbits=serial.STOPBITS_ONE,
-            timeout=READ_TIMEOUT_S,
-            write_timeout=WRITE_TIMEOUT_S,
-            do_not_open=True,
-        )
-        if is_device_path(url) and os.name == "posix":
-            port.exclusive = True
-        port.open()
-    except (serial.SerialException, OSError, ValueError) as exc:
-        raise classify_open_error(url, exc) from exc
-    return port
 
 
 @dataclass(frozen=True, slots=True)
