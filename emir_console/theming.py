@@ -30,15 +30,32 @@ def _theme_from_toml(text: str, origin: str) -> Theme:
     return Theme(**data)
 
 
+def _shipped_themes():
+    """The shipped themes: the installed ``emir_console.themes``, or ``themes/`` in a checkout.
+
+    The top-level ``themes/`` folder is installed as ``emir_console.themes``;
+    running from a source tree (tests, a developer's checkout) imports
+    ``emir_console`` from the tree, where the folder sits beside it instead.
+    """
+    try:
+        return resources.files("emir_console.themes")
+    except (ModuleNotFoundError, TypeError):
+        checkout = Path(__file__).resolve().parent.parent / "themes"
+        return checkout if checkout.is_dir() else None
+
+
 def load_themes(user_dir: Path | None = None) -> tuple[list[Theme], list[str]]:
     """(loaded themes, messages for files that failed)."""
     loaded: list[Theme] = []
     failed: list[str] = []
-    package = resources.files("emir_console.themes")
     sources: list[tuple[str, str]] = []
-    for entry in sorted(package.iterdir(), key=lambda e: e.name):
-        if entry.name.endswith(".toml"):
-            sources.append((entry.name, entry.read_text(encoding="utf-8")))
+    package = _shipped_themes()
+    if package is None:
+        failed.append("the project's themes are missing from this installation")
+    else:
+        for entry in sorted(package.iterdir(), key=lambda e: e.name):
+            if entry.name.endswith(".toml"):
+                sources.append((entry.name, entry.read_text(encoding="utf-8")))
     user_dir = user_dir or default_config_path().parent / "themes"
     if user_dir.is_dir():
         for path in sorted(user_dir.glob("*.toml")):
