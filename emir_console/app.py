@@ -110,6 +110,7 @@ class EmirConsole(App[None]):
         self._last_seq = -1
         self._plots_drawn_s = float("-inf")
         self._tmux_attached = False
+        self._gamepad_seen: str | None = None
         """True once a tmux client was seen attached (a detach then stops the robots)."""
         self._theme_failures: list[str] = []
 
@@ -241,6 +242,13 @@ class EmirConsole(App[None]):
             bearing_plot.redraw()
         drive = self.session.drive
         gamepad = self.session.gamepad
+        pad_name = gamepad.device_name if gamepad is not None else None
+        if pad_name != self._gamepad_seen:
+            if pad_name:
+                self.notify(f"gamepad connected: {pad_name} (left stick drives)")
+            elif self._gamepad_seen:
+                self.notify("gamepad disconnected: the leader stops", severity="warning")
+            self._gamepad_seen = pad_name
         recorder = self.session.recorder
         self.query_one(DriveStatus).show(
             snap,

@@ -255,6 +255,11 @@ def session_options(args: argparse.Namespace):
         verify_checksum=not args.no_verify_checksum,
         controller_configs=configs,
         config_path=config_path,
+        flip_rotation=tuple(
+            parse_robot_names(",".join(args.flip_rotation))
+            if args.flip_rotation
+            else file_cfg.flip_rotation
+        ),
     )
     if args.log_dir:
         options.log_dir = Path(args.log_dir)
@@ -308,6 +313,12 @@ def _add_console_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="simulator seed")
     p.add_argument("--no-verify-checksum", action="store_true", help="accept wrong checksums")
     p.add_argument("--log-dir", metavar="DIR", help="where 'r' records logs (./runs)")
+    p.add_argument(
+        "--flip-rotation",
+        action="append",
+        metavar="NAME",
+        help="a robot whose firmware turns right for positive rotation (repeatable)",
+    )
 
 
 # ---------------------------------------------------------------- parser

@@ -100,11 +100,21 @@ class FileConfig:
     rate_hz: float | None = None
     turn_limit_pct: float | None = None
     controller: str | None = None
+    flip_rotation: list[str] = field(default_factory=list)
+    """Robots whose firmware turns the other way (positive r turns right)."""
     gains: dict[str, dict[str, float]] = field(default_factory=dict)
     path: Path | None = None
 
 
-_TOP_KEYS = {"robots", "theme", "rate_hz", "turn_limit_pct", "controller", "gains"}
+_TOP_KEYS = {
+    "robots",
+    "theme",
+    "rate_hz",
+    "turn_limit_pct",
+    "controller",
+    "gains",
+    "flip_rotation",
+}
 
 
 def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
@@ -174,6 +184,16 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
                 f" {', '.join(CONTROLLERS)} (in quotes)"
             )
         cfg.controller = data["controller"]
+    flip = data.get("flip_rotation", [])
+    if not isinstance(flip, list) or not all(isinstance(n, str) for n in flip):
+        raise ConfigError(
+            f"{path}: flip_rotation = {flip!r} must be a list of robot names,"
+            ' e.g. flip_rotation = ["blue"]'
+        )
+    try:
+        cfg.flip_rotation = parse_robot_names(",".join(flip)) if flip else []
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: flip_rotation: {exc}") from None
     gains = data.get("gains", {})
     if not isinstance(gains, dict) or not all(isinstance(v, dict) for v in gains.values()):
         raise ConfigError(f"{path}: [gains.NAME] tables expected, e.g. [gains.default]")

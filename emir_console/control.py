@@ -359,7 +359,14 @@ class ControlLoop:
 
     def _oriented(self, index: int, t: Telemetry) -> Telemetry:
         if self.links[index].name in self.config.flip_rotation:
-            return dataclasses.replace(t, rotation_pct=-t.rotation_pct)
+            # Everything that turns with the robot turns the other way in its reports.
+            return dataclasses.replace(
+                t,
+                rotation_pct=-t.rotation_pct,
+                azimuth_deg=(360.0 - t.azimuth_deg) % 360.0,
+                angle_deg=None if t.angle_deg is None else -t.angle_deg,
+                angle_count=None if t.angle_count is None else -t.angle_count,
+            )
         return t
 
     def _send(self, index: int, cmd: tuple[int, int] | None) -> bool:

@@ -54,6 +54,8 @@ class SessionOptions:
     config_path: Path = field(default_factory=default_config_path)
     """Where "save gains" writes."""
     sim_world: dict[str, object] = field(default_factory=dict)
+    flip_rotation: tuple[str, ...] = ()
+    """Robots whose firmware turns the other way: r is negated to and from them."""
 
 
 class DriveSources:
@@ -162,6 +164,7 @@ class Session:
                 controller=opts.controller,
                 formation=opts.formation,
                 mapping=opts.mapping,
+                flip_rotation=opts.flip_rotation,
             ),
             clock=self.clock,
             controller_configs=opts.controller_configs,

@@ -182,7 +182,9 @@ def test_unknown_keys_are_listed_with_the_known_ones(tmp_path: Path) -> None:
         load_config(path)
     message = str(info.value)
     assert "unknown setting(s) rate, them" in message
-    assert "known: controller, gains, rate_hz, robots, theme, turn_limit_pct" in message
+    assert "known: controller, flip_rotation, gains, rate_hz, robots, theme, turn_limit_pct" in (
+        message
+    )
 
 
 @pytest.mark.parametrize(
@@ -293,3 +295,11 @@ def test_non_utf8_config_is_a_config_error(tmp_path: Path) -> None:
     path = write(tmp_path, 'theme = "caf\xe9"\n'.encode("latin-1"))
     with pytest.raises(ConfigError, match="is not a UTF-8 text file; save it as UTF-8"):
         load_config(path)
+
+
+def test_flip_rotation_names_known_robots(tmp_path: Path) -> None:
+    assert load_config(write(tmp_path, 'flip_rotation = ["blue"]\n')).flip_rotation == ["blue"]
+    with pytest.raises(ConfigError, match="flip_rotation: unknown robot 'green'"):
+        load_config(write(tmp_path, 'flip_rotation = ["green"]\n'))
+    with pytest.raises(ConfigError, match="must be a list of robot names"):
+        load_config(write(tmp_path, 'flip_rotation = "blue"\n'))

@@ -276,3 +276,11 @@ def test_leader_with_stale_telemetry_is_stopped_even_without_formation() -> None
     stick.y = 20
     tick(clock, links, loop)
     assert endpoints[0].last().args() == (20, 0)
+
+
+def test_flipped_robot_gets_negated_rotation_and_reports_are_turned_back() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True, flip_rotation=("red",))
+    stick.x, stick.y = 20, 30  # r = +10: turn left in the eMIR convention
+    snap = tick(clock, links, loop)
+    assert endpoints[0].last().args() == (30, -10)  # this firmware turns left on -r
+    assert snap.leader_command == (30, 10)
