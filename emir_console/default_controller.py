@@ -87,6 +87,9 @@ class DefaultConfig:
     slow_edge_margin_cm: float = 1.0
     """Slow down when a ray's hit is estimated within this of the plate's edge."""
     min_leader_scale: float = 0.65
+    start_aligned_sigma_deg: float | None = 1.5
+    """The followers are placed in formation, parallel to their predecessor within this
+    (None: no such assumption); see ``LeaderPoseFilter.initialize``."""
 
     def odometry(self) -> OdometryConfig:
         """The odometry settings both robots' tracks use."""
@@ -245,7 +248,8 @@ class DefaultController:
                 if any(flt.update(readings).used):
                     self._last_seen_s = inputs.now_s
             elif both and (self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps):
-                flt.initialize(readings[0], readings[1])  # type: ignore[arg-type]
+                aligned = cfg.start_aligned_sigma_deg if self._lost_since_s is None else None
+                flt.initialize(readings[0], readings[1], aligned)  # type: ignore[arg-type]
                 self._last_seen_s = inputs.now_s
                 self._lost_since_s = None
         lost_reason = self._lost_reason(inputs.now_s)

@@ -99,30 +99,6 @@ def ray_hit(ray: Ray, surface: Surface, state: State) -> tuple[float, float] | N
     return range_cm, along_cm
 
 
-def relative_motion(
-    state: State, follower: tuple[float, float], leader: tuple[float, float]
-) -> State:
-    """d/dt of the leader pose given (v_cm_s, w_rad_s) of follower and leader."""
-    x, y, psi = state
-    v_f, w_f = follower
-    v_l, w_l = leader
-    return (v_l * math.cos(psi) - v_f + w_f * y, v_l * math.sin(psi) - w_f * x, w_l - w_f)
-
-
-def propagate(
-    state: State, follower: tuple[float, float], leader: tuple[float, float], dt_s: float
-) -> State:
-    """Integrate :func:`relative_motion` over dt_s (midpoint rule, 50 ms substeps)."""
-    steps = max(1, math.ceil(dt_s / 0.05))
-    h = dt_s / steps
-    for _ in range(steps):
-        k1 = relative_motion(state, follower, leader)
-        mid = tuple(a + 0.5 * h * b for a, b in zip(state, k1, strict=True))
-        k2 = relative_motion(mid, follower, leader)  # type: ignore[arg-type]
-        state = tuple(a + h * b for a, b in zip(state, k2, strict=True))  # type: ignore[assignment]
-    return state
-
-
 @dataclass(frozen=True)
 class FilterNoise:
     """Noise model: ranger noise grows like d² (the Sharp's ~1/d characteristic)."""
@@ -130,23 +106,20 @@ class FilterNoise:
     range_sigma_cm: float = 1.0
     """Ranger noise at range_ref_cm."""
     range_ref_cm: float = 17.0
-    position_sigma_cm_per_sqrt_s: float = 3.0
-    heading_sigma_deg_per_sqrt_s: float = 1.0
-    """Unmodelled turning of the leader (it rotates about its own axle)."""
-    follower_turn_sigma_deg_per_sqrt_s: float = 2.0
-    """Unmodelled turning of the follower itself (its wheel loop's asymmetries).
-
-    The follower turning by dθ swings the whole scene: the leader's pose moves
-    by (y·dθ, −x·dθ, −dθ). Modelled as correlated process noise, so a change of
-    the measured relative heading also moves the lateral estimate, which the
-    two parallel rays cannot see directly.
-    """
+    pair_bias_sigma_cm: float = 0.5
+    """Prior σ of the pair's differential bias b (s2 − s1 reads 14·tan ψ + b): unequal
+    gains and whole-cm rounding of two Sharp rangers; 0.5 cm ≈ 2° of apparent tilt.
+    Only the plate's edges (and their absence) separate it from the relative heading."""
+    aligned_gate_sigma: float = 2.5
+    """A start tilt beyond this many sigmas of "placed parallel" drops that prior."""
     gate_sigma: float = 3.5
     """Readings whose innovation exceeds this many sigmas are spikes."""
     spike_accept_after: int = 3
     """After this many consecutive spikes on one ray the filter believes the ray again."""
     edge_sigma_cm: float = 2.0
     """Uncertainty of the "this ray just left the face" pseudo-measurement."""
+    edge_confirm_readings: int = 2
+    """Blank readings in a row (with the partner on the face) before a ray is past the edge."""
     initial_along_sigma_cm: float = 3.0
     odometry_position_sigma_cm_per_sqrt_s: float = 3.0
     """With odometry increments (``predict_motion``), scaled by their quality."""
@@ -172,17 +145,21 @@ class LeaderPoseFilter:
     def __init__(self, geometry: PairGeometry, noise: FilterNoise = FilterNoise()) -> None:
         self.geometry = geometry
         self.noise = noise
-        self.state: State = geometry.reference
-        self.cov = np.eye(3)
-        self.initialized = False
-        self._spike_runs = [0, 0]
+        self.bias_cm = 0.0
+        """The pair's differential bias b (a fourth filter state, kept across losses)."""
+        self._bias_var = noise.pair_bias_sigma_cm**2
+        self.reset()
 
     def reset(self) -> None:
         """Forget the leader (after a loss): the next valid pair re-initialises."""
-        self.state = self.geometry.reference
-        self.cov = np.eye(3)
+        if hasattr(self, "cov"):  # the rangers' bias outlives the leader
+            self._bias_var = min(float(self.cov[3, 3]), self.noise.pair_bias_sigma_cm**2)
+        self.state: State = self.geometry.reference
+        self.cov = np.diag([1.0, 1.0, 1.0, self._bias_var])
+        """Covariance of (x_cm, y_cm, heading_rad, bias_cm)."""
         self.initialized = False
         self._spike_runs = [0, 0]
+        self._blank_runs = [0, 0]
 
     def range_sigma_cm(self, range_cm: float) -> float:
         n = self.noise
@@ -198,8 +175,15 @@ class LeaderPoseFilter:
         hits = [h[0] for h in self.predicted(state) if h is not None]
         return sum(hits) / len(hits) if hits else math.inf
 
-    def initialize(self, s1_cm: float, s2_cm: float) -> None:
-        """Start from a pair of valid readings: tilt from their difference, gap from their mean."""
+    def initialize(
+        self, s1_cm: float, s2_cm: float, aligned_sigma_deg: float | None = None
+    ) -> None:
+        """Start from a pair of valid readings: tilt from their difference, gap from their mean.
+
+        ``aligned_sigma_deg``: the robots were placed in formation, parallel to
+        within this — a prior on the relative heading that, with the rays'
+        tilt, tells the pair's bias from a real heading (None: no such prior).
+        """
         rx, ry, rpsi = self.geometry.reference
         (r1, r2) = self.geometry.rays
         spacing = math.hypot(r1.origin_x_cm - r2.origin_x_cm, r1.origin_y_cm - r2.origin_y_cm)
@@ -216,34 +200,17 @@ class LeaderPoseFilter:
             # ``along`` grows against the tangent (see ray_hit), so add.
             x += shift * (math.cos(psi) * t.tangent_x - math.sin(psi) * t.tangent_y)
             y += shift * (math.sin(psi) * t.tangent_x + math.cos(psi) * t.tangent_y)
+        psi -= math.atan(self.bias_cm / spacing)
         self.state = (x, y, psi)
         along = self.noise.initial_along_sigma_cm**2
-        self.cov = np.diag([along, along, math.radians(5.0) ** 2])
+        self.cov = np.diag([along, along, math.radians(5.0) ** 2, self._bias_var])
         self.initialized = True
         for _ in range(2):
             self.update((round(s1_cm), round(s2_cm)))
-
-    def predict(
-        self, dt_s: float, follower: tuple[float, float], leader: tuple[float, float]
-    ) -> None:
-        """Move the estimate by both robots' motion, (v_cm_s, w_rad_s) each."""
-        if not self.initialized or dt_s <= 0:
-            return
-        base = propagate(self.state, follower, leader, dt_s)
-        jac = np.zeros((3, 3))
-        for k in range(3):
-            bumped = list(self.state)
-            bumped[k] += 1e-4
-            jac[:, k] = (np.array(propagate(tuple(bumped), follower, leader, dt_s)) - base) / 1e-4
-        n = self.noise
-        q_pos = n.position_sigma_cm_per_sqrt_s**2 * dt_s
-        q_psi = math.radians(n.heading_sigma_deg_per_sqrt_s) ** 2 * dt_s
-        x, y, _ = self.state
-        swing = np.array([y, -x, -1.0])
-        q_turn = math.radians(n.follower_turn_sigma_deg_per_sqrt_s) ** 2 * dt_s
-        q = np.diag([q_pos, q_pos, q_psi]) + q_turn * np.outer(swing, swing)
-        self.cov = jac @ self.cov @ jac.T + q
-        self.state = base  # type: ignore[assignment]
+        if aligned_sigma_deg is not None:
+            # Gated: a pair that reads a clear tilt says the robots were *not* parallel.
+            sigma = math.radians(aligned_sigma_deg)
+            self._generic_update(lambda st: st[2], rpsi, sigma, self.noise.aligned_gate_sigma)
 
     def predict_motion(
         self, follower: State, leader: State, dt_s: float, noise_scale: float = 1.0
@@ -262,11 +229,11 @@ class LeaderPoseFilter:
             return compose(compose(inverse(follower), state), leader)
 
         base = moved(self.state)
-        jac = np.zeros((3, 3))
+        jac = np.eye(4)
         for k in range(3):
             bumped = list(self.state)
             bumped[k] += 1e-4
-            jac[:, k] = (np.array(moved(tuple(bumped))) - base) / 1e-4  # type: ignore[arg-type]
+            jac[:3, k] = (np.array(moved(tuple(bumped))) - base) / 1e-4  # type: ignore[arg-type]
         n = self.noise
         travel = abs(follower[0]) + abs(leader[0])
         turn = abs(follower[2]) + abs(leader[2])
@@ -274,9 +241,7 @@ class LeaderPoseFilter:
         q_pos += (n.odometry_slip_fraction * travel) ** 2
         q_psi = (math.radians(n.odometry_heading_sigma_deg_per_sqrt_s) * noise_scale) ** 2 * dt_s
         q_psi += (n.odometry_turn_fraction * turn) ** 2
-        # No follower-turn coupling here (unlike ``predict``): the follower's own
-        # turning is measured by its counters, not guessed from its command.
-        q = np.diag([q_pos, q_pos, q_psi])
+        q = np.diag([q_pos, q_pos, q_psi, 0.0])
         self.cov = jac @ self.cov @ jac.T + q
         self.state = base
 
@@ -294,26 +259,9 @@ class LeaderPoseFilter:
             hit = ray_hit(self.geometry.rays[index], self.geometry.surface, state)
             return None if hit is None else hit[kind]
 
-        base = h(self.state)
-        if base is None:
-            return False
-        row = np.zeros(3)
-        for k in range(3):
-            bumped = list(self.state)
-            bumped[k] += 1e-4
-            other = h(tuple(bumped))  # type: ignore[arg-type]
-            if other is None:
-                return False
-            row[k] = (other - base) / 1e-4
-        innovation = value - base
-        s_var = float(row @ self.cov @ row) + sigma**2
-        if gate is not None and innovation**2 > gate**2 * s_var:
-            return False
-        gain = self.cov @ row / s_var
-        self.state = tuple(np.array(self.state) + gain * innovation)  # type: ignore[assignment]
-        self.cov = (np.eye(3) - np.outer(gain, row)) @ self.cov
-        self.cov = (self.cov + self.cov.T) / 2
-        return True
+        # A range reads s1 − b/2 or s2 + b/2; an along-face position has no bias.
+        bias_coeff = 0.0 if along else (-0.5 if index == 0 else 0.5)
+        return self._generic_update(h, value, sigma, gate, bias_coeff)
 
     def update(self, readings: tuple[int | None, int | None]) -> UpdateReport:
         """Correct with one pair of readings; None means the ray saw nothing (out of range)."""
@@ -330,13 +278,16 @@ class LeaderPoseFilter:
             report.spikes[i] = True
             if self._spike_runs[i] >= self.noise.spike_accept_after:
                 # Persistent "spikes" are a real change: widen belief and take it.
-                self.cov = self.cov * 9.0
+                self.cov[:3, :] *= 3.0
+                self.cov[:, :3] *= 3.0
                 self._spike_runs[i] = 0
                 report.used[i] = self._scalar_update(i, float(value), sigma, None)
         for i, value in enumerate(readings):
             other = readings[1 - i]
             if value is None and other is not None:
                 report.edge[i] = self._edge_update(i)
+            elif value is not None:
+                self._blank_runs[i] = 0
         if all(report.used):
             self._on_face_update()
         return report
@@ -368,12 +319,19 @@ class LeaderPoseFilter:
 
         self._generic_update(h, value, sigma)
 
-    def _generic_update(self, h, value: float, sigma: float) -> bool:
-        """EKF scalar update for measurement function ``h`` (numeric Jacobian)."""
+    def _generic_update(
+        self, h, value: float, sigma: float, gate: float | None = None, bias_coeff: float = 0.0
+    ) -> bool:
+        """EKF scalar update: ``value`` = h(pose) + bias_coeff·b (numeric Jacobian in pose).
+
+        Returns False if ``h`` is undefined there or the innovation exceeds
+        ``gate`` sigmas (None: no gate).
+        """
         base = h(self.state)
         if base is None:
             return False
-        row = np.zeros(3)
+        row = np.zeros(4)
+        row[3] = bias_coeff
         for k in range(3):
             bumped = list(self.state)
             bumped[k] += 1e-4
@@ -381,10 +339,15 @@ class LeaderPoseFilter:
             if other is None:
                 return False
             row[k] = (other - base) / 1e-4
+        innovation = value - base - bias_coeff * self.bias_cm
         s_var = float(row @ self.cov @ row) + sigma**2
+        if gate is not None and innovation**2 > gate**2 * s_var:
+            return False
         gain = self.cov @ row / s_var
-        self.state = tuple(np.array(self.state) + gain * (value - base))  # type: ignore[assignment]
-        self.cov = (np.eye(3) - np.outer(gain, row)) @ self.cov
+        new = np.array([*self.state, self.bias_cm]) + gain * innovation
+        self.state = (float(new[0]), float(new[1]), float(new[2]))
+        self.bias_cm = float(new[3])
+        self.cov = (np.eye(4) - np.outer(gain, row)) @ self.cov
         self.cov = (self.cov + self.cov.T) / 2
         return True
 
@@ -398,10 +361,15 @@ class LeaderPoseFilter:
         side = 1.0 if mine[1] >= partner[1] else -1.0
         if side * mine[1] >= limit + 1.0:
             return False  # already believed off the face
+        # A lone blank reading is as likely a spike (an out-of-range voltage) as an
+        # edge; a real edge stays blank, so it must repeat before it moves the estimate.
+        self._blank_runs[index] += 1
+        if self._blank_runs[index] < self.noise.edge_confirm_readings:
+            return False
         target = side * (limit + 1.0)
         return self._scalar_update(index, target, self.noise.edge_sigma_cm, None, along=True)
 
     def std(self) -> tuple[float, float, float]:
         """Standard deviations of x_cm, y_cm, heading_deg."""
-        d = np.sqrt(np.clip(np.diag(self.cov), 0.0, None))
+        d = np.sqrt(np.clip(np.diag(self.cov)[:3], 0.0, None))
         return float(d[0]), float(d[1]), math.degrees(float(d[2]))
