@@ -52,6 +52,9 @@ class DefaultConfig:
     range_min_cm: int = 10
     range_max_cm: int = 80
     noise: FilterNoise = field(default_factory=FilterNoise)
+    beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=0.0)  # noqa: RUF009 - frozen
+    """Beside, the flank pair's tilt bias is not estimated: the edges there carry the
+    along-track slip, and a bias state soaked their corrections up (measured: worse)."""
     speed: PidGains = PidGains(kp=3.0, ki=0.6, kd=0.0, out_limit=100.0)  # noqa: RUF009 - frozen
     """Speed channel: % per cm of gap error (behind) or along-track slip (beside)."""
     integral_limit_pct: float = 15.0
@@ -86,10 +89,10 @@ class DefaultConfig:
     slow_heading_span_deg: float = 30.0
     slow_edge_margin_cm: float = 1.0
     """Slow down when a ray's hit is estimated within this of the plate's edge."""
-    min_leader_scale: float = 0.65
+    min_leader_scale: float = 0.7
     start_aligned_sigma_deg: float | None = 1.5
-    """The followers are placed in formation, parallel to their predecessor within this
-    (None: no such assumption); see ``LeaderPoseFilter.initialize``."""
+    """Behind: the followers are placed in formation, parallel to their predecessor within
+    this (None: no such assumption); see ``LeaderPoseFilter.initialize``."""
 
     def odometry(self) -> OdometryConfig:
         """The odometry settings both robots' tracks use."""
@@ -222,7 +225,8 @@ class DefaultController:
         if inputs.mode is not self._mode:
             self.reset()
             self._mode = inputs.mode
-            self._filter = LeaderPoseFilter(cfg.geometry(inputs.mode), cfg.noise)
+            noise = cfg.noise if inputs.mode is FormationMode.BEHIND else cfg.beside_noise
+            self._filter = LeaderPoseFilter(cfg.geometry(inputs.mode), noise)
         flt = self._filter
         assert flt is not None
         self._leader.command(inputs.leader_command, inputs.now_s)
@@ -248,7 +252,8 @@ class DefaultController:
                 if any(flt.update(readings).used):
                     self._last_seen_s = inputs.now_s
             elif both and (self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps):
-                aligned = cfg.start_aligned_sigma_deg if self._lost_since_s is None else None
+                first = self._lost_since_s is None and inputs.mode is FormationMode.BEHIND
+                aligned = cfg.start_aligned_sigma_deg if first else None
                 flt.initialize(readings[0], readings[1], aligned)  # type: ignore[arg-type]
                 self._last_seen_s = inputs.now_s
                 self._lost_since_s = None

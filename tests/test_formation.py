@@ -268,7 +268,8 @@ def test_default_asks_the_leader_to_slow_when_lagging():
     assert near[-1].leader_speed_scale == 1.0
     # Moderate by design (benchmark: the leader must keep >= 90 % of its path):
     # a growing lag slows the leader clearly, but never below min_leader_scale.
-    assert DefaultConfig().min_leader_scale <= far[-1].leader_speed_scale < 0.85
+    floor = DefaultConfig().min_leader_scale
+    assert floor <= far[-1].leader_speed_scale < 1.0 - 0.4 * (1.0 - floor)
 
 
 def test_default_stops_on_stale_or_missing_status():
