@@ -283,8 +283,13 @@ class EmirConsole(App[None]):
         self.exit()
 
     def action_stop_all(self) -> None:
+        """Stop now: the stop goes out at once, not at the loop's next step."""
         self.session.keyboard.zero()
         self._post(control.StopAll("Space pressed"))
+        if self.session.loop is not None:
+            # The one place besides quitting where the UI sends directly: a stop
+            # must not wait up to a loop period (sends are thread-safe).
+            self.session.loop.stop_all_robots()
 
     def action_formation(self, mode: str) -> None:
         self._post(control.SetFormation(FormationMode(mode)))
