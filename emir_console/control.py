@@ -335,20 +335,43 @@ class ControlLoop:
         self._leader_scale = scale
 
         sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
-        snapshot = self._publish(
-            now_s,
-            reading,
-            leader_cmd,
-            stats,
-            telemetry,
-            ages,
-            commands,
-            sent,
-            terms,
-            holding,
-            applied_scale,
+        robots = tuple(
+            RobotView(
+                name=link.name,
+                role="leader" if i == 0 else f"follower {i}",
+                link=stats[i],
+                telemetry=telemetry[i],
+                telemetry_age_s=ages[i],
+                command=commands[i],
+                sent=sent[i],
+                terms=terms[i],
+                battery=self._battery_state[link.name],
+            )
+            for i, link in enumerate(self.links)
         )
-        return snapshot
+        periods = list(self._periods)
+        self._seq += 1
+        return self._publish(
+            LoopSnapshot(
+                t_s=now_s,
+                seq=self._seq,
+                formation=self._formation,
+                controller=self._controller_name,
+                broken=self._broken,
+                holding=holding,
+                armed=self._armed,
+                joystick=reading,
+                leader_command=leader_cmd,
+                robots=robots,
+                rate_hz=self.config.rate_hz,
+                period_s=statistics.fmean(periods) if periods else None,
+                jitter_s=statistics.pstdev(periods) if len(periods) > 1 else None,
+                turn_limit_pct=self._mapping.turn_limit_pct,
+                leader_scale=applied_scale,
+                events=tuple(self._events),
+                error=self._error,
+            )
+        )
 
     # ---------------------------------------------------------------- parts
 
@@ -470,61 +493,14 @@ class ControlLoop:
         self._event_count += 1
         self._events.append(Event(now_s, level, message, self._event_count))
 
-    def _publish(
-        self,
-        now_s,
-        reading,
-        leader_cmd,
-        stats,
-        telemetry,
-        ages,
-        commands,
-        sent,
-        terms,
-        holding,
-        applied_scale,
-    ):
-        robots = tuple(
-            RobotView(
-                name=link.name,
-                role="leader" if i == 0 else f"follower {i}",
-                link=stats[i],
-                telemetry=telemetry[i],
-                telemetry_age_s=ages[i],
-                command=commands[i],
-                sent=sent[i],
-                terms=terms[i],
-                battery=self._battery_state[link.name],
-            )
-            for i, link in enumerate(self.links)
-        )
-        periods = list(self._periods)
-        self._seq += 1
-        snapshot = LoopSnapshot(
-            t_s=now_s,
-            seq=self._seq,
-            formation=self._formation,
-            controller=self._controller_name,
-            broken=self._broken,
-            holding=holding,
-            armed=self._armed,
-            joystick=reading,
-            leader_command=leader_cmd,
-            robots=robots,
-            rate_hz=self.config.rate_hz,
-            period_s=statistics.fmean(periods) if periods else None,
-            jitter_s=statistics.pstdev(periods) if len(periods) > 1 else None,
-            turn_limit_pct=self._mapping.turn_limit_pct,
-            leader_scale=applied_scale,
-            events=tuple(self._events),
-            error=self._error,
-        )
+    def _publish(self, snapshot: LoopSnapshot) -> LoopSnapshot:
+        """Make ``snapshot`` the current one and hand it to the listeners."""
         self.snapshot = snapshot
         for listener in self._listeners:
             try:
                 listener(snapshot)
             except Exception as exc:  # a recorder's failure is reported, not fatal
-                self._event(now_s, "error", f"snapshot listener failed: {exc}")
+                self._event(snapshot.t_s, "error", f"snapshot listener failed: {exc}")
         return snapshot
 
 
