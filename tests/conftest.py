@@ -4,11 +4,23 @@ from __future__ import annotations
 
 import socket
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 
 import pytest
 
 from emir_console import protocol as p
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0, step_s: float = 0.01) -> bool:
+    """Poll ``condition`` until it holds or ``timeout_s`` passes (no fixed sleeps in tests)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(step_s)
+    return condition()
+
 
 STATUS = p.encode_status([17, 18, 19, 40, 41, 80], 12.3, 20, -5, 15, 25, 1, 0, 90, 3, 4)
 """A status packet the fake robot answers every read with."""

@@ -26,16 +26,12 @@ from emir_console.link import LinkState
 from emir_console.session import Session, SessionOptions
 from emir_console.sim.server import SimServer
 from emir_console.sim.world import World, WorldConfig
+from tests.conftest import wait_for as _wait_for
 from tests.faults import FaultProxy
 
 
-def wait_for(condition, timeout_s: float = 5.0, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(step_s)
-    return condition()
+def wait_for(condition, timeout_s: float = 5.0) -> bool:
+    return _wait_for(condition, timeout_s, 0.02)
 
 
 @dataclass

@@ -8,7 +8,7 @@ import pytest
 
 from emir_console.gamepad import Gamepad, stick_to_axis
 from emir_console.session import Session, SessionOptions
-from tests.test_link import wait_for
+from tests.conftest import wait_for
 
 
 def test_stick_to_axis_deadzone_and_scale() -> None:

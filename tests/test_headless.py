@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -16,6 +16,7 @@ from emir_console.joystick import parse_script
 from emir_console.protocol import Mode
 from emir_console.sim import world as world_module
 from emir_console.sim.server import SimServer, serve_in_background
+from tests.conftest import wait_for as _wait_for
 
 COURSE = "t,x,y\n0,0,40\n1.5,40,40\n3,0,0\n"
 
@@ -32,13 +33,8 @@ def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
     return status, out, err
 
 
-def wait_for(condition: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
+def wait_for(condition, timeout_s: float = 2.0) -> bool:
+    return _wait_for(condition, timeout_s, 0.02)
 
 
 @pytest.fixture

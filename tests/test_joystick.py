@@ -7,7 +7,7 @@ import os
 import re
 import time
 import tty
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -27,16 +27,7 @@ from emir_console.joystick import (
     parse_script,
     phone_axis,
 )
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
-
+from tests.conftest import wait_for
 
 # ---------------------------------------------------------------- script parsing
 

@@ -9,7 +9,7 @@ import select
 import socket
 import time
 import tty
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 import serial
@@ -25,16 +25,7 @@ from emir_console.link import (
     describe_ports,
     open_port,
 )
-from tests.conftest import STATUS, FakeRobot
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
+from tests.conftest import STATUS, FakeRobot, wait_for
 
 
 def read_available(fd: int, timeout_s: float = 1.0, until: bytes | None = None) -> bytes:

@@ -7,7 +7,7 @@ the far end is the simulator (``emir_console.sim.server``).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
@@ -16,18 +16,10 @@ from emir_console.link import LinkState, RobotLink
 from emir_console.protocol import Mode
 from emir_console.sim.server import SimServer, serve_in_background
 from emir_console.sim.world import World
+from tests.conftest import wait_for
 
 RATE_WINDOW_FULL_S = 2.1
 """packets_per_s counts arrivals over a 2 s window; measure once it is full."""
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
 
 
 def firmware_mode(server: SimServer, name: str) -> Mode:
