@@ -1,0 +1,37 @@
+"""The pure core imports no UI, no serial port, no sockets, no joystick (style.md).
+
+Checked in a fresh interpreter, so what other tests imported does not hide
+a dependency.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+CORE = [
+    "emir_console.protocol",
+    "emir_console.formation",
+    "emir_console.default_controller",
+    "emir_console.estimation",
+    "emir_console.odometry",
+    "emir_console.metrics",
+    "emir_console.sim.model",
+    "emir_console.sim.sensors",
+    "emir_console.sim.firmware",
+    "emir_console.sim.world",
+]
+FORBIDDEN = ["textual", "rich", "serial", "pygame", "socket", "selectors", "threading"]
+
+
+def test_core_modules_import_no_io_or_ui() -> None:
+    code = (
+        "import importlib, json, sys\n"
+        f"for name in {CORE!r}: importlib.import_module(name)\n"
+        f"print(json.dumps([m for m in {FORBIDDEN!r} if m in sys.modules]))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert json.loads(out) == []
