@@ -29,6 +29,7 @@ from emir_console.formation_types import (
 )
 from emir_console.odometry import OdometryConfig, RobotOdometry, between, compose, inverse
 from emir_console.protocol import Telemetry
+from emir_console.reversing import ReverseGains, reverse_heading_reference, reverse_rotation
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,7 @@ class DefaultConfig:
     lead_s: float = 0.2
     """Control acts on the estimate predicted this far ahead (wheel lag compensation)."""
     reverse_blend_cm_s: float = 3.0
+    reverse: ReverseGains = ReverseGains()  # noqa: RUF009 - frozen
     max_speed_pct: int = 100
     max_rotation_pct: int = 60
     tracking_band_cm: float = 2.0
@@ -125,8 +127,8 @@ class DefaultController:
     Each step: advance a lag model of both robots' commands, predict the
     leader's relative pose (EKF) with that motion, correct it with the two
     rangers (range gate, spike gate, edge pseudo-measurements), then compute
-    speed = leader feed-forward + gap PI and rotation = a look-ahead law
-    (behind) or a heading cascade (beside). Lost leader: stop, then rotate
+    speed = leader feed-forward + gap PI and rotation = a look-ahead law (behind;
+    backing up, the reversing law) or a heading cascade (beside). Lost: stop, rotate
     toward its last bearing for a bounded time; never drive without a fix.
     """
 
@@ -329,11 +331,13 @@ class DefaultController:
             qy_rate = v_l * s + w_l * (c * face.center_x_cm - s * face.center_y_cm)
             look_cm = max(qx, 20.0)
             w_pursuit = (qy_rate + cfg.lateral_gain_per_s * qy) / look_cm
-            w_align = w_l + cfg.heading_gain_per_s * psi
-            forward = max(blend, 0.0)
-            w_cmd = forward * w_pursuit + (1 - forward) * w_align
+            # Forward or standing: look-ahead; backing up (unstable zero dynamics): reversing.py.
+            backing, fx = max(-blend, 0.0), face.center_x_cm
+            psi_ref, _ = reverse_heading_reference(x, y, psi, v_l, w_l, ref_x + fx, fx, cfg.reverse)
+            w_back = reverse_rotation(psi, psi_ref, w_l, cfg.reverse)
+            w_cmd = (1 - backing) * w_pursuit + backing * w_back
             angle_error_deg = math.degrees(math.atan2(qy, qx))
-            angle_p = forward * cfg.lateral_gain_per_s * qy / look_cm
+            angle_p = (1 - backing) * cfg.lateral_gain_per_s * qy / look_cm
             speed_error = gap_error
             along_rate = v_l * c - w_l * (s * face.center_x_cm + c * face.center_y_cm)
             lateral_arm = qy
