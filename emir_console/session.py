@@ -17,8 +17,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from emir_console import protocol
 from emir_console.config import default_config_path
-from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot
+from emir_console.control import NEUTRAL_PCT, ControlLoop, LoopConfig, LoopSnapshot
 from emir_console.formation import FormationMode
 from emir_console.joystick import (
     JoystickReading,
@@ -30,8 +31,6 @@ from emir_console.joystick import (
 from emir_console.link import RobotLink
 from emir_console.protocol import Frame
 from emir_console.record import Recorder
-
-NEUTRAL = 5
 
 
 @dataclass
@@ -76,7 +75,9 @@ class DriveSources:
     def read(self, now_s: float) -> JoystickReading | None:
         for source in self.others:
             reading = source.read(now_s)
-            if reading is not None and (abs(reading.x) > NEUTRAL or abs(reading.y) > NEUTRAL):
+            if reading is not None and (
+                abs(reading.x) > NEUTRAL_PCT or abs(reading.y) > NEUTRAL_PCT
+            ):
                 if self.keyboard.setpoint != (0, 0):
                     self.keyboard.zero()
                 self.active = source.name
@@ -236,9 +237,9 @@ class Session:
         self._shut = True
         if self.loop is not None:
             self.loop.stop()  # sends stop to every robot on the way out
-        for link in self.links:
+        for link in self.links:  # also when the loop never started
             with contextlib.suppress(Exception):
-                link.send(b"#00000000/")
+                link.send(protocol.stop())
         for closer in (self.gamepad, self.phone):
             if closer is not None:
                 with contextlib.suppress(Exception):
