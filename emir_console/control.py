@@ -146,6 +146,7 @@ class ControlLoop:
         self._last_step_s: float | None = None
         self._periods: deque[float] = deque(maxlen=50)
         self._leader_scale = 1.0
+        self._leader_turn_scale = 1.0
         self._seq = 0
         self._error: str | None = None
         self._listeners: list[Callable[[LoopSnapshot], None]] = []
@@ -294,11 +295,13 @@ class ControlLoop:
                 self._event(now_s, "error", f"{why}: leader stopped")
         drive = self._armed and not halted and leader_ok
         applied_scale = self._leader_scale if formation_on else 1.0
-        if drive and applied_scale < 1.0:
-            # Speed and turn scale together: the leader keeps its path, only slower.
+        turn_scale = self._leader_turn_scale if formation_on else 1.0
+        if drive and (applied_scale < 1.0 or turn_scale < 1.0):
+            # Speed and turn scale together: the leader keeps its path, only slower;
+            # the turn alone is scaled when the followers cannot hold the arc.
             leader_cmd = (
                 round(leader_cmd[0] * applied_scale),
-                round(leader_cmd[1] * applied_scale),
+                round(leader_cmd[1] * applied_scale * turn_scale),
             )
         if not drive:
             leader_cmd = (0, 0)
@@ -306,7 +309,7 @@ class ControlLoop:
         terms: list[ControlTerms | None] = [None]
 
         # Followers: robot k follows robot k-1.
-        scale = 1.0
+        scale = turn = 1.0
         for k, controller in enumerate(self._controllers, start=1):
             if formation_on and not halted:
                 predecessor = commands[k - 1] or (0, 0)
@@ -325,6 +328,7 @@ class ControlLoop:
                     )
                 )
                 scale = min(scale, max(0.0, min(1.0, result.leader_speed_scale)))
+                turn = min(turn, max(0.0, min(1.0, result.leader_turn_scale)))
                 cmd = (result.speed_pct, result.rotation_pct)
                 commands.append(cmd if cmd != (0, 0) else None)
                 terms.append(result.terms)
@@ -333,6 +337,7 @@ class ControlLoop:
                 commands.append(None)
                 terms.append(None)
         self._leader_scale = scale
+        self._leader_turn_scale = turn
 
         sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
         robots = tuple(

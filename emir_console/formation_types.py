@@ -125,6 +125,9 @@ class FollowerCommand:
     terms: ControlTerms
     leader_speed_scale: float = 1.0
     """0..1: the loop should scale the leader's command (speed and turn) by this."""
+    leader_turn_scale: float = 1.0
+    """0..1: the loop should scale the leader's turn (only) by this, e.g. to keep a
+    reversing pair on an arc the follower can hold."""
 
 
 class Controller(Protocol):

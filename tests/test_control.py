@@ -284,3 +284,20 @@ def test_flipped_robot_gets_negated_rotation_and_reports_are_turned_back() -> No
     snap = tick(clock, links, loop)
     assert endpoints[0].last().args() == (30, -10)  # this firmware turns left on -r
     assert snap.leader_command == (30, 10)
+
+
+def test_followers_can_ask_the_leader_for_a_gentler_turn(monkeypatch) -> None:
+    from dataclasses import replace
+
+    clock, _endpoints, links, stick, loop = rig(2, start_armed=True, controller="thesis")
+    loop.post(SetFormation(FormationMode.BEHIND))
+    tick(clock, links, loop)
+    controller = loop._controllers[0]
+    real_step = controller.step
+    monkeypatch.setattr(
+        controller, "step", lambda inputs: replace(real_step(inputs), leader_turn_scale=0.5)
+    )
+    stick.x, stick.y = 20, -30  # backing up on a turn: r = 10
+    tick(clock, links, loop)  # the follower's request applies from the next step
+    snap = tick(clock, links, loop)
+    assert snap.leader_command == (-30, 5)  # speed kept, turn halved
