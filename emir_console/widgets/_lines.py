@@ -21,6 +21,8 @@ class LinesWidget(Widget):
         super().__init__(id=id)
         self._text: Text | None = None
         self._lines = ChangedLines()
+        self.compact = False
+        """Fewer lines, for small terminals (what that means is the subclass's)."""
 
     def build(self) -> Text:
         """The widget's full text now."""
@@ -35,6 +37,11 @@ class LinesWidget(Widget):
         elif changed:
             width = self.size.width
             self.refresh(*(Region(0, y, width, 1) for y in changed))
+
+    def set_compact(self, compact: bool) -> None:
+        if compact != self.compact:
+            self.compact = compact
+            self.redraw()
 
     def on_resize(self) -> None:
         self._text = None

@@ -33,7 +33,6 @@ class FormationPanel(LinesWidget):
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self.snapshot: LoopSnapshot | None = None
-        self.compact = False
 
     def show(self, snapshot: LoopSnapshot) -> None:
         self.snapshot = snapshot
@@ -43,11 +42,6 @@ class FormationPanel(LinesWidget):
         if self.border_title != title:
             self.border_title = title
         self.redraw()
-
-    def set_compact(self, compact: bool) -> None:
-        if compact != self.compact:
-            self.compact = compact
-            self.redraw()
 
     def get_content_height(self, container, viewport, width: int) -> int:
         snap = self.snapshot

@@ -19,7 +19,7 @@ BAR_CELLS = 8
 class RobotPanel(LinesWidget):
     """A robot's panel, redrawn from each snapshot's :class:`RobotView`.
 
-    Compact mode (class ``-compact``, for small terminals with many robots)
+    Compact mode (``set_compact``, for small terminals with many robots)
     keeps the link, battery, speeds and the formation pair on three lines.
     """
 
@@ -44,7 +44,6 @@ class RobotPanel(LinesWidget):
         """The latest view; None until the first snapshot."""
         self.formation = FormationMode.OFF
         self.pairs = SensorPairs()
-        self.compact = False
 
     def on_mount(self) -> None:
         self.border_title = self.robot
@@ -65,11 +64,6 @@ class RobotPanel(LinesWidget):
         if self.border_subtitle != subtitle:
             self.border_subtitle = subtitle
         self.redraw()
-
-    def set_compact(self, compact: bool) -> None:
-        if compact != self.compact:
-            self.compact = compact
-            self.redraw()
 
     def get_content_height(self, container, viewport, width: int) -> int:
         return 3 if self.compact else 6
