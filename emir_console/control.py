@@ -328,7 +328,10 @@ class ControlLoop:
                     )
                 )
                 scale = min(scale, max(0.0, min(1.0, result.leader_speed_scale)))
-                turn = min(turn, max(0.0, min(1.0, result.leader_turn_scale)))
+                if k == 1:
+                    # Only the first follower's predecessor is the leader, whose turn
+                    # the loop can ease; a later follower's predecessor is a follower.
+                    turn = min(turn, max(0.0, min(1.0, result.leader_turn_scale)))
                 cmd = (result.speed_pct, result.rotation_pct)
                 commands.append(cmd if cmd != (0, 0) else None)
                 terms.append(result.terms)

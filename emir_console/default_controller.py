@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from emir_console import reversing
 from emir_console.estimation import (
     FilterNoise,
     LeaderPoseFilter,
@@ -39,12 +40,10 @@ class DefaultConfig:
     sensors: SensorPairs = field(default_factory=SensorPairs)
     reference_gap_cm: float = 17.0
     robot_length_cm: float = 30.0
-    robot_width_cm: float = 25.0
-    """The leader's rear plate is its full width."""
+    robot_width_cm: float = 25.0  # the leader's rear plate is its full width
     wheel_speed_mps_at_100: float = 0.30
     track_m: float = 0.22
-    command_lag_s: float = 0.3
-    """First-order lag of the robots' own wheel loop (a few hundred ms)."""
+    command_lag_s: float = 0.3  # first-order lag of the robots' own wheel loop
     motion_source: str = "odometry"
     """"odometry": both robots' reported motion (counters, azimuth, rates, validated;
     the lagged command where they fail); "command": the lagged commands only."""
@@ -62,12 +61,9 @@ class DefaultConfig:
     lateral_gain_per_s: float = 1.0
     """Behind: how fast the leader's line-of-sight offset is steered away."""
     heading_gain_per_s: float = 1.5
-    side_gap_gain_per_s: float = 0.6
-    """Beside: rate at which the side-gap error is closed by heading in."""
-    heading_max_deg: float = 20.0
-    """Beside: largest heading used to close a side gap."""
-    lead_s: float = 0.2
-    """Control acts on the estimate predicted this far ahead (wheel lag compensation)."""
+    side_gap_gain_per_s: float = 0.6  # beside: rate the side-gap error is closed by heading in
+    heading_max_deg: float = 20.0  # beside: largest heading used to close a side gap
+    lead_s: float = 0.2  # control acts on the estimate this far ahead (wheel lag)
     reverse_blend_cm_s: float = 3.0
     reverse: ReverseGains = ReverseGains()  # noqa: RUF009 - frozen
     max_speed_pct: int = 100
@@ -75,8 +71,7 @@ class DefaultConfig:
     tracking_band_cm: float = 2.0
     tracking_band_deg: float = 5.0
     stale_after_s: float = 0.5
-    lost_after_s: float = 0.6
-    """No usable reading for this long, or sigma beyond the limits below: leader lost."""
+    lost_after_s: float = 0.6  # no usable reading this long, or sigma past the limits: lost
     lost_gap_sigma_cm: float = 8.0
     lost_heading_sigma_deg: float = 25.0
     reacquire_steps: int = 2
@@ -156,6 +151,7 @@ class DefaultController:
         self._lost_since_s: float | None = None
         self._search_sign = 0.0
         self._valid_pairs = 0
+        self._turn = reversing.LeaderTurnScale()
 
     # -- motion -------------------------------------------------------------
 
@@ -336,6 +332,9 @@ class DefaultController:
             psi_ref, _ = reverse_heading_reference(x, y, psi, v_l, w_l, ref_x + fx, fx, cfg.reverse)
             w_back = reverse_rotation(psi, psi_ref, w_l, cfg.reverse)
             w_cmd = (1 - backing) * w_pursuit + backing * w_back
+            # Backing up, ask the leader for an arc the follower can hold (reversing.py).
+            kappa = reversing.feasible_curvature_per_cm(ref_x + fx, ref_x, cfg.reverse)
+            turn_scale = self._turn.update(v_l, w_l, cfg.rad_s_per_pct, kappa, backing)
             angle_error_deg = math.degrees(math.atan2(qy, qx))
             angle_p = (1 - backing) * cfg.lateral_gain_per_s * qy / look_cm
             speed_error = gap_error
@@ -351,7 +350,7 @@ class DefaultController:
             angle_error_deg = math.degrees(heading_error)
             angle_p = cfg.heading_gain_per_s * heading_error
             speed_error = x - ref_x  # along-track slip: leader ahead → speed up
-            along_rate, lateral_arm = v_l * math.cos(psi), y
+            along_rate, lateral_arm, turn_scale = v_l * math.cos(psi), y, 1.0
         rot_pct = clamp(w_cmd / cfg.rad_s_per_pct, cfg.max_rotation_pct)
         w_cmd = rot_pct * cfg.rad_s_per_pct
         feed_pct = (along_rate + w_cmd * lateral_arm) / cfg.cm_s_per_pct
@@ -364,7 +363,7 @@ class DefaultController:
         reason = f"gap {gap_cm:.1f} cm, heading {math.degrees(psi):.1f}°"
         terms = ControlTerms(gap_cm, math.degrees(psi), distance, angle, state, reason)
         scale = self._leader_scale(gap_error, psi)
-        return FollowerCommand(speed, rotation, terms, scale)
+        return FollowerCommand(speed, rotation, terms, scale, turn_scale)
 
     def _speed_terms(self, error: float, feed_pct: float, dt_s: float) -> PidTerms:
         """Feed-forward + PI(D) on ``error`` (cm), with a clamped integrator."""
@@ -397,4 +396,5 @@ class DefaultController:
 
     def _emit(self, command: FollowerCommand, now_s: float) -> FollowerCommand:
         self._own.command((command.speed_pct, command.rotation_pct), now_s)
+        self._turn.scale = command.leader_turn_scale
         return command

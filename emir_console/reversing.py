@@ -119,3 +119,49 @@ def reverse_rotation(
 ) -> float:
     """ω_f = ω_l + k_ψ·(ψ − ψ_ref): ψ̇ = −k_ψ·(ψ − ψ_ref), the leader's turn fed forward."""
     return w_l_rad_s + gains.heading_gain_per_s * (psi - psi_ref)
+
+
+def feasible_curvature_per_cm(
+    gap_to_q_cm: float, axle_gap_cm: float, gains: ReverseGains = ReverseGains()
+) -> float:
+    """Largest leader curvature |ω_l / v_l| (1/cm) whose common arc the follower can hold.
+
+    On the arc sin ψ* = κ·|X| (|X|: axle to axle) and Y* = g·sin ψ*. The rays stay on
+    the plate while |Y*| is inside the view band; the narrow band is kept free for the
+    lateral correction: |κ| ≤ (view − narrow) / (g·|X|). 32 cm / 47 cm: R ≥ 3 m.
+    """
+    room = max(gains.view_band_cm - gains.narrow_band_cm, 0.0)
+    return min(room / max(gap_to_q_cm, 1.0), 1.0) / max(axle_gap_cm, 1.0)
+
+
+class LeaderTurnScale:
+    """``leader_turn_scale`` backing up: min(1, feasible / commanded curvature).
+
+    The predecessor's command the follower sees is already scaled by what it returned
+    the step before (rounded to whole %), so the commanded turn is estimated as the
+    set of raw turns consistent with that: the estimate is kept while it fits
+    [(r − ½)/s, (r + ½)/s] and moved to that interval's nearer end when it does not.
+    Dividing by s naively chatters (1 % ↔ 2 %). The scale is blended out with the
+    backing weight (1 at a standstill and forward), so it is continuous in speed.
+    """
+
+    def __init__(self) -> None:
+        self.scale = 1.0
+        """What the follower returned last step (the caller keeps it current)."""
+        self.turn_pct = 0.0
+        """Estimated unscaled turn of the predecessor (%)."""
+
+    def update(
+        self, v_cm_s: float, w_rad_s: float, rad_s_per_pct: float, kappa: float, backing: float
+    ) -> float:
+        """The scale for the seen command (``v_cm_s``, ``w_rad_s``), ``backing`` in 0..1."""
+        s, turn_pct = self.scale, round(w_rad_s / rad_s_per_pct, 6)
+        if s >= 1.0:
+            self.turn_pct = turn_pct
+        else:
+            lo, hi = (turn_pct - 0.5) / s, (turn_pct + 0.5) / s
+            self.turn_pct = max(-100.0, min(100.0, max(lo, min(hi, self.turn_pct))))
+        need = abs(self.turn_pct) * rad_s_per_pct
+        allow = kappa * abs(v_cm_s)
+        target = 1.0 if need <= allow else allow / need
+        return round(1.0 - max(0.0, min(1.0, backing)) * (1.0 - target), 3)

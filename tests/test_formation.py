@@ -378,3 +378,21 @@ def test_thesis_holds_its_dead_band_on_a_straight_line():
     result = closed_loop("thesis", BEHIND, [(0.0, 50, 0), (20.0, 0, 0)])
     assert result["rms_gap_cm"] < 4.0  # within 15 < d < 19 plus ranger noise
     assert result["missed"] <= 2
+
+
+def test_default_asks_the_leader_for_a_gentler_turn_only_when_backing_on_a_tight_arc():
+    # The benchmark's reverse arc (r = 5 % at −30 %, R ≈ 66 cm) cannot be held with the
+    # plate in view: ask for a turn scale so the arc is feasible; forward, never.
+    ctl, scale, turns = DefaultController(), 1.0, []
+    for k in range(8):  # as the loop does: the leader's turn is scaled by the last answer
+        turns.append(round(5 * scale))
+        cmd = ctl.step(inputs(status(17, 17), t=0.2 * k, leader=(-30, turns[-1])))
+        scale = cmd.leader_turn_scale
+    assert 0.0 < scale < 1.0
+    assert turns[0] == 5 and set(turns[1:]) == {1}  # r = 1 % (R ≈ 3.3 m) is feasible, 2 % not
+    fwd = run_pairs(DefaultController(), [(17, 17)] * 6, leader=(30, 5))
+    assert all(c.leader_turn_scale == 1.0 for c in fwd)
+    beside = run_pairs(DefaultController(), [(17, 17)] * 6, mode=BESIDE, leader=(-30, 5))
+    assert all(c.leader_turn_scale == 1.0 for c in beside)
+    straight = run_pairs(DefaultController(), [(17, 17)] * 6, leader=(-30, 0))
+    assert all(c.leader_turn_scale == 1.0 for c in straight)

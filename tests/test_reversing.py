@@ -8,7 +8,9 @@ import pytest
 
 from emir_console.odometry import compose, inverse
 from emir_console.reversing import (
+    LeaderTurnScale,
     ReverseGains,
+    feasible_curvature_per_cm,
     follower_in_leader,
     reverse_heading_reference,
     reverse_rotation,
@@ -98,3 +100,44 @@ def test_reversing_law_removes_a_lateral_offset_where_pointing_diverges():
     assert max(abs(y) for y in ys) < 3.5
     diverging = _simulate_reverse(3.0, 20.0, pointing)
     assert max(abs(y) for y in diverging) > 10.0
+
+
+RAD_S_PER_PCT = 2 * 0.30 / 0.22 / 100
+
+
+def test_feasible_curvature_keeps_the_arc_offset_inside_the_view_band():
+    kappa = feasible_curvature_per_cm(G_CM, 47.0, GAINS)
+    room = GAINS.view_band_cm - GAINS.narrow_band_cm
+    assert G_CM * kappa * 47.0 == pytest.approx(room)  # Y* = g·sin ψ*, sin ψ* = κ·|X|
+    # r = 1 % at −30 % is feasible (feed-forward kept), the course's 5 % is not.
+    w1 = 1 * RAD_S_PER_PCT
+    assert w1 / V < kappa < 5 * RAD_S_PER_PCT / V
+    _, y_err = _ref((47.0, 0.0, 0.0), -V, w1)
+    assert y_err == pytest.approx(G_CM * w1 * 47.0 / V)  # −Y*: the common arc's offset
+
+
+def _loop(scaler: LeaderTurnScale, raw_pct: int, v_cm_s: float, backing: float, steps: int):
+    """The loop: the leader's turn is round(raw · previous scale); the scaler sees that."""
+    kappa = feasible_curvature_per_cm(G_CM, 47.0, GAINS)
+    applied, scales = [], []
+    for _ in range(steps):
+        turn = round(raw_pct * scaler.scale)
+        applied.append(turn)
+        scaler.scale = scaler.update(v_cm_s, turn * RAD_S_PER_PCT, RAD_S_PER_PCT, kappa, backing)
+        scales.append(scaler.scale)
+    return applied, scales
+
+
+def test_turn_scale_backing_on_a_tight_arc_settles_without_chattering():
+    applied, scales = _loop(LeaderTurnScale(), 5, -V, 1.0, 30)
+    assert applied[0] == 5 and set(applied[1:]) == {1}  # then 1 % every step, not 1 ↔ 2
+    assert len(set(scales)) == 1 and scales[0] == pytest.approx(0.219, abs=1e-3)
+
+
+def test_turn_scale_is_one_forward_standing_and_on_a_feasible_arc():
+    assert set(_loop(LeaderTurnScale(), 5, +V, 0.0, 5)[1]) == {1.0}  # forward: no backing
+    assert set(_loop(LeaderTurnScale(), 5, 0.0, 0.0, 5)[1]) == {1.0}
+    assert set(_loop(LeaderTurnScale(), 1, -V, 1.0, 5)[1]) == {1.0}
+    # blended with the backing weight: continuous as the speed crosses zero
+    half = _loop(LeaderTurnScale(), 5, -V, 0.5, 3)[1][-1]
+    assert 0.219 < half < 1.0
