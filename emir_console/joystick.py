@@ -251,6 +251,7 @@ class PhoneDecoder:
         self._expect_x = True
         self._last_byte_s: float | None = None
         self._last_pair_s: float | None = None
+        self._x_valid = False
 
     def feed(self, data: bytes, now_s: float) -> None:
         if self._last_byte_s is not None and now_s - self._last_byte_s >= self.pause_s:
@@ -261,11 +262,16 @@ class PhoneDecoder:
                 self.invalid_bytes += 1
             elif self._expect_x:
                 self.x = value
+                self._x_valid = True
             else:
                 self.y = value
             if not self._expect_x:
-                self.pairs += 1
-                self._last_pair_s = now_s
+                # Only a pair with a valid byte is fresh input: line noise made of
+                # out-of-range bytes must not keep the last stick alive.
+                if value is not None or self._x_valid:
+                    self.pairs += 1
+                    self._last_pair_s = now_s
+                self._x_valid = False
             self._expect_x = not self._expect_x
         if data:
             self._last_byte_s = now_s

@@ -373,3 +373,13 @@ def test_mux_without_input_stops_the_leader() -> None:
     mux = JoystickMux([FakeSource("gamepad"), FakeSource("phone")])
     assert mux.read(0.0) is None
     assert LeaderMapping().command(mux.read(0.0)) == (0, 0)
+
+
+def test_phone_noise_of_invalid_bytes_does_not_keep_the_stick_alive() -> None:
+    """Regression: pairs of out-of-range bytes used to refresh the timeout."""
+    decoder = PhoneDecoder(timeout_s=1.0)
+    decoder.feed(bytes([100, 60 + 1]), 0.0)  # a real pair: X forward-left, Y full
+    assert decoder.reading(0.5) is not None
+    for i in range(1, 20):  # then only noise outside 61..219, every 0.1 s
+        decoder.feed(bytes([0, 255]), 0.1 * i)
+    assert decoder.reading(1.9) is None  # the leader stops
