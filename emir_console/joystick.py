@@ -337,6 +337,7 @@ class PhoneJoystick:
                 with contextlib.suppress(Exception):  # never leak the descriptor
                     port.close()  # type: ignore[attr-defined]
                 port = None
+                self._stop.wait(1.0)  # a port that keeps failing is not reopened in a spin
                 continue
             if data:
                 with self._lock:
