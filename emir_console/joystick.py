@@ -294,8 +294,12 @@ class PhoneJoystick:
         clock: Callable[[], float],
         opener: Callable[[str], object] | None = None,
         timeout_s: float = 1.0,
+        retry_s: float = 1.0,
     ) -> None:
         from emir_console.link import open_port
+
+        self.retry_s = retry_s
+        """Wait before reopening a port that failed to open or to read."""
 
         self.url = url
         self._clock = clock
@@ -328,7 +332,7 @@ class PhoneJoystick:
                     port = self._opener(self.url)
                 except Exception as exc:
                     self.last_error = str(exc)
-                    self._stop.wait(1.0)
+                    self._stop.wait(self.retry_s)
                     continue
             try:
                 data = port.read(64)  # type: ignore[attr-defined]
@@ -337,7 +341,7 @@ class PhoneJoystick:
                 with contextlib.suppress(Exception):  # never leak the descriptor
                     port.close()  # type: ignore[attr-defined]
                 port = None
-                self._stop.wait(1.0)  # a port that keeps failing is not reopened in a spin
+                self._stop.wait(self.retry_s)  # a failing port is not reopened in a spin
                 continue
             if data:
                 with self._lock:

@@ -331,7 +331,10 @@ def test_phone_joystick_closes_a_port_whose_read_failed() -> None:
     file descriptor on every reconnection while the phone's link was flapping."""
     opened: list[FlakyPort] = []
     phone = PhoneJoystick(
-        "/dev/rfcomm7", clock=time.monotonic, opener=lambda _url: FlakyPort(opened)
+        "/dev/rfcomm7",
+        clock=time.monotonic,
+        opener=lambda _url: FlakyPort(opened),
+        retry_s=0.05,
     )
     phone.start()
     try:
