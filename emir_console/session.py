@@ -17,7 +17,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from emir_console import protocol
 from emir_console.config import default_config_path
 from emir_console.control import NEUTRAL_PCT, ControlLoop, LoopConfig, LoopSnapshot
 from emir_console.formation import FormationMode
@@ -237,9 +236,7 @@ class Session:
         self._shut = True
         if self.loop is not None:
             self.loop.stop()  # sends stop to every robot on the way out
-        for link in self.links:  # also when the loop never started
-            with contextlib.suppress(Exception):
-                link.send(protocol.stop())
+        # Each link's close() sends stop again if it ever carried a motion command.
         for closer in (self.gamepad, self.phone):
             if closer is not None:
                 with contextlib.suppress(Exception):
