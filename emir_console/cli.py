@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import queue
 import signal
 import sys
@@ -134,6 +135,11 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                 next_stats += 1.0
     except KeyboardInterrupt:
         pass
+    except BrokenPipeError:
+        # The reader went away (monitor … | head): close quietly, not with a traceback.
+        link.close()
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     finally:
         link.close()
     print(stats_line(link.stats()), flush=True)
