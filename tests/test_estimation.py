@@ -4,7 +4,12 @@ import math
 
 import pytest
 
-from emir_console.estimation import LeaderPoseFilter, behind_geometry, beside_geometry, ray_hit
+from emir_console.controllers.estimation import (
+    LeaderPoseFilter,
+    behind_geometry,
+    beside_geometry,
+    ray_hit,
+)
 
 
 @pytest.mark.parametrize("build", [behind_geometry, beside_geometry])

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from emir_console.odometry import RobotOdometry, between, compose, inverse
+from emir_console.controllers.odometry import RobotOdometry, between, compose, inverse
 
 
 def test_compose_inverse_and_between_are_rigid_motions():

@@ -1,4 +1,4 @@
-"""The behind formation's reversing law (emir_console/reversing.py)."""
+"""The behind formation's reversing law (emir_console/controllers/reversing.py)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from emir_console.odometry import compose, inverse
-from emir_console.reversing import (
+from emir_console.controllers.odometry import compose, inverse
+from emir_console.controllers.reversing import (
     LeaderTurnScale,
     ReverseGains,
     feasible_curvature_per_cm,

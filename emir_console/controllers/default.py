@@ -8,15 +8,27 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from emir_console import reversing
-from emir_console.estimation import (
+from emir_console.controllers import reversing
+from emir_console.controllers.estimation import (
     FilterNoise,
     LeaderPoseFilter,
     PairGeometry,
     behind_geometry,
     beside_geometry,
 )
-from emir_console.formation_types import (
+from emir_console.controllers.odometry import (
+    OdometryConfig,
+    RobotOdometry,
+    between,
+    compose,
+    inverse,
+)
+from emir_console.controllers.reversing import (
+    ReverseGains,
+    reverse_heading_reference,
+    reverse_rotation,
+)
+from emir_console.controllers.types import (
     ControlState,
     ControlTerms,
     FollowerCommand,
@@ -28,9 +40,7 @@ from emir_console.formation_types import (
     clamp,
     stopped,
 )
-from emir_console.odometry import OdometryConfig, RobotOdometry, between, compose, inverse
 from emir_console.protocol import Telemetry
-from emir_console.reversing import ReverseGains, reverse_heading_reference, reverse_rotation
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emir_console.odometry import compose, inverse
+from emir_console.controllers.odometry import compose, inverse
 
 State = tuple[float, float, float]
 """Leader pose in the follower's frame: x_cm, y_cm, heading_rad."""

@@ -1,6 +1,6 @@
 """Behind formation while the pair backs up: a stable heading-reference law.
 
-Pure: no I/O, no clock. Used by :mod:`emir_console.default_controller`.
+Pure: no I/O, no clock. Used by :mod:`emir_console.controllers.default`.
 
 Kinematics. The follower F sees the centre Q of the leader L's rear plate;
 the state is L's axle pose (x, y, ψ) in F's frame (x forward, y left, ψ = L's
