@@ -108,6 +108,10 @@ class LoopConfig:
     """Names of robots whose firmware turns the other way (r is negated on send)."""
     start_armed: bool = False
     """True for scripted runs: the script is the operator's explicit action."""
+    guard: bool = True
+    """The raw-reading guard under every controller (off only to measure a bare controller)."""
+    governor: bool = True
+    """Shape the leader's command to what the followers can hold (formation on only)."""
 
 
 class ControlLoop:
@@ -154,6 +158,10 @@ class ControlLoop:
         self._stop = threading.Event()
         self.snapshot: LoopSnapshot | None = None
         """The newest snapshot (replaced atomically each step)."""
+        self.guard_steps: dict[str, int] = {link.name: 0 for link in self.links}
+        """Per robot: steps in which the guard changed the command it was sent."""
+        self.governor_steps: dict[str, int] = {}
+        """Per kind of shaping (turn, spin, speed, …): steps in which the governor acted."""
         self.disarm_listeners: list[Callable[[], None]] = []
         """Called on every disarm (a latched keyboard set-point zeroes itself)."""
 

@@ -47,6 +47,10 @@ class RunOptions:
     ports: dict[str, str] | None = None
     """Robot name → URL, leader first; None for simulated robots."""
     controller_configs: dict[str, object] = field(default_factory=dict)
+    guard: bool = True
+    """The raw-reading guard under the controller (False only to measure a bare one)."""
+    governor: bool = True
+    """Shape the leader's command to the formation's envelope."""
 
 
 class _Figures:
@@ -152,6 +156,8 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
         "followers": {name: m.summary() for name, m in figures.followers.items()},
         "collisions": world.collisions,
         "leader_path_m": round(leader_path_m, 3),
+        "guard_steps": dict(loop.guard_steps),
+        "governor_steps": dict(loop.governor_steps),
         "broken": None if snap is None else snap.broken,
         "loop": _loop_figures(snap, steps),
         "log": None if options.log is None else str(options.log),
@@ -205,6 +211,8 @@ def _assemble(options: RunOptions, links, joystick, clock, source: str):
             formation=options.formation,
             mapping=options.mapping,
             start_armed=True,  # the script is the operator's explicit action
+            guard=options.guard,
+            governor=options.governor,
         ),
         clock=clock,
         controller_configs=options.controller_configs,
