@@ -411,9 +411,25 @@ def write_report(
         lines += ["", *robustness_table(robustness), ""]
     if notes:
         lines += ["## Notes", "", notes.strip(), ""]
+    lines += _kept_sections(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines), encoding="utf-8")
     return failed
+
+
+KEPT_MARKS = (("<!-- robustness:start -->", "<!-- robustness:end -->"),)
+"""Sections other scripts write into the report (benchmarks/robustness.py); kept as they are."""
+
+
+def _kept_sections(path: Path) -> list[str]:
+    """The marked sections of the current report, to carry over when it is rewritten."""
+    text = path.read_text(encoding="utf-8") if path.exists() else ""
+    kept: list[str] = []
+    for start_mark, end_mark in KEPT_MARKS:
+        start, end = text.find(start_mark), text.find(end_mark)
+        if start >= 0 and end > start:
+            kept += [text[start : end + len(end_mark)], ""]
+    return kept
 
 
 def _course_comment(course: str) -> str:
