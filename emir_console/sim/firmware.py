@@ -23,6 +23,10 @@ Behaviour (doc decisions marked in :class:`~emir_console.sim.model.RobotParams`)
 * Bad frames (parser errors, status frames, unknown command numbers) are
   ignored and counted in :attr:`bad_packets`; they do not feed the watchdog.
 * Arguments beyond ±100 % are saturated, as firmware would.
+* Plant variation (:mod:`emir_console.sim.variation`): the odometry counts
+  encoder travel while the body moves by ground travel (``wheel_mismatch``),
+  and the reported ``pp``/``ss`` counters carry ``path_counter_scale`` and
+  ``angle_counter_scale``; all are exact no-ops at their defaults.
 """
 
 from __future__ import annotations
@@ -202,7 +206,7 @@ class Firmware:
     # ------------------------------------------------------------------ time
 
     def tick(self, now_s: float) -> tuple[float, float]:
-        """Advance to ``now_s``; returns the wheel travel (left, right) in m meanwhile."""
+        """Advance to ``now_s``; returns the wheels' ground travel (left, right) in m meanwhile."""
         left = right = 0.0
         while now_s > self._t:
             if self.powered:
@@ -233,7 +237,9 @@ class Firmware:
             self.battery.drain(current, dt_s)
         self._odo_path_m += (dl + dr) / 2
         self._odo_angle_rad += self._rot_sign * (dr - dl) / self.params.track_m
-        return dl, dr
+        # The odometry counts encoder travel; the body moves by ground travel.
+        gl, gr = self.drive.ground_scale
+        return dl * gl, dr * gr
 
     def _events(self, t: float) -> None:
         p = self.params
@@ -365,8 +371,10 @@ class Firmware:
         speed, rotation = self.measured_speeds_pct()
         path = angle = None
         if self.long_status:
-            path = _wrap_signed_byte(int(self.path_m * 100 / p.scales.path_cm_per_unit))
-            angle = _wrap_signed_byte(int(self.angle_deg / p.scales.angle_deg_per_unit))
+            path_cm = self.path_m * p.path_counter_scale * 100
+            path = _wrap_signed_byte(int(path_cm / p.scales.path_cm_per_unit))
+            angle_deg = self.angle_deg * p.angle_counter_scale
+            angle = _wrap_signed_byte(int(angle_deg / p.scales.angle_deg_per_unit))
         packet = encode_status(
             self.readings_cm,
             self.battery_v,

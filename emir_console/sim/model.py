@@ -72,6 +72,11 @@ class RobotParams:
     """Anti-windup clamp of the integrator, %."""
     encoder_ticks_per_m: float = 2527.0
     """497 ticks per wheel turn (7 × 71) over a 62.6 mm wheel (6500 rpm / 71 at 0.30 m/s)."""
+    wheel_mismatch: float = 0.0
+    """Left/right wheel size mismatch m: over the ground the left wheel travels ×(1 + m)
+    and the right ×(1 − m) of what its encoder counts (worn or unequal tyres). The
+    wheel-speed loop and the odometry see only the encoders, so a straight command
+    curves (m > 0: to the right) and neither the firmware nor the status notices."""
     # -- battery
     battery_full_v: float = 12.4
     """Open-circuit voltage when full, V."""
@@ -106,6 +111,21 @@ class RobotParams:
     """The rangers' optics and noise."""
     scales: Scales = DEFAULT_SCALES
     """Status field scales (battery, azimuth, counters)."""
+    path_counter_scale: float = 1.0
+    """The reported path counter ``pp`` is the true encoder path × this (the doc's
+    "cm ≈ 1.03 × pp" is approximate); translate jobs are not affected."""
+    angle_counter_scale: float = 1.0
+    """The reported angle counter ``ss`` is the true encoder angle × this (the doc's
+    "degrees ≈ 2.14 × ss" is approximate); the azimuth ``kk`` (exactly 2° per unit
+    in the doc) and rotate jobs are not affected."""
+
+    def __post_init__(self) -> None:
+        if not -0.5 < self.wheel_mismatch < 0.5:
+            raise ValueError(f"wheel_mismatch must be in (-0.5, 0.5), got {self.wheel_mismatch}")
+        for name in ("path_counter_scale", "angle_counter_scale"):
+            value = getattr(self, name)
+            if not 0 < value < 10:
+                raise ValueError(f"{name} must be in (0, 10), got {value}")
 
     @property
     def half_diagonal_m(self) -> float:
@@ -207,10 +227,21 @@ class Drivetrain:
     """Two DC motors with their wheels: PWM in, wheel speed and encoder travel out.
 
     Between PWM changes each wheel follows a first-order lag exactly (closed
-    form), so results do not depend on the caller's step size.
+    form), so results do not depend on the caller's step size. Speeds and
+    travel are what the encoders count; :attr:`ground_scale` turns encoder
+    travel into travel over the ground (``wheel_mismatch``).
     """
 
-    __slots__ = ("_a", "_tau", "dead_zone_pct", "full_mps", "pwm_pct", "speed_mps", "travel_m")
+    __slots__ = (
+        "_a",
+        "_tau",
+        "dead_zone_pct",
+        "full_mps",
+        "ground_scale",
+        "pwm_pct",
+        "speed_mps",
+        "travel_m",
+    )
 
     def __init__(self, params: RobotParams) -> None:
         self._tau = params.motor_time_constant_s
@@ -222,6 +253,8 @@ class Drivetrain:
         """Actual wheel surface speed (left, right), m/s."""
         self.travel_m = [0.0, 0.0]
         """Encoder travel since start (left, right), m."""
+        self.ground_scale = (1.0 + params.wheel_mismatch, 1.0 - params.wheel_mismatch)
+        """Ground travel per metre of encoder travel (left, right); (1, 1) when nominal."""
         self._a = 0.0
 
     def steady_mps(self, pwm_pct: float) -> float:

@@ -15,7 +15,8 @@ cannot be tuned against a flattering plant:
    *fold-back*, so a very close object reads as a farther one.
 3. *Electronics*: Gaussian noise on the voltage (so noise in centimetres grows
    ~d², ≈0.4 cm σ at 17 cm, ≈4 cm σ at 60 cm), a per-sensor gain error,
-   occasional spikes, and a 10-bit ADC.
+   occasional spikes, and a 10-bit ADC. (A per-sensor mounting offset, if
+   given, is added to the true distance before step 2.)
 4. *Firmware*: the robot inverts the nominal curve and rounds to whole
    centimetres; a voltage that means more than 80 cm is reported as
    :data:`OUT_OF_RANGE_CM`.
@@ -103,6 +104,13 @@ class SharpParams:
     """σ of a sensor's relative gain error, drawn once per sensor."""
     gain_limit: float = 0.015
     """Gain errors are clipped to ±this."""
+    gains: tuple[float, ...] | None = None
+    """Explicit relative gain of each ranger (1 = ideal), aa … ff; None draws small
+    random ones (``gain_sigma``, ``gain_limit``) per robot from the world's seed."""
+    offsets_cm: tuple[float, ...] | None = None
+    """Mounting offset of each ranger, aa … ff, cm: added to the true distance before
+    the voltage curve (+ = the ranger sits behind the body face and reads farther).
+    None = no offsets."""
     spike_probability: float = 0.005
     """Chance per refresh that a reading is a spike (voltage uniform in 0..3.1 V)."""
     adc_step_v: float = 5.0 / 1024
@@ -149,26 +157,46 @@ class SharpParams:
 
 
 class SensorBank:
-    """The six rangers of one robot: fixed gain errors plus per-refresh noise."""
+    """The six rangers of one robot: fixed gain errors and offsets plus per-refresh noise."""
 
     def __init__(self, params: SharpParams, rng: np.random.Generator, count: int = 6) -> None:
         self.params = params
         self._rng = rng
-        gains = rng.normal(0.0, params.gain_sigma, count)
-        self.gains = 1.0 + np.clip(gains, -params.gain_limit, params.gain_limit)
+        # Drawn even when the gains are explicit, so the noise that follows is the
+        # same stream for the same seed whatever the gains.
+        drawn = rng.normal(0.0, params.gain_sigma, count)
+        if params.gains is None:
+            self.gains = 1.0 + np.clip(drawn, -params.gain_limit, params.gain_limit)
+        else:
+            self.gains = _per_sensor("gains", params.gains, count)
         """Per-sensor relative gain (1 = ideal)."""
+        self.offsets_cm = (
+            None
+            if params.offsets_cm is None
+            else _per_sensor("offsets_cm", params.offsets_cm, count)
+        )
+        """Per-sensor mounting offset added to the true distance, cm (None = none)."""
 
     def sample(self, true_cm: np.ndarray) -> np.ndarray:
         """One refresh of all rangers: true distances (cm, inf = nothing) → readings."""
         p = self.params
         rng = self._rng
         n = len(self.gains)
+        if self.offsets_cm is not None:
+            true_cm = np.asarray(true_cm, dtype=float) + self.offsets_cm
         v = p.voltage(true_cm) * self.gains + rng.normal(0.0, p.noise_v, n)
         spikes = rng.random(n) < p.spike_probability
         spike_v = rng.uniform(0.0, 3.1, n)
         v = np.where(spikes, spike_v, v)
         v = np.round(v / p.adc_step_v) * p.adc_step_v
         return p.reading_cm(v)
+
+
+def _per_sensor(name: str, values: tuple[float, ...], count: int) -> np.ndarray:
+    out = np.array(values, dtype=float)
+    if out.shape != (count,) or not np.all(np.isfinite(out)):
+        raise ValueError(f"SharpParams.{name} needs {count} finite numbers, got {values!r}")
+    return out
 
 
 @dataclass(frozen=True, slots=True)
