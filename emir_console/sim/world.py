@@ -30,6 +30,7 @@ from emir_console.sim.model import (
     wrap_angle_rad,
 )
 from emir_console.sim.sensors import RayBundle, SensorBank, cast_rays, cone_offsets_rad
+from emir_console.sim.variation import vary_params
 
 ROBOT_COLOURS: dict[str, str] = {
     "red": "#d62728",
@@ -80,7 +81,11 @@ class WorldConfig:
     long_status: bool = True
     """34-digit status packets if True, else the manual's 30-digit form."""
     params: Mapping[str, RobotParams] = field(default_factory=dict)
-    """Per-robot parameters; robots not named get :class:`RobotParams` defaults."""
+    """Per-robot parameters; robots not named get :class:`RobotParams` defaults
+    (or a varied plant, with ``vary_seed``)."""
+    vary_seed: int | None = None
+    """If given, robots not named in ``params`` get a varied plant,
+    :func:`~emir_console.sim.variation.vary_params` (seed, robots); None = nominal."""
     max_step_s: float = 0.01
     """Largest physics sub-step."""
 
@@ -93,6 +98,22 @@ class WorldConfig:
             raise ValueError(f"formation must be behind or beside, got {self.formation!r}")
         if self.max_step_s <= 0:
             raise ValueError("max_step_s must be > 0")
+        if self.vary_seed is not None and (
+            isinstance(self.vary_seed, bool)
+            or not isinstance(self.vary_seed, int)
+            or self.vary_seed < 0
+        ):
+            raise ValueError(
+                f"vary_seed must be None or a whole number >= 0, got {self.vary_seed!r}"
+            )
+
+    def robot_params(self) -> dict[str, RobotParams]:
+        """Every robot's parameters, in robot order: ``params``, else varied or default."""
+        varied = {} if self.vary_seed is None else vary_params(self.vary_seed, self.robots)
+        return {
+            name: self.params[name] if name in self.params else varied.get(name, RobotParams())
+            for name in self.robots
+        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -189,9 +210,10 @@ class World:
         """Robot–wall contact events."""
         self._contact: set[tuple[int, int]] = set()
         seeds = np.random.SeedSequence(config.seed).spawn(len(config.robots))
+        self._params = config.robot_params()
         self._robots: list[_Robot] = []
         for i, (name, pose) in enumerate(zip(config.robots, self._start_poses(), strict=True)):
-            params = config.params.get(name, RobotParams())
+            params = self._params[name]
             fw = Firmware(
                 params, status_rate_hz=config.status_rate_hz, long_status=config.long_status
             )
@@ -214,12 +236,12 @@ class World:
         c = self.config
         poses: list[Pose] = []
         for name in c.robots:
-            params = c.params.get(name, RobotParams())
+            params = self._params[name]
             if not poses:
                 poses.append(Pose())
                 continue
             prev = poses[-1]
-            prev_params = c.params.get(c.robots[len(poses) - 1], RobotParams())
+            prev_params = self._params[c.robots[len(poses) - 1]]
             gap_m = (c.gap_cm + c.start_gap_error_cm) / 100
             lateral_m = c.start_lateral_error_cm / 100
             if c.formation == "behind":
