@@ -45,8 +45,15 @@ from emir_console.sim.world import World, WorldConfig
 
 try:  # being written alongside this benchmark; nominal plants until it lands
     from emir_console.sim.variation import vary_params
-except ImportError:
+except Exception as exc:  # missing, or half-written: either way the sweep still runs
     vary_params = None
+    VARY_MISSING = f"{type(exc).__name__}: {exc}"
+else:
+    VARY_MISSING = ""
+try:
+    from emir_console.sim.variation import describe_variation
+except Exception:
+    describe_variation = None
 
 ROOT = Path(__file__).resolve().parent.parent
 COURSES_DIR = Path(__file__).resolve().parent / "courses"
@@ -186,7 +193,7 @@ def _cli_run_flags() -> frozenset[str]:
 
 
 CLI_CANDIDATES = {
-    "vary_seed": ("--vary-seed", "--plant-seed"),
+    "vary_seed": ("--vary", "--vary-seed", "--plant-seed"),
     "start_gap_error_cm": ("--start-gap-error", "--start-gap-error-cm", "--start-gap"),
     "start_lateral_error_cm": (
         "--start-lateral-error",
@@ -260,9 +267,13 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
     )
     summary = run_simulated(options)
     wall_s = time.perf_counter() - started
-    plant = World(
-        WorldConfig(robots=ROBOTS, formation=draw.formation, seed=draw.seed, **world)
-    ).params(ROBOTS[0])
+    sim = World(WorldConfig(robots=ROBOTS, formation=draw.formation, seed=draw.seed, **world))
+    plant = sim.params(ROBOTS[0])
+    plants = (
+        {name: describe_variation(sim.params(name)) for name in ROBOTS}
+        if describe_variation is not None and mode != "none"
+        else None
+    )
     asked = asked_path_m(script, mapping, plant.full_speed_mps)
     follower = summary["followers"][ROBOTS[1]]
     truth = follower.get("truth") or {}
@@ -285,6 +296,7 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
         "asked_path_m": round(asked, 3),
         "path_share": round(summary["leader_path_m"] / asked, 4) if asked > 0 else None,
         "leader_full_speed_mps": plant.full_speed_mps,
+        "plants": plants,
         "guard_steps": _total(summary.get("guard_steps")),
         "governor_steps": _total(summary.get("governor_steps")),
         "guard_steps_by_robot": summary.get("guard_steps"),
@@ -522,6 +534,11 @@ def git_state() -> str:
         out = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
         return out.stdout.strip()
 
+    import emir_console
+
+    package = Path(emir_console.__file__).resolve().parent
+    if package.parent != ROOT:
+        return f"unknown (emir_console imported from {package}, not from {ROOT})"
     head = git("rev-parse", "--short", "HEAD") or "unknown"
     dirty = git("status", "--porcelain", "--", "emir_console")
     return head + (" (with uncommitted changes under emir_console/)" if dirty else "")
@@ -637,8 +654,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     warning = ""
     if mode == "none":
         warning = (
-            "emir_console.sim.variation.vary_params is not available: every plant is NOMINAL;"
-            " only seeds and start offsets vary."
+            f"emir_console.sim.variation.vary_params is not available ({VARY_MISSING}):"
+            " every plant is NOMINAL; only seeds and start offsets vary."
         )
         print(f"\n{'!' * 78}\nWARNING: {warning}\n{'!' * 78}\n", file=sys.stderr)
 
