@@ -469,6 +469,21 @@ def variant_table(records: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def course_table() -> list[str]:
+    lines = [
+        "| course | what it is | length (s) | turn limit |",
+        "| --- | --- | ---: | ---: |",
+    ]
+    for course in COURSES:
+        text = (COURSES_DIR / f"{course}.csv").read_text(encoding="utf-8")
+        comment = next((x.lstrip("# ").strip() for x in text.splitlines() if x.startswith("#")), "")
+        lines.append(
+            f"| `{course}` | {comment} | {course_script(course)[-1].t_s:g} |"
+            f" {course_turn_limit(course):g} % |"
+        )
+    return lines
+
+
 def cell_table(runs: Sequence[dict[str, Any]]) -> list[str]:
     lines = [
         "| course | formation | turn limit | runs | max RMS gap (cm) | worst draw |"
@@ -579,16 +594,18 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         "```",
         "",
         *([f"**WARNING: {warn}**", ""] if warn else []),
-        "Each draw: a course × formation cell (round-robin, so all 18 cells get the same"
-        f" number of draws), a simulator seed, a plant-variation seed ({meta['variation']}),"
+        f"Each draw: a course × formation cell (round-robin, so all {len(CELLS)} cells get the"
+        f" same number of draws), a simulator seed, a plant-variation seed ({meta['variation']}),"
         f" a start offset drawn uniformly within gap ±{START_GAP_CM:g} cm, lateral"
         f" ±{START_LATERAL_CM:g} cm, heading ±{START_HEADING_DEG:g}°; the course's turn limit"
-        " (10 %, or 30 % for sharp_turns_30). All four variants run on the same draws. RMS gap"
+        " (below). All four variants run on the same draws. RMS gap"
         " and bearing are the ground-truth per-run RMS errors (as in the formation benchmark);"
         " loss events are ground truth unless marked measured (from the rangers, as a live run"
         " sees them); guard and governor steps are the control steps on which each acted"
         " (summed over robots; 0 while they are not wired in); leader path is the distance the"
         " leader travelled as a share of Σ |v|·duration·full speed of its (varied) plant.",
+        "",
+        *course_table(),
         "",
         f"### Targets ({variant_name(*VARIANTS[0])}, every run): {failed} of {len(checks)} FAIL",
         "",
