@@ -29,6 +29,7 @@ from emir_console.joystick import LeaderMapping, ScriptError, load_script
 from emir_console.link import LinkError, RobotLink, describe_ports, list_ports
 from emir_console.record import LogError
 from emir_console.replay import summarise_log
+from emir_console.sim.options import add_world_options, join_negative_values, world_options
 from emir_console.theming import remembered_theme
 
 EXIT_USAGE = 2
@@ -167,6 +168,26 @@ def _mapping(args: argparse.Namespace) -> LeaderMapping:
     return LeaderMapping(turn_limit_pct=limit)
 
 
+def _world_options(args: argparse.Namespace, *, simulated: bool) -> dict[str, object]:
+    """WorldConfig options from --vary and --start-offset; raises ConfigError."""
+    given = [
+        f
+        for f, v in (("--vary", args.vary), ("--start-offset", args.start_offset))
+        if v is not None
+    ]
+    if not simulated and given:
+        flags = " and ".join(given)
+        verb = "apply" if len(given) > 1 else "applies"
+        raise ConfigError(
+            f"{flags} {verb} only to simulated robots, not to robots on --port;"
+            f" drop {flags}, or drop --port"
+        )
+    try:
+        return world_options(args)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """A scripted leader and the formation loop, headless; one JSON line at the end."""
     if not args.headless:
@@ -178,6 +199,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             positive("--duration", args.duration)
         ports = parse_port_specs(args.port) if args.port else None
         robots = list(ports) if ports else parse_robot_names(args.robots)
+        world = _world_options(args, simulated=not ports)
         options = RunOptions(
             script=rows,
             robots=robots,
@@ -188,6 +210,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             log=Path(args.log) if args.log else None,
             seed=args.seed,
+            world=world,
             ports=ports,
         )
         summary = run_real_time(options) if ports else run_simulated(options)
@@ -410,6 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="run length (the script's)")
     p.add_argument("--log", metavar="FILE", help="record the run (JSON Lines)")
     p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    add_world_options(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser(
@@ -441,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     return int(args.func(args) or 0)
 
 

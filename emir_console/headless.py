@@ -43,7 +43,8 @@ class RunOptions:
     log: Path | None = None
     seed: int = 0
     world: dict[str, Any] = field(default_factory=dict)
-    """Extra WorldConfig options for simulated runs (start errors, walls, params)."""
+    """Extra WorldConfig options for simulated runs (start errors, walls, params,
+    ``vary_seed`` for varied plants the controllers are not told about)."""
     ports: dict[str, str] | None = None
     """Robot name → URL, leader first; None for simulated robots."""
     controller_configs: dict[str, object] = field(default_factory=dict)
@@ -153,6 +154,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
         "robots": list(options.robots),
         "duration_s": round(duration_s, 3),
         "seed": options.seed,
+        "vary": world.config.vary_seed,
         "followers": {name: m.summary() for name, m in figures.followers.items()},
         "collisions": world.collisions,
         "leader_path_m": round(leader_path_m, 3),
@@ -232,16 +234,15 @@ def _recorder(options: RunOptions, source: str) -> Recorder | None:
     if options.log is None:
         return None
     robots = list(options.ports) if options.ports else list(options.robots)
-    return Recorder(
-        options.log,
-        robots,
-        source=source,
-        config={
-            "formation": str(options.formation),
-            "controller": options.controller,
-            "rate_hz": options.rate_hz,
-            "turn_gain": options.mapping.turn_gain,
-            "turn_limit_pct": options.mapping.turn_limit_pct,
-            "seed": options.seed,
-        },
-    )
+    config: dict[str, Any] = {
+        "formation": str(options.formation),
+        "controller": options.controller,
+        "rate_hz": options.rate_hz,
+        "turn_gain": options.mapping.turn_gain,
+        "turn_limit_pct": options.mapping.turn_limit_pct,
+        "seed": options.seed,
+    }
+    vary = options.world.get("vary_seed")
+    if not options.ports and vary is not None:  # nominal logs stay as they were
+        config["vary"] = vary
+    return Recorder(options.log, robots, source=source, config=config)

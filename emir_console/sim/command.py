@@ -2,7 +2,8 @@
 
 stdout carries one line per robot, ``NAME URL`` (flushed at once, so a script
 can read them), and after the stop one ``NAME: N commands received`` line per
-robot; errors go to stderr as one line naming the value and the fix.
+robot; errors go to stderr as one line naming the value and the fix. With
+``--vary`` the plants are varied, and stderr says how, one line per robot.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ import sys
 import threading
 from typing import TextIO
 
+from emir_console.sim.options import add_world_options, join_negative_values, world_options
 from emir_console.sim.server import SimServer, SimServerError, check_host
+from emir_console.sim.variation import describe_variation
 from emir_console.sim.world import FORMATIONS, ROBOT_COLOURS, World, WorldConfig
 
 DEFAULT_BASE_PORT = 7001
@@ -71,6 +74,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="send the manual's 30-digit status (no path/angle counters)",
     )
+    add_world_options(parser)
 
 
 def parse_robots(text: str) -> tuple[str, ...]:
@@ -105,6 +109,7 @@ def build_world(args: argparse.Namespace) -> World:
             seed=args.seed,
             status_rate_hz=args.rate,
             long_status=not args.short_status,
+            **world_options(args),
         )
     )
 
@@ -129,6 +134,14 @@ def run(args: argparse.Namespace, *, out: TextIO | None = None, err: TextIO | No
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
+        if world.config.vary_seed is not None:
+            for name in world.names:
+                plant = describe_variation(world.params(name))
+                print(
+                    f"emir-console sim: {name} plant (--vary {world.config.vary_seed}): {plant}",
+                    file=err,
+                    flush=True,
+                )
         for name, url in server.urls.items():
             print(f"{name} {url}", file=out, flush=True)
         while not stop.wait(0.2):
@@ -150,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry point (``python -m emir_console.sim.command``)."""
     parser = argparse.ArgumentParser(prog="emir-console sim")
     configure_parser(parser)
-    return run(parser.parse_args(argv))
+    return run(parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv)))
 
 
 if __name__ == "__main__":
