@@ -14,8 +14,9 @@ The figures are ground truth from the simulator, through
 (PASS/FAIL) apply to the default controller with the guard on, in every run.
 
 Run: ``python benchmarks/robustness.py [--quick] [--runs 216] [--seed 0] [--jobs 2]
-[--out docs/benchmarks.md] [--json FILE]``; one run:
-``python benchmarks/robustness.py --rerun INDEX [--seed 0] [--controller thesis] [--no-guard]``.
+[--out docs/benchmarks.md] [--json FILE] [--nominal-plants]``; one run:
+``python benchmarks/robustness.py --rerun INDEX [--seed 0] [--controller thesis] [--no-guard]``
+(``--rerun`` prints that run's record as JSON; ``--no-out`` leaves the report alone).
 """
 
 from __future__ import annotations
@@ -223,7 +224,7 @@ def reproduce(draw: Draw, controller: str, guard: bool, mode: str, sweep_seed: i
         ("start_lateral_error_cm", draw.start_lateral_error_cm),
         ("start_heading_error_deg", draw.start_heading_error_deg),
     ]
-    if mode != "none":
+    if mode in ("world", "params"):
         wanted.insert(0, ("vary_seed", draw.vary_seed))
     if not guard:
         wanted.append(("no_guard", None))
@@ -239,6 +240,8 @@ def reproduce(draw: Draw, controller: str, guard: bool, mode: str, sweep_seed: i
         line += f"  # not in the CLI yet: {', '.join(missing)}"
     rerun = f"python benchmarks/robustness.py --seed {sweep_seed} --rerun {draw.index}"
     rerun += f" --controller {controller}" + ("" if guard else " --no-guard")
+    if mode == "nominal":
+        rerun += " --nominal-plants"
     return f"{line}\n{rerun}"
 
 
@@ -271,7 +274,7 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
     plant = sim.params(ROBOTS[0])
     plants = (
         {name: describe_variation(sim.params(name)) for name in ROBOTS}
-        if describe_variation is not None and mode != "none"
+        if describe_variation is not None and mode in ("world", "params")
         else None
     )
     asked = asked_path_m(script, mapping, plant.full_speed_mps)
@@ -281,7 +284,7 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
     bearing = truth.get("bearing_error_deg") or {}
     return {
         **dataclasses.asdict(draw),
-        "vary_applied": mode != "none",
+        "vary_applied": mode in ("world", "params"),
         "controller": controller,
         "guard": guard,
         "collisions": summary["collisions"],
@@ -509,6 +512,39 @@ def cell_table(runs: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+OFFSET_BANDS = (
+    ("start heading", "start_heading_error_deg", "°", (0.0, 5.0, 10.0, START_HEADING_DEG)),
+    ("start lateral", "start_lateral_error_cm", " cm", (0.0, 2.5, START_LATERAL_CM)),
+    ("start gap", "start_gap_error_cm", " cm", (0.0, 2.5, START_GAP_CM)),
+)
+"""Bands of |start offset| for the table that shows which offsets hurt."""
+
+
+def offset_table(runs: Sequence[dict[str, Any]]) -> list[str]:
+    lines = [
+        "| start offset band | runs | runs with collisions | runs with loss events |"
+        " RMS gap cm p50 / max | runs with leader path < target | leader path p50 |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for label, key, unit, edges in OFFSET_BANDS:
+        for lo, hi in itertools.pairwise(edges):
+            band = [r for r in runs if lo <= abs(r[key]) < hi or (hi == edges[-1] == abs(r[key]))]
+            if not band:
+                continue
+            gap, share = _vals(band, "gap_rms_cm"), _vals(band, "path_share")
+            short = sum(
+                1 for r in band if r["path_share"] is None or r["path_share"] < TARGET_PATH_SHARE
+            )
+            lines.append(
+                f"| {label} {lo:g}–{hi:g}{unit} | {len(band)} |"
+                f" {sum(1 for r in band if r['collisions'])} |"
+                f" {sum(1 for r in band if r['loss_events_truth'])} |"
+                f" {_cm(percentile(gap, 50))} / {_cm(percentile(gap, 100))} | {short} |"
+                f" {_pct(percentile(share, 50))} |"
+            )
+    return lines
+
+
 def worst_lines(runs: Sequence[dict[str, Any]]) -> list[str]:
     lines = []
     for r in worst(runs):
@@ -577,6 +613,8 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         "",
         *cell_table(shipped),
         "",
+        *offset_table(shipped),
+        "",
         f"10 worst runs ({variant_name(*VARIANTS[0])}):",
         *worst_lines(shipped),
     ]
@@ -621,6 +659,10 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         "",
         *cell_table(shipped),
         "",
+        f"### By start offset ({variant_name(*VARIANTS[0])})",
+        "",
+        *offset_table(shipped),
+        "",
         f"### The 10 worst runs ({variant_name(*VARIANTS[0])})",
         "",
         "By collisions, then loss events, then RMS gap. Each with an `emir-console run"
@@ -663,11 +705,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--no-out", action="store_true", help="do not write the report")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write every run's record")
+    parser.add_argument(
+        "--nominal-plants", action="store_true", help="no plant variation (to compare)"
+    )
     parser.add_argument("--rerun", type=int, metavar="INDEX", help="run one draw, print summary")
     parser.add_argument("--controller", default="default", help="with --rerun (default)")
     parser.add_argument("--no-guard", action="store_true", help="with --rerun: guard off")
     args = parser.parse_args(argv)
-    mode = variation_mode()
+    mode = "nominal" if args.nominal_plants else variation_mode()
     warning = ""
     if mode == "none":
         warning = (
@@ -697,6 +742,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         command += " --quick"
     if args.runs is not None:
         command += f" --runs {args.runs}"
+    if args.nominal_plants:
+        command += " --nominal-plants"
     if args.seed:
         command += f" --seed {args.seed}"
     meta = {
@@ -711,6 +758,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "world": "WorldConfig(vary_seed=…)",
             "params": "vary_params(vary_seed, robots) as WorldConfig.params",
             "none": "NOT APPLIED: vary_params missing, nominal plants",
+            "nominal": "not applied: --nominal-plants, every plant nominal",
         }[mode],
         "variation_warning": warning,
     }
