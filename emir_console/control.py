@@ -31,12 +31,15 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from emir_console import protocol
+from emir_console.controllers.governor import FollowerState, Governor, GovernorConfig
+from emir_console.controllers.guard import Guard, GuardConfig, GuardResult
 from emir_console.formation import (
     Controller,
     ControlTerms,
     FollowerCommand,
     FollowerInputs,
     FormationMode,
+    SensorPairs,
     make_controller,
 )
 from emir_console.intents import (
@@ -112,6 +115,10 @@ class LoopConfig:
     """The raw-reading guard under every controller (off only to measure a bare controller)."""
     governor: bool = True
     """Shape the leader's command to what the followers can hold (formation on only)."""
+    guard_config: GuardConfig = field(default_factory=GuardConfig)
+    governor_config: GovernorConfig = field(default_factory=GovernorConfig)
+    sensors: SensorPairs = field(default_factory=SensorPairs)
+    """Which ranger pair each formation follows with (the guard's blind timers watch it)."""
 
 
 class ControlLoop:
@@ -149,8 +156,10 @@ class ControlLoop:
         self._last_arrival: dict[str, float | None] = {link.name: None for link in self.links}
         self._last_step_s: float | None = None
         self._periods: deque[float] = deque(maxlen=50)
-        self._leader_scale = 1.0
-        self._leader_turn_scale = 1.0
+        self._guards = [Guard(self.config.guard_config) for _ in self.links]
+        self._guard_was: list[tuple[str, ...]] = [() for _ in self.links]
+        self._governor = Governor(self.config.governor_config)
+        self._follower_states: list[FollowerState] = []
         self._seq = 0
         self._error: str | None = None
         self._listeners: list[Callable[[LoopSnapshot], None]] = []
@@ -302,23 +311,32 @@ class ControlLoop:
                 self._disarm()  # when it is back, driving resumes only from neutral
                 self._event(now_s, "error", f"{why}: leader stopped")
         drive = self._armed and not halted and leader_ok
-        applied_scale = self._leader_scale if formation_on else 1.0
-        turn_scale = self._leader_turn_scale if formation_on else 1.0
-        if drive and (applied_scale < 1.0 or turn_scale < 1.0):
-            # Speed and turn scale together: the leader keeps its path, only slower;
-            # the turn alone is scaled when the followers cannot hold the arc.
-            leader_cmd = (
-                round(leader_cmd[0] * applied_scale),
-                round(leader_cmd[1] * applied_scale * turn_scale),
-            )
+        leader_request = leader_cmd if drive else (0, 0)
+        governed = self._governor.step(
+            leader_request,
+            dt_s,
+            self._formation,
+            self._follower_states if formation_on else (),
+            envelope=self.config.governor,
+        )
         if not drive:
-            leader_cmd = (0, 0)
+            self._governor.reset()
+            governed = dataclasses.replace(governed, speed_pct=0, rotation_pct=0, notes=())
+        for kind in dict.fromkeys(governed.kinds):
+            self.governor_steps[kind] = self.governor_steps.get(kind, 0) + 1
+        governed_cmd = (governed.speed_pct, governed.rotation_pct)
+        guarded = self._guarded(0, now_s, telemetry, fresh, governed_cmd, None)
+        leader_cmd = (guarded.speed_pct, guarded.rotation_pct)
+        requested: list[tuple[int, int] | None] = [governed_cmd if governed_cmd != (0, 0) else None]
+        guard_actions: list[tuple[str, ...]] = [guarded.actions]
         commands: list[tuple[int, int] | None] = [leader_cmd if leader_cmd != (0, 0) else None]
         terms: list[ControlTerms | None] = [None]
 
         # Followers: robot k follows robot k-1.
-        scale = turn = 1.0
+        states: list[FollowerState] = []
+        pair = None if not formation_on else self.config.sensors.pair(self._formation)
         for k, controller in enumerate(self._controllers, start=1):
+            name = self.links[k].name
             if formation_on and not halted:
                 predecessor = commands[k - 1] or (0, 0)
                 result: FollowerCommand = controller.step(
@@ -335,20 +353,33 @@ class ControlLoop:
                         leader_telemetry_age_s=ages[k - 1],
                     )
                 )
-                scale = min(scale, max(0.0, min(1.0, result.leader_speed_scale)))
-                if k == 1:
-                    # Only the first follower's predecessor is the leader, whose turn
-                    # the loop can ease; a later follower's predecessor is a follower.
-                    turn = min(turn, max(0.0, min(1.0, result.leader_turn_scale)))
                 cmd = (result.speed_pct, result.rotation_pct)
-                commands.append(cmd if cmd != (0, 0) else None)
+                check = self._guarded(k, now_s, telemetry, fresh, cmd, pair)
+                held = "; ".join(check.actions) if check.holds_formation else None
+                states.append(
+                    FollowerState(
+                        name,
+                        result.leader_speed_scale,
+                        # Only the first follower's predecessor is the leader, whose turn
+                        # the loop can ease; a later follower's predecessor is a follower.
+                        result.leader_turn_scale if k == 1 else 1.0,
+                        held,
+                    )
+                )
+                requested.append(cmd if cmd != (0, 0) else None)
+                guarded_cmd = (check.speed_pct, check.rotation_pct)
+                commands.append(guarded_cmd if guarded_cmd != (0, 0) else None)
+                guard_actions.append(check.actions)
                 terms.append(result.terms)
             else:
                 controller.reset()
+                check = self._guarded(k, now_s, telemetry, fresh, (0, 0), None)
+                requested.append(None)
                 commands.append(None)
+                guard_actions.append(())
                 terms.append(None)
-        self._leader_scale = scale
-        self._leader_turn_scale = turn
+        self._follower_states = states
+        applied_scale = min((st.speed_scale for st in states), default=1.0)
 
         sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
         robots = tuple(
@@ -362,6 +393,8 @@ class ControlLoop:
                 sent=sent[i],
                 terms=terms[i],
                 battery=self._battery_state[link.name],
+                requested=requested[i],
+                guard=guard_actions[i],
             )
             for i, link in enumerate(self.links)
         )
@@ -384,6 +417,8 @@ class ControlLoop:
                 jitter_s=statistics.pstdev(periods) if len(periods) > 1 else None,
                 turn_limit_pct=self._mapping.turn_limit_pct,
                 leader_scale=applied_scale,
+                leader_request=leader_request,
+                governor=tuple(text for _, text in governed.notes),
                 events=tuple(self._events),
                 error=self._error,
             )
@@ -395,6 +430,28 @@ class ControlLoop:
         return make_controller(
             self._controller_name, self._controller_configs.get(self._controller_name)
         )
+
+    def _guarded(
+        self,
+        index: int,
+        now_s: float,
+        telemetry: list[Telemetry | None],
+        fresh: list[bool],
+        command: tuple[int, int],
+        pair: tuple[int, int] | None,
+    ) -> GuardResult:
+        """``command`` for robot ``index`` after the guard; counts and reports activations."""
+        guard = self._guards[index]
+        result = guard.step(now_s, telemetry[index], fresh[index], command, pair)
+        if not self.config.guard:
+            return GuardResult(command[0], command[1])
+        name = self.links[index].name
+        if result.active:
+            self.guard_steps[name] += 1
+            if not self._guard_was[index]:
+                self._event(now_s, "warning", f"guard on {name}: {'; '.join(result.actions)}")
+        self._guard_was[index] = result.actions
+        return result
 
     def _oriented(self, index: int, t: Telemetry) -> Telemetry:
         if self.links[index].name in self.config.flip_rotation:
@@ -467,6 +524,8 @@ class ControlLoop:
             self._broken = None
             for controller in self._controllers:
                 controller.reset()
+            self._governor.reset()
+            self._follower_states = []
             self._event(now_s, "info", f"formation {intent.mode}")
         elif isinstance(intent, SetController):
             make_controller(intent.name)  # validates the name before switching

@@ -80,6 +80,11 @@ def step_record(s: LoopSnapshot) -> dict[str, Any]:
         "armed": s.armed,
         "joystick": None if s.joystick is None else [s.joystick.x, s.joystick.y],
         "commands": {r.name: None if r.command is None else list(r.command) for r in s.robots},
+        # Before the guard (a follower: its controller's; the leader: the governor's).
+        "requested": {r.name: None if r.requested is None else list(r.requested) for r in s.robots},
+        "guard": {r.name: list(r.guard) for r in s.robots if r.guard},
+        "leader_request": list(s.leader_request),
+        "governor": list(s.governor),
         "sent": {r.name: r.sent for r in s.robots},
         "terms": {r.name: terms_record(r.terms) for r in s.robots if r.terms is not None},
         "period_s": s.period_s,

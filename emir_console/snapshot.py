@@ -39,6 +39,10 @@ class RobotView:
     terms: ControlTerms | None = None
     battery: str = "ok"
     """ok, warning (< 11.0 V) or critical (< 10.7 V)."""
+    requested: tuple[int, int] | None = None
+    """What the controller (or, for the leader, the governor) asked before the guard."""
+    guard: tuple[str, ...] = ()
+    """What the guard changed this step (empty: nothing)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,10 @@ class LoopSnapshot:
     turn_limit_pct: float
     leader_scale: float = 1.0
     """How much the followers let the leader go (1 = full speed; 0 = waiting for them)."""
+    leader_request: tuple[int, int] = (0, 0)
+    """The operator's command as mapped, before the governor (leader_command is after)."""
+    governor: tuple[str, ...] = ()
+    """What the governor changed this step, as sentences (empty: nothing)."""
     events: tuple[Event, ...] = ()
     error: str | None = None
 

@@ -131,7 +131,10 @@ def test_stop_all_stops_everything_and_needs_neutral() -> None:
 
 
 def test_follower_runs_controller_in_formation() -> None:
-    clock, endpoints, links, stick, loop = rig(2, start_armed=True, controller="thesis")
+    # The governor's ramp would shape Y; this checks the thesis's arithmetic.
+    clock, endpoints, links, stick, loop = rig(
+        2, start_armed=True, controller="thesis", governor=False
+    )
     endpoints[1].distances = (80, 27, 27, 80, 80, 80)  # 10 cm too far
     loop.post(SetFormation(FormationMode.BEHIND))
     snap = tick(clock, links, loop)  # the follower closes the gap even while the leader waits
@@ -289,7 +292,10 @@ def test_flipped_robot_gets_negated_rotation_and_reports_are_turned_back() -> No
 def test_followers_can_ask_the_leader_for_a_gentler_turn(monkeypatch) -> None:
     from dataclasses import replace
 
-    clock, _endpoints, links, stick, loop = rig(2, start_armed=True, controller="thesis")
+    # The governor's envelope would also shape this turn; this checks the easing alone.
+    clock, _endpoints, links, stick, loop = rig(
+        2, start_armed=True, controller="thesis", governor=False
+    )
     loop.post(SetFormation(FormationMode.BEHIND))
     tick(clock, links, loop)
     controller = loop._controllers[0]

@@ -62,10 +62,10 @@ class DriveStatus(LinesWidget):
         text.append(f"X{x:+4d} Y{y:+4d} ", style="")
         text.append("→ ", style="dim")
         text.append(f"v{v:+4d} r{r:+3d} %", style="bold")
-        if snap.armed and snap.leader_scale < 0.99 and (x or y):
+        if snap.armed and snap.governor and (x or y):
+            # What the governor changed, e.g. "turn held to +4 % (R ≥ 1.10 m)".
             text.append(
-                f"  leader held to {snap.leader_scale:.0%} for the followers",
-                style=f"bold {self.colour('warning', 'yellow')}",
+                "  " + "; ".join(snap.governor), style=f"bold {self.colour('warning', 'yellow')}"
             )
         if not snap.armed:
             text.append(

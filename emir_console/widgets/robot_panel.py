@@ -56,7 +56,7 @@ class RobotPanel(LinesWidget):
             view.telemetry_age_s is not None and view.telemetry_age_s > 0.5
         )
         self.set_class(lost, "-lost")
-        self.set_class(not lost and view.battery != "ok", "-warning")
+        self.set_class(not lost and (view.battery != "ok" or bool(view.guard)), "-warning")
         title = f"{self.robot} · {view.role}"
         if self.border_title != title:
             self.border_title = title
@@ -153,12 +153,18 @@ class RobotPanel(LinesWidget):
         cmd = "stop" if view.command is None else f"{view.command[0]:+d}/{view.command[1]:+d}"
         if not view.sent:
             cmd += " (not sent)"
-        return Text.assemble(
+        line = Text.assemble(
             (f"{t.battery_v:4.1f} V", style),
             f"  v {t.speed_pct:+4d} r {t.rotation_pct:+4d} %",
             "  cmd ",
             (cmd, "bold"),
         )
+        if view.guard:
+            # The guard overrode what was asked: say so where the command is read.
+            line.append(
+                f"  GUARD {view.guard[0]}", style=f"bold {self.colour('warning', 'yellow')}"
+            )
+        return line
 
     def _mode_line(self, view: RobotView, t: Telemetry) -> Text:
         return Text.assemble(

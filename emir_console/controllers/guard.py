@@ -1,0 +1,306 @@
+"""The guard: a veto under every controller, from the raw ranger readings alone.
+
+Pure: no I/O, no clock (time arrives as ``now_s``). Modelled on Nav2's
+collision monitor: it sits last before the motors and trusts no estimate.
+
+* **Stop** — a ranger facing the direction of travel reads at or below
+  ``stop_cm``: no motion toward it (backing away and turning stay allowed).
+  Readings in ``10…fold_cm`` count as "may be nearer than it says" (the
+  Sharp's fold-back: closer than ~7 cm it reads *farther*), so such a
+  reading latches the ranger as near until the readings recede
+  continuously, as a real object does; a jump from near to far is what
+  fold-back looks like and keeps the latch.
+* **Slow** — between ``stop_cm`` and ``slow_cm`` the speed toward it is
+  scaled down linearly, and wherever the closing speed (two successive
+  readings) projects contact sooner than ``time_to_contact_s`` the speed
+  is scaled by the time left: the faster it closes, the slower it may go.
+* **Spikes** — as Nav2's ``min_points``: a near reading counts only when a
+  second ranger agrees or the same ranger said so on its previous sample.
+* **Blind time** — a follower whose formation pair sees nothing may drive
+  forward on prediction for at most ``prediction_max_s``, and on one
+  ranger of the pair for at most ``single_ranger_max_s``.
+
+Every activation is returned as a short sentence for the snapshot, the log
+and the screen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from emir_console.protocol import Telemetry
+
+RANGER_NAMES = ("aa", "bb", "cc", "dd", "ee", "ff")
+"""The six rangers by their status fields, as the operator knows them."""
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Zones, in cm and s, and which rangers face where (indices into ``distances_cm``)."""
+
+    front: tuple[int, ...] = (0, 1, 2)
+    """aa (front-left corner), bb, cc: what forward motion approaches."""
+    rear: tuple[int, ...] = (5,)
+    """ff: what reversing approaches."""
+    right: tuple[int, ...] = (3, 4)
+    """dd, ee: what a turn to the right swings the front-right corner toward."""
+    range_min_cm: int = 10
+    """Below this a Sharp reading is not a distance (very near, or fold-back)."""
+    range_max_cm: int = 80
+    """Above this a reading means "nothing seen"."""
+    stop_cm: float = 11.0
+    """At or below: no motion toward it."""
+    fold_cm: float = 12.0
+    """At or below: fold-back territory, the object may be nearer than it reads (latched)."""
+    slow_cm: float = 14.0
+    """Below: speed toward it scaled down, reaching 0 at ``stop_cm``."""
+    side_stop_cm: float = 11.0
+    """A right-side ranger at or below this: no turning toward the right."""
+    time_to_contact_s: float = 0.6
+    """Closing faster than (distance − stop_cm) / this: speed scaled by the time left."""
+    closing_noise_cm_s: float = 4.0
+    """Two whole-cm readings a sample apart: closing speeds below this are noise."""
+    max_recede_cm_s: float = 35.0
+    """Faster than any robot drives away (30 cm/s + 10 %): a near reading that grows
+    faster than this since it was near is fold-back, not an object receding."""
+    recede_noise_cm: float = 3.0
+    """Allowance for noise when checking that a near reading receded continuously."""
+    prediction_max_s: float = 0.6
+    """A follower may drive forward this long with neither ranger of its pair on the leader."""
+    single_ranger_max_s: float = 1.0
+    """…and this long with only one."""
+
+
+@dataclass(frozen=True)
+class GuardResult:
+    """The command after the guard, and what the guard did (empty: nothing)."""
+
+    speed_pct: int
+    rotation_pct: int
+    actions: tuple[str, ...] = ()
+    holds_formation: bool = False
+    """True if the guard held a follower back because it cannot see well enough to
+    follow (blind, one ranger): the leader should wait for it. (A follower held
+    back because it is too near is not: the leader driving on opens the gap.)"""
+
+    @property
+    def active(self) -> bool:
+        return bool(self.actions)
+
+
+@dataclass
+class _Ranger:
+    """One ranger's recent history as the guard saw it."""
+
+    last_cm: int | None = None
+    last_t_s: float | None = None
+    prev_cm: int | None = None
+    prev_t_s: float | None = None
+    latched: bool = False
+    """Seen at or below fold_cm; near until it recedes continuously."""
+    latched_cm: float = 0.0
+    latched_t_s: float = 0.0
+    """When the ranger last read near."""
+
+
+@dataclass
+class Guard:
+    """The veto for one robot; keeps a short memory of its rangers."""
+
+    config: GuardConfig = field(default_factory=GuardConfig)
+
+    def __post_init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the rangers' history and the blind timers."""
+        self._rangers = [_Ranger() for _ in range(6)]
+        self._both_seen_s: float | None = None
+        self._any_seen_s: float | None = None
+        self._pair: tuple[int, int] | None = None
+        self._telemetry: Telemetry | None = None
+
+    # ------------------------------------------------------------- readings
+
+    def _observe(self, now_s: float, tel: Telemetry) -> None:
+        cfg = self.config
+        for i, ranger in enumerate(self._rangers):
+            ranger.prev_cm, ranger.prev_t_s = ranger.last_cm, ranger.last_t_s
+            ranger.last_cm, ranger.last_t_s = tel.distances_cm[i], now_s
+        for group in (cfg.front, cfg.rear, cfg.right):
+            for i in group:
+                ranger = self._rangers[i]
+                near = self._near_value(ranger.last_cm)  # type: ignore[arg-type]
+                if near is not None and near <= cfg.fold_cm:
+                    if self._confirmed(i, group, cfg.fold_cm):
+                        if not ranger.latched or near < ranger.latched_cm:
+                            ranger.latched_cm = near
+                        ranger.latched, ranger.latched_t_s = True, now_s
+                elif ranger.latched:
+                    # Release only once the object could really have receded this far:
+                    # a jump from near to far is what fold-back looks like.
+                    reach = ranger.latched_cm + cfg.recede_noise_cm
+                    reach += cfg.max_recede_cm_s * (now_s - ranger.latched_t_s)
+                    far = cfg.range_max_cm if near is None else near
+                    if far <= reach:
+                        ranger.latched = False
+
+    def _near_value(self, reading: int) -> float | None:
+        """A reading as a distance (below range: as the range's near end); None: nothing."""
+        cfg = self.config
+        if reading > cfg.range_max_cm:
+            return None
+        return float(max(reading, 0))
+
+    def _confirmed(self, index: int, group: tuple[int, ...], limit_cm: float) -> bool:
+        """Ranger ``index`` reads at or below ``limit_cm``, and a second source agrees."""
+        ranger = self._rangers[index]
+        if ranger.last_cm is None:
+            return False
+        now = self._near_value(ranger.last_cm)
+        if now is None or now > limit_cm:
+            return False
+        if ranger.prev_cm is not None:
+            before = self._near_value(ranger.prev_cm)
+            if before is not None and before <= self.config.slow_cm:
+                return True
+        for other in group:
+            if other == index or self._rangers[other].last_cm is None:
+                continue
+            value = self._near_value(self._rangers[other].last_cm)  # type: ignore[arg-type]
+            if value is not None and value <= self.config.slow_cm:
+                return True
+        return False
+
+    def _limit(self, group: tuple[int, ...]) -> tuple[float, str | None]:
+        """The largest fraction (0…1) of speed allowed toward ``group``, and why."""
+        cfg = self.config
+        scale, why = 1.0, None
+        for i in group:
+            ranger = self._rangers[i]
+            name = RANGER_NAMES[i]
+            if ranger.latched:
+                return 0.0, f"stop: {name} read {ranger.latched_cm:.0f} cm (fold-back zone)"
+            if ranger.last_cm is None:
+                continue
+            d = self._near_value(ranger.last_cm)
+            if d is None:
+                continue
+            if d <= cfg.stop_cm and self._confirmed(i, group, cfg.stop_cm):
+                return 0.0, f"stop: {name} reads {ranger.last_cm} cm"
+            if d < cfg.slow_cm and self._confirmed(i, group, cfg.slow_cm):
+                s = (d - cfg.stop_cm) / (cfg.slow_cm - cfg.stop_cm)
+                if s < scale:
+                    scale, why = s, f"slow {s:.0%}: {name} reads {ranger.last_cm} cm"
+            closing = self._closing_cm_s(ranger)
+            if closing is not None and closing > 0 and d < cfg.range_max_cm:
+                time_left = (d - cfg.stop_cm) / closing
+                if time_left < cfg.time_to_contact_s:
+                    s = max(0.0, time_left / cfg.time_to_contact_s)
+                    if s < scale:
+                        scale = s
+                        why = f"slow {s:.0%}: {name} closing {closing:.0f} cm/s at {d:.0f} cm"
+        return scale, why
+
+    def _closing_cm_s(self, ranger: _Ranger) -> float | None:
+        """How fast the reading shrinks, from its last two samples (None: unknown)."""
+        if ranger.prev_cm is None or ranger.last_cm is None or ranger.prev_t_s is None:
+            return None
+        a, b = self._near_value(ranger.prev_cm), self._near_value(ranger.last_cm)
+        dt = (ranger.last_t_s or 0.0) - ranger.prev_t_s
+        if a is None or b is None or dt <= 0:
+            return None
+        if a > self.config.slow_cm + 10 and b > self.config.slow_cm + 10:
+            return None  # far away: the Sharp's noise there is no closing speed
+        return (a - b) / dt - self.config.closing_noise_cm_s
+
+    # ------------------------------------------------------------- step
+
+    def step(
+        self,
+        now_s: float,
+        telemetry: Telemetry | None,
+        fresh: bool,
+        command: tuple[int, int],
+        pair: tuple[int, int] | None = None,
+    ) -> GuardResult:
+        """The command ``(speed_pct, rotation_pct)`` after the veto.
+
+        ``pair``: the formation pair this robot follows with (None for a robot
+        not following anything: only the zones apply). ``fresh``: the
+        telemetry is a packet not seen before (history advances only then).
+        """
+        cfg = self.config
+        speed, rotation = command
+        if telemetry is None:
+            if command == (0, 0):
+                return GuardResult(0, 0)
+            return GuardResult(0, 0, ("stop: no readings from this robot",))
+        if fresh or self._telemetry is None:
+            self._observe(now_s, telemetry)
+            self._telemetry = telemetry
+        if pair != self._pair:
+            self._pair = pair
+            self._both_seen_s = self._any_seen_s = now_s
+        actions: list[str] = []
+        holds = False
+
+        if speed > 0:
+            scale, why = self._limit(cfg.front)
+            if why is not None:
+                new = int(speed * scale)  # toward zero
+                if new != speed:
+                    speed = new
+                    actions.append(why)
+        elif speed < 0:
+            scale, why = self._limit(cfg.rear)
+            if why is not None:
+                new = int(speed * scale)
+                if new != speed:
+                    speed = new
+                    actions.append(why.replace("stop:", "no reversing:"))
+
+        if rotation != 0 and self._turning_toward_right(speed, rotation):
+            for i in cfg.right:
+                r = self._rangers[i]
+                if r.last_cm is None:
+                    continue
+                d = self._near_value(r.last_cm)
+                if (
+                    d is not None
+                    and d <= cfg.side_stop_cm
+                    and self._confirmed(i, cfg.right, cfg.side_stop_cm)
+                ) or r.latched:
+                    rotation = 0
+                    actions.append(f"no turn toward {RANGER_NAMES[i]}: it reads {r.last_cm} cm")
+                    break
+
+        if pair is not None:
+            seen = [self._in_range(telemetry.distances_cm[i]) for i in pair]
+            if all(seen):
+                self._both_seen_s = now_s
+            if any(seen):
+                self._any_seen_s = now_s
+            blind = now_s - (self._any_seen_s if self._any_seen_s is not None else now_s)
+            single = now_s - (self._both_seen_s if self._both_seen_s is not None else now_s)
+            if speed > 0 and blind > cfg.prediction_max_s:
+                speed = 0
+                actions.append(f"no forward: leader unseen for {blind:.1f} s")
+                holds = True
+            elif speed > 0 and single > cfg.single_ranger_max_s:
+                speed = 0
+                actions.append(f"no forward: one ranger on the leader for {single:.1f} s")
+                holds = True
+        return GuardResult(speed, rotation, tuple(actions), holds)
+
+    @staticmethod
+    def _turning_toward_right(speed_pct: int, rotation_pct: int) -> bool:
+        """Does this turn swing the body's right side toward what the right rangers see?
+
+        Forward or standing, a right turn (r < 0) swings the nose right; backing
+        up, a left turn (r > 0) swings the tail right.
+        """
+        return rotation_pct < 0 if speed_pct >= 0 else rotation_pct > 0
+
+    def _in_range(self, reading: int) -> bool:
+        return self.config.range_min_cm <= reading <= self.config.range_max_cm
