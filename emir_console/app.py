@@ -20,6 +20,7 @@ from typing import Any
 
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
+from textual.css.query import NoMatches
 from textual.containers import Horizontal, Vertical
 from textual.message import Message
 from textual.screen import Screen
@@ -221,6 +222,19 @@ class EmirConsole(App[None]):
     # ---------------------------------------------------------------- redraw
 
     def redraw(self) -> None:
+        """The periodic redraw; quiet while the app is closing.
+
+        Textual removes the screens' widgets before it stops the app's timers
+        (field-notes.md), so a tick can land on an empty screen on the way out.
+        """
+        try:
+            self._redraw()
+        except NoMatches:
+            main = self.screen_stack[0] if self.screen_stack else None
+            if main is not None and main.children and not self._closing:
+                raise  # a real missing widget, not the teardown
+
+    def _redraw(self) -> None:
         loop = self.session.loop
         snap = None if loop is None else loop.snapshot
         if snap is None or snap.seq == self._last_seq:
