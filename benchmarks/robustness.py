@@ -219,13 +219,15 @@ def reproduce(draw: Draw, controller: str, guard: bool, mode: str, sweep_seed: i
         f"--formation {draw.formation} --controller {controller}",
         f"--seed {draw.seed} --turn-limit {draw.turn_limit_pct:g}",
     ]
-    wanted: list[tuple[str, Any]] = [
-        ("start_gap_error_cm", draw.start_gap_error_cm),
-        ("start_lateral_error_cm", draw.start_lateral_error_cm),
-        ("start_heading_error_deg", draw.start_heading_error_deg),
-    ]
+    offset = (draw.start_gap_error_cm, draw.start_lateral_error_cm, draw.start_heading_error_deg)
+    wanted: list[tuple[str, Any]] = []
     if mode in ("world", "params"):
-        wanted.insert(0, ("vary_seed", draw.vary_seed))
+        wanted.append(("vary_seed", draw.vary_seed))
+    if "--start-offset" in flags:  # one flag for all three; "=" so a negative gap parses
+        parts.append("--start-offset=" + ",".join(f"{x:g}" for x in offset))
+    else:
+        keys = ("start_gap_error_cm", "start_lateral_error_cm", "start_heading_error_deg")
+        wanted += zip(keys, offset, strict=True)
     if not guard:
         wanted.append(("no_guard", None))
     missing = []
