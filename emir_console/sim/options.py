@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -17,6 +18,7 @@ from emir_console.sim.world import WorldConfig
 
 START_OFFSET_EXAMPLE = "5,-3,10"
 MAX_HEADING_DEG = 180.0
+_NEGATIVE = re.compile(r"-[\d.]")
 _DEFAULT_GAP_CM = WorldConfig.__dataclass_fields__["gap_cm"].default
 
 
@@ -42,13 +44,14 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
     """``--start-offset -5,0,0`` as ``--start-offset=-5,0,0``.
 
     argparse takes a value starting with ``-`` that is not a plain number for an
-    option, so a negative gap would otherwise need the ``=`` form.
+    option, so a negative gap would otherwise need the ``=`` form. An option
+    name after ``--start-offset`` (a forgotten value) is left to argparse.
     """
     out: list[str] = []
     args = list(argv)
     i = 0
     while i < len(args):
-        if args[i] == "--start-offset" and i + 1 < len(args) and args[i + 1].startswith("-"):
+        if args[i] == "--start-offset" and i + 1 < len(args) and _NEGATIVE.match(args[i + 1]):
             out.append(f"--start-offset={args[i + 1]}")
             i += 2
             continue
