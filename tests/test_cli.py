@@ -9,6 +9,7 @@ import pytest
 
 from emir_console import protocol as p
 from emir_console.cli import main
+from emir_console.sim.options import join_negative_values, parse_start_offset, parse_vary_seed
 from tests.conftest import STATUS, FakeRobot
 
 
@@ -84,6 +85,47 @@ def test_every_subcommand_has_help(capsys) -> None:
     for sub in ("packet", "decode", "ports", "monitor", "sim"):
         status, out, _ = run(capsys, sub, "--help")
         assert status == 0 and "usage: emir-console" in out
+
+
+@pytest.mark.parametrize("sub", ["run", "sim"])
+def test_run_and_sim_offer_vary_and_start_offset(capsys, sub: str) -> None:
+    status, out, _ = run(capsys, sub, "--help")
+    assert status == 0
+    assert "--vary SEED" in out and "--start-offset GAP_CM,LATERAL_CM,HEADING_DEG" in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["--start-offset", "-5,0,0"], ["--start-offset=-5,0,0"]),
+        (["--start-offset", "5,0,0"], ["--start-offset", "5,0,0"]),
+        (["--start-offset", "-.5,0,0"], ["--start-offset=-.5,0,0"]),
+        (["--start-offset", "--vary", "1"], ["--start-offset", "--vary", "1"]),
+        (["--seed", "-1", "--start-offset"], ["--seed", "-1", "--start-offset"]),
+        (["--start-offset=-1,2,3", "--vary", "4"], ["--start-offset=-1,2,3", "--vary", "4"]),
+    ],
+)
+def test_a_negative_start_offset_needs_no_equals_sign(argv, expected) -> None:
+    assert join_negative_values(argv) == expected
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (None, {}),
+        (
+            " -2.5, 3 ,10",
+            {
+                "start_gap_error_cm": -2.5,
+                "start_lateral_error_cm": 3.0,
+                "start_heading_error_deg": 10.0,
+            },
+        ),
+    ],
+)
+def test_start_offset_values(text, expected) -> None:
+    assert parse_start_offset(text) == expected
+    assert parse_vary_seed(None) is None and parse_vary_seed(" 12 ") == 12
 
 
 def test_ports_lists_or_advises(capsys) -> None:

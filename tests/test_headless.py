@@ -16,6 +16,7 @@ from emir_console.joystick import parse_script
 from emir_console.protocol import Mode
 from emir_console.sim import world as world_module
 from emir_console.sim.server import SimServer, serve_in_background
+from emir_console.sim.variation import vary_params
 from tests.conftest import wait_for as _wait_for
 
 COURSE = "t,x,y\n0,0,40\n1.5,40,40\n3,0,0\n"
@@ -70,6 +71,7 @@ def test_simulated_run_prints_one_json_line_of_figures(tmp_path: Path, capsys) -
     assert summary["robots"] == ["red", "blue"]
     assert summary["formation"] == "behind" and summary["controller"] == "default"
     assert summary["duration_s"] == 3.0
+    assert summary["vary"] is None  # nominal plants unless --vary
     blue = summary["followers"]["blue"]
     for figure in ("gap_error_cm", "bearing_error_deg"):
         assert set(blue[figure]) == {"rms", "max"}
@@ -151,6 +153,21 @@ def test_log_and_replay_from_the_command_line(tmp_path: Path, capsys) -> None:
         (["--turn-limit", "0"], "--turn-limit = 0 is out of range"),
         (["--duration", "-1"], "--duration = -1 is out of range; use a value above 0"),
         (["--duration", "inf"], "--duration = inf is out of range"),
+        (["--vary", "three"], "--vary 'three' is not a seed; give a whole number >= 0"),
+        (["--vary", "-2"], "--vary '-2' is not a seed"),
+        (["--start-offset", "5,0"], "--start-offset '5,0': expected GAP_CM,LATERAL_CM,HEADING_DEG"),
+        (["--start-offset", "5,left,0"], "'left' is not a number"),
+        (["--start-offset", "0,inf,0"], "'inf' is not a finite number"),
+        (["--start-offset", "-17,0,0"], "use a gap offset above -17"),
+        (["--start-offset", "0,0,-270"], "heading -270 deg is out of range; use -180..180"),
+        (
+            ["--port", "red=socket://127.0.0.1:1", "--vary", "3"],
+            "--vary applies only to simulated robots, not to robots on --port",
+        ),
+        (
+            ["--port", "red=socket://127.0.0.1:1", "--vary", "3", "--start-offset", "1,0,0"],
+            "--vary and --start-offset apply only to simulated robots",
+        ),
     ],
 )
 def test_bad_arguments_exit_2_with_the_message(
@@ -187,6 +204,52 @@ def test_unwritable_log_exits_2_before_driving(tmp_path: Path, capsys, worlds) -
 def test_run_needs_headless(tmp_path: Path, capsys) -> None:
     assert cli.main(["run", "--script", script(tmp_path)]) == 2
     assert "run needs --headless" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- varied plants, start offsets
+
+SHORT = "t,x,y\n0,0,40\n1,0,0\n"
+
+
+def test_vary_and_start_offset_from_the_command_line(tmp_path: Path, capsys, worlds) -> None:
+    log = tmp_path / "run.jsonl"
+    status, out, err = run_cli(
+        capsys,
+        *("--script", script(tmp_path, SHORT), "--log", str(log)),
+        *("--vary", "3", "--start-offset", "-4,2.5,6"),  # a negative first value, no "="
+    )
+    assert status == 0, err
+    summary = json.loads(out)
+    assert summary["vary"] == 3
+    (world,) = worlds
+    config = world.config
+    assert config.vary_seed == 3
+    assert (config.start_gap_error_cm, config.start_lateral_error_cm) == (-4.0, 2.5)
+    assert config.start_heading_error_deg == 6.0
+    assert world.params("blue") == vary_params(3, ("red", "blue"))["blue"]
+    assert world.params("red") != world.params("blue")
+    header = json.loads(log.read_text(encoding="utf-8").splitlines()[0])
+    assert header["config"]["vary"] == 3
+
+
+def test_a_nominal_log_says_nothing_of_variation(tmp_path: Path) -> None:
+    log = tmp_path / "run.jsonl"
+    run_simulated(RunOptions(script=parse_script(SHORT), log=log))
+    header = json.loads(log.read_text(encoding="utf-8").splitlines()[0])
+    assert "vary" not in header["config"]
+
+
+def test_run_options_world_takes_the_vary_seed_and_start_errors(worlds) -> None:
+    options = RunOptions(
+        script=parse_script(SHORT),
+        world={"vary_seed": 3, "start_lateral_error_cm": 5.0, "start_heading_error_deg": -4.0},
+    )
+    summary = run_simulated(options)
+    assert summary["vary"] == 3
+    (world,) = worlds
+    assert world.params("red") == vary_params(3, ("red", "blue"))["red"]
+    start = world_module.World(world.config).pose("blue")  # behind the leader, 5 cm left
+    assert start.y_m == pytest.approx(0.05) and start.heading_deg == pytest.approx(-4.0)
 
 
 # ---------------------------------------------------------------- robots stop at the end

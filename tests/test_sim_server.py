@@ -9,7 +9,9 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+import types
 from collections.abc import Iterator
 
 import pytest
@@ -17,9 +19,11 @@ import serial
 
 from emir_console import protocol as P
 from emir_console.protocol import FrameParser, Mode, Telemetry
-from emir_console.sim import World
-from emir_console.sim.command import configure_parser, run
+from emir_console.sim import RobotParams, World
+from emir_console.sim import command as sim_command
+from emir_console.sim.command import build_world, configure_parser, run
 from emir_console.sim.server import SimServer, SimServerError, serve_in_background
+from emir_console.sim.variation import vary_params
 
 
 @pytest.fixture
@@ -142,6 +146,9 @@ def parse(*argv: str) -> argparse.Namespace:
         (("--robots", "red,red"), "robot 'red' is named twice"),
         (("--host", "192.0.2.1"), "--allow-remote"),
         (("--rate", "0"), "--rate 0"),
+        (("--vary", "1e3"), "--vary '1e3' is not a seed; give a whole number >= 0"),
+        (("--start-offset", "1,2"), "--start-offset '1,2': expected GAP_CM,LATERAL_CM,HEADING_DEG"),
+        (("--start-offset=-30,0,0",), "use a gap offset above -17"),
     ],
 )
 def test_sim_command_rejects_bad_values(argv: tuple[str, ...], message: str) -> None:
@@ -149,6 +156,61 @@ def test_sim_command_rejects_bad_values(argv: tuple[str, ...], message: str) -> 
     assert run(parse("--port", "0", *argv), out=out, err=err) == 2
     assert message in err.getvalue()
     assert err.getvalue().count("\n") == 1 and out.getvalue() == ""
+
+
+def test_sim_command_builds_varied_offset_robots() -> None:
+    world = build_world(
+        parse("--robots", "red,blue,yellow", "--vary", "9", "--start-offset=2,-3,4")
+    )
+    assert world.config.vary_seed == 9
+    varied = vary_params(9, ("red", "blue", "yellow"))
+    assert [world.params(n) for n in world.names] == [varied[n] for n in world.names]
+    assert world.config.start_gap_error_cm == 2.0
+    assert world.config.start_lateral_error_cm == -3.0
+    assert world.config.start_heading_error_deg == 4.0
+    nominal = build_world(parse())
+    assert nominal.config.vary_seed is None and nominal.params("red") == RobotParams()
+    assert nominal.config.start_gap_error_cm == 0.0
+
+
+def test_sim_command_says_how_the_plants_vary_on_stderr(monkeypatch) -> None:
+    class Server:
+        running = True
+        urls = {"red": "socket://127.0.0.1:1", "blue": "socket://127.0.0.1:2"}
+
+        def __init__(self, *args, **kwargs) -> None:
+            pass
+
+        def start(self) -> Server:
+            return self
+
+        def stop(self) -> None:
+            pass
+
+    monkeypatch.setattr(sim_command, "SimServer", Server)
+    stopped = threading.Event()
+    stopped.set()  # as if Ctrl-C came at once
+    monkeypatch.setattr(
+        sim_command,
+        "threading",
+        types.SimpleNamespace(
+            Event=lambda: stopped,
+            current_thread=threading.current_thread,
+            main_thread=threading.main_thread,
+        ),
+    )
+    out, err = io.StringIO(), io.StringIO()
+    assert run(parse("--port", "0", "--vary", "4"), out=out, err=err) == 0
+    lines = err.getvalue().splitlines()
+    assert [line.split(" plant ")[0] for line in lines] == [
+        "emir-console sim: red",
+        "emir-console sim: blue",
+    ]
+    assert "lag " in lines[0] and "mismatch " in lines[1]
+    assert out.getvalue().splitlines()[:2] == [
+        "red socket://127.0.0.1:1",
+        "blue socket://127.0.0.1:2",
+    ]
 
 
 def test_sim_command_serves_until_sigint() -> None:
