@@ -151,7 +151,8 @@ def test_follower_runs_controller_in_formation() -> None:
 def test_stale_follower_breaks_formation_until_operator_acts() -> None:
     clock, endpoints, links, stick, loop = rig(2, start_armed=True)
     loop.post(SetFormation(FormationMode.BEHIND))
-    tick(clock, links, loop)
+    for _ in range(3):  # the follower locks on from three consistent readings
+        tick(clock, links, loop)
     stick.y = 30
     tick(clock, links, loop)
     assert endpoints[0].last().name == "move"

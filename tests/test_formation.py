@@ -44,6 +44,10 @@ def inputs(
     return FollowerInputs(t, dt, mode, tel, age, fresh, leader, None, y)
 
 
+ACQUIRE = DefaultConfig().init_readings - 1
+"""Steps the default controller spends gathering consistent readings before it tracks."""
+
+
 def run_pairs(ctl, pairs, *, mode=BEHIND, leader=(0, 0), t0=0.0, dt=0.2):
     """Step ``ctl`` once per (s1, s2) pair; return the commands."""
     out = []
@@ -171,7 +175,9 @@ def test_thesis_beside_uses_the_right_side_pair():
 
 
 def test_default_feeds_forward_the_leader_speed():
-    cmds = run_pairs(DefaultController(), [(17, 17)] * 5, leader=(50, 0))
+    # After acquiring, the follower (stopped while the leader set off) first closes the
+    # predicted gap; then it holds the leader's speed.
+    cmds = run_pairs(DefaultController(), [(17, 17)] * 9, leader=(50, 0))[-4:]
     assert all(abs(c.speed_pct - 50) <= 2 for c in cmds)
     assert all(abs(c.rotation_pct) <= 1 for c in cmds)
     assert cmds[-1].terms.state is ControlState.TRACKING
@@ -190,8 +196,8 @@ def test_default_speed_answers_a_gap_step_with_the_right_sign():
 
 @pytest.mark.parametrize("mode", [BEHIND, BESIDE])
 def test_default_rotation_follows_the_leader_heading(mode):
-    left = run_pairs(DefaultController(), [(15, 19)] * 4, mode=mode, leader=(30, 0))
-    right = run_pairs(DefaultController(), [(19, 15)] * 4, mode=mode, leader=(30, 0))
+    left = run_pairs(DefaultController(), [(15, 19)] * 6, mode=mode, leader=(30, 0))[ACQUIRE:]
+    right = run_pairs(DefaultController(), [(19, 15)] * 6, mode=mode, leader=(30, 0))[ACQUIRE:]
     assert left[0].terms.bearing_deg > 10 and right[0].terms.bearing_deg < -10
     assert all(c.rotation_pct > 0 for c in left) and all(c.rotation_pct < 0 for c in right)
 
@@ -384,11 +390,12 @@ def test_default_asks_the_leader_for_a_gentler_turn_only_when_backing_on_a_tight
     # The benchmark's reverse arc (r = 5 % at −30 %, R ≈ 66 cm) cannot be held with the
     # plate in view: ask for a turn scale so the arc is feasible; forward, never.
     ctl, scale, turns = DefaultController(), 1.0, []
-    for k in range(8):  # as the loop does: the leader's turn is scaled by the last answer
+    for k in range(8 + ACQUIRE):  # as the loop does: the leader's turn is scaled by the last answer
         turns.append(round(5 * scale))
         cmd = ctl.step(inputs(status(17, 17), t=0.2 * k, leader=(-30, turns[-1])))
         scale = cmd.leader_turn_scale
     assert 0.0 < scale < 1.0
+    turns = turns[ACQUIRE:]  # the first steps gather readings: no answer yet
     assert turns[0] == 5 and set(turns[1:]) == {1}  # r = 1 % (R ≈ 3.3 m) is feasible, 2 % not
     fwd = run_pairs(DefaultController(), [(17, 17)] * 6, leader=(30, 5))
     assert all(c.leader_turn_scale == 1.0 for c in fwd)

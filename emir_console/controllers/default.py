@@ -85,6 +85,12 @@ class DefaultConfig:
     lost_gap_sigma_cm: float = 8.0
     lost_heading_sigma_deg: float = 25.0
     reacquire_steps: int = 2
+    init_readings: int = 3
+    """The estimate starts only from this many consecutive valid pairs that agree…"""
+    init_spread_cm: float = 3.0
+    """…within this, in both their mean and their difference (one spike never starts it)."""
+    single_ray_search: bool = True
+    """Not yet locked, with one ray on the leader: turn toward that ray's side."""
     search_rotation_pct: int = 15
     search_time_s: float = 4.0
     slow_start_cm: float = 3.0
@@ -161,6 +167,13 @@ class DefaultController:
         self._lost_since_s: float | None = None
         self._search_sign = 0.0
         self._valid_pairs = 0
+        self._ever_locked = False
+        """Locked on since the formation started (the first lock may assume the robots
+        were placed in formation; a re-acquisition may not)."""
+        self._recent_pairs: list[tuple[int, int]] = []
+        """The last consecutive valid pairs, for a consistent initialisation."""
+        self._one_ray_side = 0.0
+        """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
         self._turn = reversing.LeaderTurnScale()
 
     # -- motion -------------------------------------------------------------
@@ -256,13 +269,23 @@ class DefaultController:
             readings = self._readings(tel, inputs.mode)
             both = readings[0] is not None and readings[1] is not None
             self._valid_pairs = self._valid_pairs + 1 if both else 0
+            if both:
+                self._recent_pairs = [*self._recent_pairs, readings][-cfg.init_readings :]  # type: ignore[list-item]
+            else:
+                self._recent_pairs = []
+            one = [r is not None for r in readings]
+            self._one_ray_side = 0.0 if one[0] == one[1] else (1.0 if one[0] else -1.0)
             if flt.initialized:
                 if any(flt.update(readings).used):
                     self._last_seen_s = inputs.now_s
-            elif both and (self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps):
-                first = self._lost_since_s is None and inputs.mode is FormationMode.BEHIND
+            elif self._consistent_start() and (
+                self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps
+            ):
+                first = not self._ever_locked and inputs.mode is FormationMode.BEHIND
                 aligned = cfg.start_aligned_sigma_deg if first else None
-                flt.initialize(readings[0], readings[1], aligned)  # type: ignore[arg-type]
+                s1, s2 = self._start_pair()
+                flt.initialize(s1, s2, aligned)
+                self._ever_locked = True
                 self._last_seen_s = inputs.now_s
                 self._lost_since_s = None
         lost_reason = self._lost_reason(inputs.now_s)
@@ -270,10 +293,31 @@ class DefaultController:
             return self._emit(self._search(inputs.now_s, lost_reason), inputs.now_s)
         return self._emit(self._track(inputs), inputs.now_s)
 
+    def _consistent_start(self) -> bool:
+        """Enough consecutive valid pairs, agreeing in mean and difference."""
+        pairs = self._recent_pairs
+        if len(pairs) < self.config.init_readings:
+            return False
+        means = [(a + b) / 2 for a, b in pairs]
+        diffs = [b - a for a, b in pairs]
+        limit = self.config.init_spread_cm
+        return max(means) - min(means) <= limit and max(diffs) - min(diffs) <= limit
+
+    def _start_pair(self) -> tuple[float, float]:
+        """The median of the consistent pairs (each ray's own median)."""
+        pairs = self._recent_pairs
+        firsts = sorted(a for a, _ in pairs)
+        seconds = sorted(b for _, b in pairs)
+        mid = len(pairs) // 2
+        return float(firsts[mid]), float(seconds[mid])
+
     def _lost_reason(self, now_s: float) -> str | None:
         cfg, flt = self.config, self._filter
         assert flt is not None
         if not flt.initialized:
+            if self._recent_pairs:
+                n = len(self._recent_pairs)
+                return f"acquiring the leader: {n} of {cfg.init_readings} consistent readings"
             return "leader not in view of both sensors"
         if self._last_seen_s is None or now_s - self._last_seen_s > cfg.lost_after_s:
             return f"no usable reading for over {cfg.lost_after_s:.1f} s"
@@ -283,6 +327,8 @@ class DefaultController:
         gap_sigma = sx if self._mode is FormationMode.BEHIND else sy
         if gap_sigma > cfg.lost_gap_sigma_cm or spsi > cfg.lost_heading_sigma_deg:
             return "estimate too uncertain"
+        if flt.divergent():
+            return "readings no longer fit the estimate"
         return None
 
     def _search(self, now_s: float, reason: str) -> FollowerCommand:
@@ -292,8 +338,17 @@ class DefaultController:
         if self._lost_since_s is None:
             self._lost_since_s = now_s
             self._search_sign = self._bearing_side() if flt.initialized else 0.0
-            self._valid_pairs = 0
+            if flt.initialized:  # a real loss: what was gathered before it is stale
+                self._valid_pairs = 0
+                self._recent_pairs = []
             flt.reset()
+        if cfg.single_ray_search and self._one_ray_side != 0.0:
+            # One ray sees the leader, the other does not: it lies toward the seeing ray
+            # (behind: the left ray → turn left; beside: the front ray → turn left, which
+            # swings the right-side pair's boresight forward). Search there, afresh.
+            if self._one_ray_side != self._search_sign:
+                self._lost_since_s = now_s
+            self._search_sign = self._one_ray_side
         searching = now_s - self._lost_since_s < cfg.search_time_s and self._search_sign != 0.0
         rotation = round(self._search_sign * cfg.search_rotation_pct) if searching else 0
         if self._search_sign != 0.0 and not searching:

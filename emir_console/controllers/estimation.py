@@ -13,6 +13,8 @@ relative to the follower).
 from __future__ import annotations
 
 import math
+import statistics
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +54,8 @@ class PairGeometry:
     surface: Surface
     reference: State
     """The leader pose (x_cm, y_cm, heading_rad) at which both rays read the reference gap."""
+    others: tuple[Surface, ...] = ()
+    """The leader's other faces a ray can meet when the leader turns (data association)."""
 
 
 def behind_geometry(
@@ -62,7 +66,9 @@ def behind_geometry(
     half = spacing_cm / 2
     rays = (Ray(front, half, 1.0, 0.0), Ray(front, -half, 1.0, 0.0))
     plate = Surface(-length_cm / 2, 0.0, 0.0, 1.0, width_cm / 2)
-    return PairGeometry(rays, plate, (front + gap_cm + length_cm / 2, 0.0, 0.0))
+    sides = _body_faces(length_cm, width_cm)
+    others = (sides["left"], sides["right"])
+    return PairGeometry(rays, plate, (front + gap_cm + length_cm / 2, 0.0, 0.0), others)
 
 
 def beside_geometry(
@@ -73,7 +79,39 @@ def beside_geometry(
     half = spacing_cm / 2
     rays = (Ray(half, -side, 0.0, -1.0), Ray(-half, -side, 0.0, -1.0))
     flank = Surface(0.0, width_cm / 2, 1.0, 0.0, length_cm / 2)
-    return PairGeometry(rays, flank, (0.0, -(side + gap_cm + width_cm / 2), 0.0))
+    faces = _body_faces(length_cm, width_cm)
+    others = (faces["rear"], faces["front"])
+    return PairGeometry(rays, flank, (0.0, -(side + gap_cm + width_cm / 2), 0.0), others)
+
+
+def _body_faces(length_cm: float, width_cm: float) -> dict[str, Surface]:
+    """The leader's four faces in its own axle frame (a 30 × 25 cm box by default)."""
+    half_l, half_w = length_cm / 2, width_cm / 2
+    return {
+        "rear": Surface(-half_l, 0.0, 0.0, 1.0, half_w),
+        "front": Surface(half_l, 0.0, 0.0, 1.0, half_w),
+        "left": Surface(0.0, half_w, 1.0, 0.0, half_l),
+        "right": Surface(0.0, -half_w, 1.0, 0.0, half_l),
+    }
+
+
+def associate(
+    ray: Ray, geometry: PairGeometry, state: State, margin_cm: float = 1.0
+) -> Surface | None:
+    """The face the ray meets first at ``state``: the formation's face, another, or None.
+
+    A face counts when the ray's hit lies on it (within ``margin_cm`` of its
+    ends); the nearest such face wins. None: at this pose the ray passes the
+    leader by.
+    """
+    best: tuple[float, Surface] | None = None
+    for face in (geometry.surface, *geometry.others):
+        hit = ray_hit(ray, face, state)
+        if hit is None or abs(hit[1]) > face.half_length_cm + margin_cm:
+            continue
+        if best is None or hit[0] < best[0]:
+            best = (hit[0], face)
+    return None if best is None else best[1]
 
 
 def ray_hit(ray: Ray, surface: Surface, state: State) -> tuple[float, float] | None:
@@ -97,6 +135,13 @@ def ray_hit(ray: Ray, surface: Surface, state: State) -> tuple[float, float] | N
     if range_cm <= 0:
         return None
     return range_cm, along_cm
+
+
+def _face_name(geometry: PairGeometry, face: Surface) -> str:
+    """ "rear", "front", "left" or "right" for one of the leader's other faces."""
+    if face.tangent_x == 0.0:
+        return "rear" if face.center_x_cm < 0 else "front"
+    return "left" if face.center_y_cm > 0 else "right"
 
 
 @dataclass(frozen=True)
@@ -128,6 +173,11 @@ class FilterNoise:
     """Position noise per cm travelled (counter quantisation, scale errors)."""
     odometry_turn_fraction: float = 0.05
     """Heading noise per radian turned."""
+    consistency_window: int = 10
+    """Range innovations kept to judge whether the estimate still explains the readings."""
+    divergence_median_nis: float = 6.0
+    """A median normalised innovation² above this over the window: the estimate is wrong
+    (a consistent filter's median is about 0.45)."""
 
 
 @dataclass
@@ -160,6 +210,10 @@ class LeaderPoseFilter:
         self.initialized = False
         self._spike_runs = [0, 0]
         self._blank_runs = [0, 0]
+        self.nis: deque[float] = deque(maxlen=self.noise.consistency_window)
+        """Normalised innovation squared of the last range readings (gated ones too)."""
+        self.faces: list[str] = ["", ""]
+        """Which face each ray was taken to see at the last update ("" = the formation's)."""
 
     def range_sigma_cm(self, range_cm: float) -> float:
         n = self.noise
@@ -246,17 +300,25 @@ class LeaderPoseFilter:
         self.state = base
 
     def _scalar_update(
-        self, index: int, value: float, sigma: float, gate: float | None, along: bool = False
+        self,
+        index: int,
+        value: float,
+        sigma: float,
+        gate: float | None,
+        along: bool = False,
+        face: Surface | None = None,
     ) -> bool:
         """One scalar EKF update of ray ``index``'s range (its along-face hit if ``along``).
 
-        Returns False if the ray cannot hit the face's line or the innovation
-        exceeds ``gate`` sigmas (None: no gate).
+        ``face``: the leader's face the ray is taken to see (default: the
+        formation's). Returns False if the ray cannot hit the face's line or
+        the innovation exceeds ``gate`` sigmas (None: no gate).
         """
         kind = 1 if along else 0
+        surface = self.geometry.surface if face is None else face
 
         def h(state: State) -> float | None:
-            hit = ray_hit(self.geometry.rays[index], self.geometry.surface, state)
+            hit = ray_hit(self.geometry.rays[index], surface, state)
             return None if hit is None else hit[kind]
 
         # A range reads s1 − b/2 or s2 + b/2; an along-face position has no bias.
@@ -270,7 +332,14 @@ class LeaderPoseFilter:
             if value is None:
                 continue
             sigma = self.range_sigma_cm(value)
-            if self._scalar_update(i, float(value), sigma, self.noise.gate_sigma):
+            # Data association: the rear plate (beside: the flank), another face of the
+            # leader when it has turned, or — if the ray should pass it by — the
+            # formation's face's line, whose misses the edge updates explain.
+            face = associate(self.geometry.rays[i], self.geometry, self.state)
+            if face is self.geometry.surface:
+                face = None
+            self.faces[i] = "" if face is None else _face_name(self.geometry, face)
+            if self._scalar_update(i, float(value), sigma, self.noise.gate_sigma, face=face):
                 report.used[i] = True
                 self._spike_runs[i] = 0
                 continue
@@ -281,7 +350,7 @@ class LeaderPoseFilter:
                 self.cov[:3, :] *= 3.0
                 self.cov[:, :3] *= 3.0
                 self._spike_runs[i] = 0
-                report.used[i] = self._scalar_update(i, float(value), sigma, None)
+                report.used[i] = self._scalar_update(i, float(value), sigma, None, face=face)
         for i, value in enumerate(readings):
             other = readings[1 - i]
             if value is None and other is not None:
@@ -341,6 +410,8 @@ class LeaderPoseFilter:
             row[k] = (other - base) / 1e-4
         innovation = value - base - bias_coeff * self.bias_cm
         s_var = float(row @ self.cov @ row) + sigma**2
+        if gate is not None:  # a range reading: keep its consistency, used or not
+            self.nis.append(innovation**2 / s_var)
         if gate is not None and innovation**2 > gate**2 * s_var:
             return False
         gain = self.cov @ row / s_var
@@ -368,6 +439,17 @@ class LeaderPoseFilter:
             return False
         target = side * (limit + 1.0)
         return self._scalar_update(index, target, self.noise.edge_sigma_cm, None, along=True)
+
+    def divergent(self) -> bool:
+        """The last readings are far from what the estimate predicts, persistently.
+
+        One spike moves the median of the window not at all; an estimate that
+        has locked onto the wrong pose (a spiked start, the leader's side taken
+        for its plate) keeps every innovation large.
+        """
+        if len(self.nis) < self.nis.maxlen:  # type: ignore[operator]
+            return False
+        return statistics.median(self.nis) > self.noise.divergence_median_nis
 
     def std(self) -> tuple[float, float, float]:
         """Standard deviations of x_cm, y_cm, heading_deg."""
