@@ -169,7 +169,8 @@ def test_stale_follower_breaks_formation_until_operator_acts() -> None:
     assert any("formation broken" in e.message for e in snap.events)
     loop.post(SetFormation(FormationMode.BEHIND))
     stick.y = 0
-    tick(clock, links, loop)
+    for _ in range(3):  # re-armed from neutral; the follower locks on again
+        tick(clock, links, loop)
     stick.y = 30
     snap = tick(clock, links, loop)
     assert snap.broken is None and endpoints[0].last().name == "move"
