@@ -96,6 +96,8 @@ class _Ranger:
     last_t_s: float | None = None
     prev_cm: int | None = None
     prev_t_s: float | None = None
+    closed_before: bool = False
+    """The previous pair of samples showed this ranger closing in too."""
     latched: bool = False
     """Seen at or below fold_cm; near until it recedes continuously."""
     latched_cm: float = 0.0
@@ -125,6 +127,8 @@ class Guard:
     def _observe(self, now_s: float, tel: Telemetry) -> None:
         cfg = self.config
         for i, ranger in enumerate(self._rangers):
+            closing = self._closing_cm_s(ranger)
+            ranger.closed_before = closing is not None and closing > 0
             ranger.prev_cm, ranger.prev_t_s = ranger.last_cm, ranger.last_t_s
             ranger.last_cm, ranger.last_t_s = tel.distances_cm[i], now_s
         for group in (cfg.front, cfg.rear, cfg.right):
@@ -193,7 +197,12 @@ class Guard:
                 if s < scale:
                     scale, why = s, f"slow {s:.0%}: {name} reads {ranger.last_cm} cm"
             closing = self._closing_cm_s(ranger)
-            if closing is not None and closing > 0 and d < cfg.range_max_cm:
+            if (
+                closing is not None
+                and closing > 0
+                and d < cfg.range_max_cm
+                and self._closing_confirmed(i, group)
+            ):
                 time_left = (d - cfg.stop_cm) / closing
                 if time_left < cfg.time_to_contact_s:
                     s = max(0.0, time_left / cfg.time_to_contact_s)
@@ -201,6 +210,18 @@ class Guard:
                         scale = s
                         why = f"slow {s:.0%}: {name} closing {closing:.0f} cm/s at {d:.0f} cm"
         return scale, why
+
+    def _closing_confirmed(self, index: int, group: tuple[int, ...]) -> bool:
+        """Closing in is real when it went on over two sample pairs, or a second ranger
+        closes in too (one spike alone is a jump, then a jump back)."""
+        if self._rangers[index].closed_before:
+            return True
+        for other in group:
+            if other != index:
+                closing = self._closing_cm_s(self._rangers[other])
+                if closing is not None and closing > 0:
+                    return True
+        return False
 
     def _closing_cm_s(self, ranger: _Ranger) -> float | None:
         """How fast the reading shrinks, from its last two samples (None: unknown)."""
@@ -283,11 +304,11 @@ class Guard:
                 self._any_seen_s = now_s
             blind = now_s - (self._any_seen_s if self._any_seen_s is not None else now_s)
             single = now_s - (self._both_seen_s if self._both_seen_s is not None else now_s)
-            if speed > 0 and blind > cfg.prediction_max_s:
+            if speed > 0 and blind > cfg.prediction_max_s + 1e-9:
                 speed = 0
                 actions.append(f"no forward: leader unseen for {blind:.1f} s")
                 holds = True
-            elif speed > 0 and single > cfg.single_ranger_max_s:
+            elif speed > 0 and single > cfg.single_ranger_max_s + 1e-9:
                 speed = 0
                 actions.append(f"no forward: one ranger on the leader for {single:.1f} s")
                 holds = True

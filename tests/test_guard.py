@@ -1,0 +1,113 @@
+"""The guard under every controller, from raw readings alone (controllers/guard.py)."""
+
+from __future__ import annotations
+
+from emir_console.controllers.guard import Guard, GuardConfig
+from emir_console.protocol import Mode, Telemetry
+
+FAR = 255
+BEHIND = (1, 2)
+
+
+def status(aa=FAR, bb=FAR, cc=FAR, dd=FAR, ee=FAR, ff=FAR) -> Telemetry:
+    return Telemetry((aa, bb, cc, dd, ee, ff), 12.3, 0, 0, 0, 0, Mode.MOVE, 0, 0.0)
+
+
+def feed(guard: Guard, readings, command=(50, 0), pair=BEHIND, dt=0.2):
+    """Step the guard once per telemetry; return the results."""
+    return [guard.step(k * dt, status(**r), True, command, pair) for k, r in enumerate(readings)]
+
+
+def test_passes_a_command_when_the_leader_holds_its_gap() -> None:
+    results = feed(Guard(), [{"bb": 17, "cc": 17}] * 10)
+    assert all((r.speed_pct, r.rotation_pct) == (50, 0) and not r.active for r in results)
+
+
+def test_stops_forward_motion_toward_a_near_reading_but_lets_it_back_off_and_turn() -> None:
+    guard = Guard()
+    results = feed(guard, [{"bb": 17, "cc": 17}, {"bb": 11, "cc": 12}, {"bb": 11, "cc": 11}])
+    assert results[-1].speed_pct == 0 and "stop" in results[-1].actions[0]
+    back = guard.step(0.8, status(bb=11, cc=11), True, (-20, 5), BEHIND)
+    assert (back.speed_pct, back.rotation_pct) == (-20, 5) and not back.active
+    turn = guard.step(1.0, status(bb=11, cc=11), True, (0, 10), BEHIND)
+    assert turn.rotation_pct == 10
+
+
+def test_slows_in_proportion_to_the_closing_speed() -> None:
+    """Two readings 0.2 s apart closing at 15 cm/s with 5 cm to go: under a second left."""
+    slow = feed(Guard(), [{"bb": 20, "cc": 20}, {"bb": 17, "cc": 17}])[-1]
+    fast = feed(Guard(), [{"bb": 22, "cc": 22}, {"bb": 17, "cc": 17}])[-1]
+    steady = feed(Guard(), [{"bb": 17, "cc": 17}, {"bb": 17, "cc": 17}])[-1]
+    assert steady.speed_pct == 50
+    assert 0 < fast.speed_pct < slow.speed_pct < 50
+    assert "closing" in fast.actions[0]
+
+
+def test_one_spiked_reading_does_not_stop_the_follower() -> None:
+    """As Nav2's min_points: a near reading counts once a second ranger or sample agrees."""
+    results = feed(Guard(), [{"bb": 17, "cc": 17}, {"bb": 9, "cc": 17}, {"bb": 17, "cc": 17}])
+    assert [r.speed_pct for r in results] == [50, 50, 50]
+    # the same near reading twice in a row is real
+    twice = feed(Guard(), [{"bb": 17, "cc": 17}, {"bb": 10, "cc": 17}, {"bb": 10, "cc": 17}])
+    assert twice[-1].speed_pct == 0
+
+
+def test_fold_back_a_near_reading_that_jumps_far_stays_a_hazard() -> None:
+    """Closer than ~7 cm a Sharp reads farther: 11 → 40 cm in 0.2 s is fold-back, not a
+    leader driving off at 145 cm/s; the ranger stays latched until that could be true."""
+    guard = Guard()
+    feed(guard, [{"bb": 12, "cc": 12}, {"bb": 11, "cc": 11}])
+    jumped = guard.step(0.4, status(bb=40, cc=40), True, (50, 0), BEHIND)
+    assert jumped.speed_pct == 0 and "fold-back" in jumped.actions[0]
+    # receding as a robot can (≤ 35 cm/s since the near reading): released
+    guard = Guard()
+    feed(guard, [{"bb": 12, "cc": 12}, {"bb": 11, "cc": 11}])
+    receding = guard.step(0.4, status(bb=15, cc=15), True, (50, 0), BEHIND)
+    assert receding.speed_pct > 0
+    # a latched ranger releases once the reading could have receded that far
+    later = guard.step(2.0, status(bb=40, cc=40), True, (50, 0), BEHIND)
+    assert later.speed_pct == 50
+
+
+def test_never_drives_forward_on_one_ranger_longer_than_configured() -> None:
+    cfg = GuardConfig(single_ranger_max_s=1.0)
+    guard = Guard(cfg)
+    readings = [{"bb": 17, "cc": 17}] + [{"bb": 17}] * 8  # cc has lost the plate
+    results = feed(guard, readings)
+    times = [0.2 * k for k in range(len(results))]
+    driving = [t for t, r in zip(times, results, strict=True) if r.speed_pct > 0]
+    assert max(driving) <= 1.0 + 1e-9  # the last sample with both was t = 0
+    held = results[-1]
+    assert held.speed_pct == 0 and held.holds_formation and "one ranger" in held.actions[0]
+    assert (
+        results[-1].rotation_pct == 0
+        and guard.step(2.0, status(bb=17), True, (0, 8), BEHIND).rotation_pct == 8
+    )
+
+
+def test_bounds_driving_on_prediction_alone() -> None:
+    guard = Guard(GuardConfig(prediction_max_s=0.6))
+    results = feed(guard, [{"bb": 17, "cc": 17}] + [{}] * 6)
+    assert [r.speed_pct > 0 for r in results] == [True, True, True, True, False, False, False]
+    assert "unseen" in results[-1].actions[0]
+    # a robot not following anyone (the leader) has no pair: no blind limit
+    free = feed(Guard(), [{}] * 10, pair=None)
+    assert all(r.speed_pct == 50 for r in free)
+
+
+def test_reversing_toward_a_near_rear_reading_is_vetoed() -> None:
+    results = feed(Guard(), [{"ff": 12}, {"ff": 11}], command=(-30, 0), pair=None)
+    assert results[-1].speed_pct == 0 and "no reversing" in results[-1].actions[0]
+
+
+def test_beside_no_turn_toward_a_near_flank() -> None:
+    guard = Guard()
+    results = feed(guard, [{"dd": 10, "ee": 11}] * 2, command=(30, -10), pair=(3, 4))
+    assert results[-1].rotation_pct == 0 and results[-1].speed_pct == 30
+    away = guard.step(0.6, status(dd=10, ee=11), True, (30, 10), (3, 4))
+    assert away.rotation_pct == 10
+
+
+def test_no_readings_no_motion() -> None:
+    result = Guard().step(0.0, None, False, (40, 0), BEHIND)
+    assert (result.speed_pct, result.rotation_pct) == (0, 0) and result.active
