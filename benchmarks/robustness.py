@@ -563,6 +563,29 @@ def worst_lines(runs: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+HELD_SHARE = 0.05
+"""A run whose leader travelled less than this share of what was asked was held in place."""
+
+
+def held_line(runs: Sequence[dict[str, Any]]) -> str:
+    """How many runs kept the leader (almost) still, and the start offsets they had."""
+    held = [r for r in runs if r["path_share"] is not None and r["path_share"] < HELD_SHARE]
+    if not held:
+        return f"No run kept the leader below {100 * HELD_SHARE:g} % of its asked path."
+    behind = sum(1 for r in held if r["formation"] == "behind")
+
+    def span(key: str) -> str:
+        xs = [abs(r[key]) for r in held]
+        return f"{min(xs):g}–{max(xs):g}"
+
+    return (
+        f"Leader held (path < {100 * HELD_SHARE:g} % of asked) in {len(held)} of {len(runs)}"
+        f" runs ({behind} behind, {len(held) - behind} beside); their |start heading|"
+        f" {span('start_heading_error_deg')}°, |lateral| {span('start_lateral_error_cm')} cm,"
+        f" |gap| {span('start_gap_error_cm')} cm."
+    )
+
+
 def paired_line(records: Sequence[dict[str, Any]]) -> str:
     """Default vs thesis (both guard on) on the same draws."""
     by = {(r["index"], r["controller"]): r for r in records if r["guard"]}
@@ -617,6 +640,8 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         "",
         *offset_table(shipped),
         "",
+        held_line(shipped),
+        "",
         f"10 worst runs ({variant_name(*VARIANTS[0])}):",
         *worst_lines(shipped),
     ]
@@ -638,7 +663,8 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         f" same number of draws), a simulator seed, a plant-variation seed ({meta['variation']}),"
         f" a start offset drawn uniformly within gap ±{START_GAP_CM:g} cm, lateral"
         f" ±{START_LATERAL_CM:g} cm, heading ±{START_HEADING_DEG:g}°; the course's turn limit"
-        " (below). All four variants run on the same draws. RMS gap"
+        " (below). All four variants run on the same draws, with the governor on (the"
+        " RunOptions default). RMS gap"
         " and bearing are the ground-truth per-run RMS errors (as in the formation benchmark);"
         " loss events are ground truth unless marked measured (from the rangers, as a live run"
         " sees them); guard and governor steps are the control steps on which each acted"
@@ -664,6 +690,8 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         f"### By start offset ({variant_name(*VARIANTS[0])})",
         "",
         *offset_table(shipped),
+        "",
+        held_line(shipped),
         "",
         f"### The 10 worst runs ({variant_name(*VARIANTS[0])})",
         "",
