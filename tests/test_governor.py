@@ -1,0 +1,119 @@
+"""The formation governor: the leader's command shaped to the envelope (controllers/governor.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from emir_console.controllers.governor import (
+    FollowerState,
+    Governor,
+    GovernorConfig,
+    behind_max_rotation_pct,
+    behind_min_radius_cm,
+    beside_rotation_bounds,
+)
+from emir_console.formation import FormationMode
+
+BEHIND, BESIDE, OFF = FormationMode.BEHIND, FormationMode.BESIDE, FormationMode.OFF
+BLUE = [FollowerState("blue")]
+
+
+def settle(gov: Governor, command, mode=BEHIND, followers=BLUE, steps=30):
+    """Hold ``command`` long enough for the ramps; return the last result."""
+    result = None
+    for _ in range(steps):
+        result = gov.step(command, 0.2, mode, followers)
+    return result
+
+
+def test_the_smallest_behind_radius_comes_from_the_geometry() -> None:
+    """formation-envelope.md: 0.49 m with no margin, ~0.72 m clear of fold-back (12 cm,
+    2 cm from the edges), ~1.06 m at 14 cm; this project's default asks 13 cm."""
+    cfg = GovernorConfig()
+    no_margin = dataclasses.replace(cfg, behind_min_ray_cm=0.0, behind_edge_margin_cm=0.0)
+    at_12 = dataclasses.replace(cfg, behind_min_ray_cm=12.0)
+    at_14 = dataclasses.replace(cfg, behind_min_ray_cm=14.0)
+    assert behind_min_radius_cm(no_margin) == pytest.approx(49, abs=2)
+    assert behind_min_radius_cm(at_12) == pytest.approx(74, abs=4)
+    assert behind_min_radius_cm(at_14) == pytest.approx(110, abs=6)
+    assert behind_min_radius_cm(at_12) < behind_min_radius_cm(cfg) < behind_min_radius_cm(at_14)
+    # a narrower plate keeps the rays on it only on a gentler turn
+    narrow = dataclasses.replace(cfg, robot_width_cm=21.0)
+    assert behind_min_radius_cm(narrow) > behind_min_radius_cm(cfg)
+
+
+def test_behind_the_turn_is_held_to_the_curvature_limit() -> None:
+    cfg = GovernorConfig()
+    limit = behind_max_rotation_pct(40, cfg)
+    assert 4.0 < limit < 6.0  # R ≥ ~0.9 m at v 40 %
+    result = settle(Governor(cfg), (40, 10))
+    assert result.speed_pct == 40 and result.rotation_pct == math.trunc(limit)
+    assert "turn" in result.kinds and "R ≥" in result.message
+    # a gentle turn inside the envelope passes untouched
+    gentle = settle(Governor(cfg), (40, 3))
+    assert (gentle.speed_pct, gentle.rotation_pct) == (40, 3) and not gentle.notes
+    # it scales with speed: faster, the same radius allows more turn
+    assert settle(Governor(cfg), (60, 10)).rotation_pct > result.rotation_pct
+
+
+def test_a_spin_behind_is_refused_with_a_message() -> None:
+    result = settle(Governor(), (0, 10))
+    assert (result.speed_pct, result.rotation_pct) == (0, 0)
+    assert "spin refused behind" in result.message
+
+
+def test_beside_the_outer_follower_limits_a_turn_away_and_the_inner_one_a_turn_toward() -> None:
+    cfg = GovernorConfig()
+    lo, hi = beside_rotation_bounds(60, 1, cfg)
+    # turning right (away from the follower on the left): it rides 0.42 m outside at ≤ 90 %
+    d_cm = cfg.robot_width_cm + cfg.reference_gap_cm
+    assert -lo * cfg.rad_s_per_pct * d_cm == pytest.approx((90 - 60) * cfg.cm_s_per_pct)
+    # turning left, toward it, it keeps 30 % of the leader's speed
+    assert hi * cfg.rad_s_per_pct * d_cm == pytest.approx(0.7 * 60 * cfg.cm_s_per_pct)
+    # two followers: the outermost is twice as far out, the bounds halve
+    lo2, hi2 = beside_rotation_bounds(60, 2, cfg)
+    assert lo2 == pytest.approx(lo / 2) and hi2 == pytest.approx(hi / 2)
+    away = settle(Governor(cfg), (60, -30), mode=BESIDE)
+    assert away.rotation_pct == math.trunc(lo) and "turn held" in away.message
+    assert settle(Governor(cfg), (0, 10), mode=BESIDE).rotation_pct == 0
+
+
+def test_with_the_formation_off_nothing_is_shaped() -> None:
+    gov = Governor()
+    for command in [(0, 100), (100, 0), (-100, 50)]:
+        result = gov.step(command, 0.2, OFF, ())
+        assert (result.speed_pct, result.rotation_pct) == command and not result.notes
+
+
+def test_speed_is_capped_and_rises_at_a_bounded_rate_but_falls_at_once() -> None:
+    cfg = GovernorConfig(speed_rise_pct_per_s=50.0, leader_speed_max_pct=80.0)
+    gov = Governor(cfg)
+    speeds = [gov.step((100, 0), 0.2, BEHIND, BLUE).speed_pct for _ in range(10)]
+    assert speeds[:4] == [10, 20, 30, 40] and speeds[-1] == 80
+    assert "speed held to +80 %" in gov.step((100, 0), 0.2, BEHIND, BLUE).message
+    assert gov.step((0, 0), 0.2, BEHIND, BLUE).speed_pct == 0  # a stop is never delayed
+    # a reverse goes through zero and rises again
+    gov.step((40, 0), 0.2, BEHIND, BLUE)
+    assert gov.step((-40, 0), 0.2, BEHIND, BLUE).speed_pct == -10
+
+
+def test_a_lagging_follower_or_one_the_guard_holds_slows_the_leader() -> None:
+    gov = Governor()
+    settle(gov, (40, 0))
+    lagging = gov.step((40, 0), 0.2, BEHIND, [FollowerState("blue", speed_scale=0.7)])
+    assert lagging.speed_pct == 28 and "leader held to 70% for blue" in lagging.message
+    held = gov.step(
+        (40, 0), 0.2, BEHIND, [FollowerState("blue", held_by_guard="one ranger on the leader")]
+    )
+    assert held.speed_pct == 0 and "guard: one ranger" in held.message
+
+
+def test_without_the_envelope_only_the_followers_requests_apply() -> None:
+    gov = Governor()
+    result = gov.step(
+        (100, 30), 0.2, BEHIND, [FollowerState("blue", turn_scale=0.5)], envelope=False
+    )
+    assert (result.speed_pct, result.rotation_pct) == (100, 15)
