@@ -161,6 +161,8 @@ class RecordedRun:
                     sent=bool(step.get("sent", {}).get(name, True)),
                     terms=None if terms is None else _terms(terms),
                     battery=battery,
+                    requested=_pair(step.get("requested", {}).get(name)),
+                    guard=tuple(step.get("guard", {}).get(name, ())),
                 )
             )
         stick = step.get("joystick")
@@ -188,7 +190,14 @@ class RecordedRun:
             jitter_s=step.get("jitter_s"),
             turn_limit_pct=0.0,
             events=tuple(shown),
+            leader_request=_pair(step.get("leader_request")) or leader,
+            governor=tuple(step.get("governor", ())),
         )
+
+
+def _pair(value) -> tuple[int, int] | None:
+    """A logged [speed, rotation] (None: stop, or a log from before the field)."""
+    return None if not value else (int(value[0]), int(value[1]))
 
 
 class Player:

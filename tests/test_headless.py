@@ -84,7 +84,9 @@ def test_simulated_run_prints_one_json_line_of_figures(tmp_path: Path, capsys) -
     assert truth["gap_error_cm"]["rms"] < 3.0  # the default controller holds the gap
     assert summary["collisions"] == 0
     assert summary["broken"] is None
-    assert summary["leader_path_m"] > 0.3  # 3 s at 40 % of ~0.3 m/s, with spin-up
+    # 3 s at 40 % of ~0.3 m/s is 0.36 m; the follower locks on (0.4 s), the leader's
+    # speed ramps up (0.7 s) and its wheels spin up: well over half of that remains.
+    assert summary["leader_path_m"] > 0.2
 
 
 def test_three_robots_beside_with_the_thesis_controller(tmp_path: Path, capsys) -> None:
@@ -260,7 +262,7 @@ def test_every_simulated_robot_is_stopped_at_the_end(worlds) -> None:
         script=parse_script("t,x,y\n0,-30,60\n2,0,0\n"), robots=("red", "blue", "yellow")
     )
     summary = run_simulated(options)
-    assert summary["leader_path_m"] > 0.2
+    assert summary["leader_path_m"] > 0.1  # 2 s at 60 %, after the lock and the ramp
     (world,) = worlds
     for name in world.names:
         assert_stopped(world, name)

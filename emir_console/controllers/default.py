@@ -73,6 +73,8 @@ class DefaultConfig:
     heading_gain_per_s: float = 1.5
     side_gap_gain_per_s: float = 0.6  # beside: rate the side-gap error is closed by heading in
     heading_max_deg: float = 20.0  # beside: largest heading used to close a side gap
+    side_gap_ki_per_s2: float = 0.15
+    """Beside: integral gain on the side gap (rate per cm·s), against a steady bias."""
     lead_s: float = 0.2  # control acts on the estimate this far ahead (wheel lag)
     reverse_blend_cm_s: float = 3.0
     reverse: ReverseGains = ReverseGains()  # noqa: RUF009 - frozen
@@ -162,6 +164,8 @@ class DefaultController:
         """Both tracks' poses at the anchor *as used then*: later increments start from
         them, so an extrapolation the next packet corrects is corrected in the estimate."""
         self._integral = 0.0
+        self._side_integral = 0.0
+        """Beside: the side-gap error integrated over time while moving (cm·s)."""
         self._prev_error: float | None = None
         self._last_seen_s: float | None = None
         self._lost_since_s: float | None = None
@@ -409,7 +413,15 @@ class DefaultController:
             # Close the side gap by heading in (sign follows the direction of travel).
             speed_ref = max(abs(v_l), 5.0)
             psi_max = math.radians(cfg.heading_max_deg)
-            psi_des = blend * clamp(cfg.side_gap_gain_per_s * gap_error / speed_ref, psi_max)
+            # The integral answers what the rays cannot tell apart from a heading: two
+            # rangers' unequal gains (an apparent tilt) and a robot that curves unseen.
+            if abs(v_l) > cfg.reverse_blend_cm_s:
+                self._side_integral += gap_error * inputs.dt_s
+                bound = psi_max * speed_ref / max(cfg.side_gap_ki_per_s2, 1e-9)
+                self._side_integral = clamp(self._side_integral, bound)
+            side = cfg.side_gap_gain_per_s * gap_error
+            side += cfg.side_gap_ki_per_s2 * self._side_integral
+            psi_des = blend * clamp(side / speed_ref, psi_max)
             heading_error = psi - psi_des
             w_cmd = w_l + cfg.heading_gain_per_s * heading_error
             angle_error_deg = math.degrees(heading_error)

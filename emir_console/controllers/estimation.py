@@ -173,6 +173,11 @@ class FilterNoise:
     """Position noise per cm travelled (counter quantisation, scale errors)."""
     odometry_turn_fraction: float = 0.05
     """Heading noise per radian turned."""
+    beyond_margin_cm: float = 4.0
+    """A reading this much (plus the gate) past the predicted face counts as "past the edge"."""
+    unseen_curvature_deg_per_m: float = 30.0
+    """σ of the curvature a robot may drive without its counters seeing it: a ±4 %
+    left/right tyre mismatch on a 0.22 m track curves it by up to 21°/m."""
     consistency_window: int = 10
     """Range innovations kept to judge whether the estimate still explains the readings."""
     divergence_median_nis: float = 6.0
@@ -296,6 +301,17 @@ class LeaderPoseFilter:
         q_psi = (math.radians(n.odometry_heading_sigma_deg_per_sqrt_s) * noise_scale) ** 2 * dt_s
         q_psi += (n.odometry_turn_fraction * turn) ** 2
         q = np.diag([q_pos, q_pos, q_psi, 0.0])
+        # Each robot may curve without knowing it (unequal tyres: its own counters say
+        # straight). The follower's unseen turn swings the leader sideways by x·δθ as well
+        # as tilting it, the leader's only tilts it: so a tilt the rays see also moves
+        # the lateral estimate, by the share the follower's turn likely had in it.
+        x, y, _ = base
+        curve = math.radians(n.unseen_curvature_deg_per_m) / 100.0
+        sig_f = curve * abs(follower[0])
+        sig_l = curve * abs(leader[0])
+        g_f = np.array([y, -x, -1.0, 0.0])
+        g_l = np.array([0.0, 0.0, 1.0, 0.0])
+        q += sig_f**2 * np.outer(g_f, g_f) + sig_l**2 * np.outer(g_l, g_l)
         self.cov = jac @ self.cov @ jac.T + q
         self.state = base
 
@@ -328,6 +344,11 @@ class LeaderPoseFilter:
     def update(self, readings: tuple[int | None, int | None]) -> UpdateReport:
         """Correct with one pair of readings; None means the ray saw nothing (out of range)."""
         report = UpdateReport([False, False], [False, False], [False, False])
+        # A Sharp that reads far beyond the face, while its partner reads the face, has
+        # passed the face's edge and sees what lies behind: that is an edge, not a range.
+        beyond = [self._beyond(i, v) for i, v in enumerate(readings)]
+        if beyond[0] != beyond[1] and None not in readings:
+            readings = tuple(None if b else v for b, v in zip(beyond, readings, strict=True))  # type: ignore[assignment]
         for i, value in enumerate(readings):
             if value is None:
                 continue
@@ -360,6 +381,16 @@ class LeaderPoseFilter:
         if all(report.used):
             self._on_face_update()
         return report
+
+    def _beyond(self, index: int, value: int | None) -> bool:
+        """Does ``value`` lie well past where ray ``index`` should meet the leader?"""
+        if value is None:
+            return False
+        hit = self.predicted()[index]
+        if hit is None:
+            return False
+        sigma = math.hypot(self.range_sigma_cm(hit[0]), float(np.sqrt(max(self.cov[0, 0], 0.0))))
+        return value - hit[0] > self.noise.gate_sigma * sigma + self.noise.beyond_margin_cm
 
     def _on_face_update(self) -> None:
         """Both rays hit the face, so its centre lies within ± (half − spacing/2) of theirs.
