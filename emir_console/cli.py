@@ -198,6 +198,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.duration is not None:
             positive("--duration", args.duration)
         ports = parse_port_specs(args.port) if args.port else None
+        if ports and (args.no_guard or args.no_governor):
+            flag = "--no-guard" if args.no_guard else "--no-governor"
+            return _fail(
+                f"{flag} is for measuring controllers on simulated robots; real robots always "
+                "run with the guard and the governor (drop the flag or the --port)"
+            )
         robots = list(ports) if ports else parse_robot_names(args.robots)
         world = _world_options(args, simulated=not ports)
         options = RunOptions(
@@ -212,6 +218,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             seed=args.seed,
             world=world,
             ports=ports,
+            guard=not args.no_guard,
+            governor=not args.no_governor,
         )
         summary = run_real_time(options) if ports else run_simulated(options)
     except (ScriptError, ConfigError, LogError, LinkError) as exc:
@@ -433,6 +441,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="run length (the script's)")
     p.add_argument("--log", metavar="FILE", help="record the run (JSON Lines)")
     p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    p.add_argument(
+        "--no-guard",
+        action="store_true",
+        help="measure a bare controller: no raw-reading guard (simulated robots only)",
+    )
+    p.add_argument(
+        "--no-governor",
+        action="store_true",
+        help="do not shape the leader to the formation's envelope (simulated robots only)",
+    )
     add_world_options(p)
     p.set_defaults(func=cmd_run)
 

@@ -58,3 +58,77 @@ def test_start_aligned_prior_is_dropped_when_the_pair_reads_a_clear_tilt():
     flt.initialize(14, 20, aligned_sigma_deg=1.5)
     assert math.degrees(flt.state[2]) == pytest.approx(math.degrees(math.atan(6 / 14)), abs=3)
     assert abs(flt.bias_cm) < 0.2
+
+
+# -- robustness: association, divergence (controllers/estimation.py) ---------------
+
+
+def _true_ranges(geo, state):
+    """What each ray really reads: the nearest face of the leader's body it meets."""
+    from emir_console.controllers.estimation import associate
+
+    out = []
+    for ray in geo.rays:
+        face = associate(ray, geo, state, margin_cm=0.0)
+        out.append(None if face is None else round(ray_hit(ray, face, state)[0]))
+    return tuple(out)
+
+
+def test_a_ray_on_the_leaders_side_is_read_as_its_side_not_its_plate():
+    """Regression: in a long turn the follower took one ranger's view of the leader's
+    side for its rear plate and drove on a confident wrong estimate."""
+    geo = behind_geometry(30.0, 25.0, 14.0, 17.0)
+    # The leader has turned 50° left and sits to the right: both rays pass its plate
+    # and meet its left flank, 33 and 22 cm away.
+    truth = (52.0, -8.0, math.radians(50.0))
+    readings = _true_ranges(geo, truth)
+    assert None not in readings
+    from emir_console.controllers.estimation import associate
+
+    assert all(associate(ray, geo, truth) is geo.others[0] for ray in geo.rays)
+    flt = LeaderPoseFilter(geo)
+    flt.initialized = True
+    flt.state = (truth[0] + 1.0, truth[1] - 1.0, truth[2] - math.radians(3.0))
+    for _ in range(10):
+        flt.update(readings)
+    assert flt.faces == ["left", "left"]
+    assert flt.state[0] == pytest.approx(truth[0], abs=2.0)
+    assert math.degrees(flt.state[2]) == pytest.approx(50.0, abs=6.0)
+    assert not flt.divergent()
+
+
+def test_readings_that_keep_disagreeing_with_the_estimate_make_it_divergent():
+    """A confident wrong estimate (here: the leader believed 10 cm farther) that the
+    rays contradict reading after reading is declared divergent; one spike is not."""
+    from dataclasses import replace
+
+    from emir_console.controllers.estimation import FilterNoise
+
+    geo = behind_geometry(30.0, 25.0, 14.0, 17.0)
+    # Spike acceptance off: only the divergence test can end the disagreement here.
+    flt = LeaderPoseFilter(geo, replace(FilterNoise(), spike_accept_after=10**6))
+    flt.initialize(17, 17)
+    for _ in range(20):
+        flt.update((17, 17))
+    assert not flt.divergent()
+    flt.update((30, 17))  # one spike: the window's median does not move
+    assert not flt.divergent()
+    flt.state = (flt.state[0] + 10.0, flt.state[1], flt.state[2])
+    flt.cov[0, 0] = 0.25  # …and sure of it
+    verdicts = []
+    for _ in range(6):
+        flt.update((17, 17))
+        verdicts.append(flt.divergent())
+    assert verdicts[-1] and not verdicts[0]
+
+
+def test_a_reading_far_past_the_face_while_the_partner_sees_it_is_an_edge():
+    """A Sharp past the plate's edge reads what lies behind it (here 45 cm): that pins
+    where along the plate the rays are, instead of dragging the gap to 45 cm."""
+    flt = LeaderPoseFilter(behind_geometry(30.0, 25.0, 14.0, 17.0))
+    flt.initialize(17, 17)
+    for _ in range(3):
+        report = flt.update((45, 17))
+    assert report.edge[0] and not report.used[0]
+    assert flt.gap_cm() == pytest.approx(17.0, abs=1.0)
+    assert flt.state[1] < -1.0  # the plate slid right, past the left ray

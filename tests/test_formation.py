@@ -403,3 +403,21 @@ def test_default_asks_the_leader_for_a_gentler_turn_only_when_backing_on_a_tight
     assert all(c.leader_turn_scale == 1.0 for c in beside)
     straight = run_pairs(DefaultController(), [(17, 17)] * 6, leader=(-30, 0))
     assert all(c.leader_turn_scale == 1.0 for c in straight)
+
+
+def test_default_never_initialises_from_one_spiked_reading():
+    """Regression: one spike at the start (33 cm where 17 was true) initialised the
+    estimate 45° off, and the follower held that wrong equilibrium for the whole run."""
+    cmds = run_pairs(DefaultController(), [(33, 17)] + [(17, 17)] * 6, leader=(30, 0))
+    assert cmds[0].terms.state is ControlState.LEADER_LOST  # not locked on the spike
+    locked = [c for c in cmds if c.terms.bearing_deg is not None]
+    assert locked and all(abs(c.terms.bearing_deg) < 3.0 for c in locked)
+    assert all(abs(c.terms.gap_cm - 17.0) < 3.0 for c in locked)
+
+
+def test_default_turns_toward_the_one_ray_that_sees_the_leader_before_it_locks():
+    """A start a few cm to the side: one ray on the plate, the other past its edge."""
+    left_only = run_pairs(DefaultController(), [(17, 255)] * 3)
+    right_only = run_pairs(DefaultController(), [(255, 17)] * 3)
+    assert all(c.speed_pct == 0 for c in left_only + right_only)
+    assert left_only[-1].rotation_pct > 0 and right_only[-1].rotation_pct < 0
