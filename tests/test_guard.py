@@ -100,12 +100,25 @@ def test_reversing_toward_a_near_rear_reading_is_vetoed() -> None:
     assert results[-1].speed_pct == 0 and "no reversing" in results[-1].actions[0]
 
 
-def test_beside_no_turn_toward_a_near_flank() -> None:
-    guard = Guard()
-    results = feed(guard, [{"dd": 10, "ee": 11}] * 2, command=(30, -10), pair=(3, 4))
-    assert results[-1].rotation_pct == 0 and results[-1].speed_pct == 30
-    away = guard.step(0.6, status(dd=10, ee=11), True, (30, 10), (3, 4))
-    assert away.rotation_pct == 10
+def test_no_turn_swings_a_corner_into_what_a_side_ranger_sees_near() -> None:
+    """Beside, the leader's flank 10 cm off the right front (dd): a right turn swings the
+    nose into it, a left turn swings the nose away. Off the right rear (ee) it is the
+    other way round: a left turn swings the tail right. Regression: a follower searching
+    with a left turn swept its tail into a leader its rear-right ranger read at 7 cm."""
+    front = Guard()
+    feed(front, [{"dd": 10, "ee": 17}] * 2, command=(0, 0), pair=(3, 4))
+    assert front.step(0.4, status(dd=10, ee=17), True, (30, -10), (3, 4)).rotation_pct == 0
+    assert front.step(0.6, status(dd=10, ee=17), True, (30, 10), (3, 4)).rotation_pct == 10
+    rear = Guard()
+    feed(rear, [{"dd": 17, "ee": 8}] * 2, command=(0, 0), pair=(3, 4))
+    vetoed = rear.step(0.4, status(dd=17, ee=8), True, (0, 15), (3, 4))
+    assert vetoed.rotation_pct == 0 and "no turn toward ee" in vetoed.actions[0]
+    assert rear.step(0.6, status(dd=17, ee=8), True, (0, -15), (3, 4)).rotation_pct == -15
+    # both near: no turn either way, driving straight on is still allowed
+    both = Guard()
+    results = feed(both, [{"dd": 10, "ee": 11}] * 2, command=(30, -10), pair=(3, 4))
+    assert (results[-1].speed_pct, results[-1].rotation_pct) == (30, 0)
+    assert both.step(0.4, status(dd=10, ee=11), True, (30, 10), (3, 4)).rotation_pct == 0
 
 
 def test_no_readings_no_motion() -> None:

@@ -55,7 +55,12 @@ class GuardConfig:
     slow_cm: float = 14.0
     """Below: speed toward it scaled down, reaching 0 at ``stop_cm``."""
     side_stop_cm: float = 11.0
-    """A right-side ranger at or below this: no turning toward the right."""
+    """A ranger in ``turn_hazards`` at or below this: no turn that swings toward it."""
+    turn_hazards: tuple[tuple[int, int], ...] = ((0, 1), (3, -1), (4, 1))
+    """(ranger, the sign of r whose turn swings the body toward what it sees): aa on the
+    front-left corner and a left turn (the nose swings left), dd on the right front and a
+    right turn (the nose swings right), ee on the right rear and a left turn (the tail
+    swings right)."""
     time_to_contact_s: float = 0.6
     """Closing faster than (distance − stop_cm) / this: speed scaled by the time left."""
     closing_noise_cm_s: float = 4.0
@@ -281,19 +286,21 @@ class Guard:
                     speed = new
                     actions.append(why.replace("stop:", "no reversing:"))
 
-        if rotation != 0 and self._turning_toward_right(speed, rotation):
-            for i in cfg.right:
-                r = self._rangers[i]
-                if r.last_cm is None:
+        if rotation != 0:
+            # A turn about the axle swings the body's ends sideways: the nose toward
+            # the side it turns to, the tail the other way. No turn swings a corner
+            # into what a side ranger sees near.
+            for i, toward in cfg.turn_hazards:
+                if toward * rotation <= 0:
                     continue
-                d = self._near_value(r.last_cm)
-                if (
-                    d is not None
-                    and d <= cfg.side_stop_cm
-                    and self._confirmed(i, cfg.right, cfg.side_stop_cm)
-                ) or r.latched:
+                group = next(g for g in (cfg.front, cfg.rear, cfg.right) if i in g)
+                r = self._rangers[i]
+                d = None if r.last_cm is None else self._near_value(r.last_cm)
+                near = d is not None and d <= cfg.side_stop_cm
+                if (near and self._confirmed(i, group, cfg.side_stop_cm)) or r.latched:
+                    shown = r.last_cm if near or not r.latched else round(r.latched_cm)
                     rotation = 0
-                    actions.append(f"no turn toward {RANGER_NAMES[i]}: it reads {r.last_cm} cm")
+                    actions.append(f"no turn toward {RANGER_NAMES[i]}: it reads {shown} cm")
                     break
 
         if pair is not None:
@@ -313,15 +320,6 @@ class Guard:
                 actions.append(f"no forward: one ranger on the leader for {single:.1f} s")
                 holds = True
         return GuardResult(speed, rotation, tuple(actions), holds)
-
-    @staticmethod
-    def _turning_toward_right(speed_pct: int, rotation_pct: int) -> bool:
-        """Does this turn swing the body's right side toward what the right rangers see?
-
-        Forward or standing, a right turn (r < 0) swings the nose right; backing
-        up, a left turn (r > 0) swings the tail right.
-        """
-        return rotation_pct < 0 if speed_pct >= 0 else rotation_pct > 0
 
     def _in_range(self, reading: int) -> bool:
         return self.config.range_min_cm <= reading <= self.config.range_max_cm
