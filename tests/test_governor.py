@@ -67,17 +67,22 @@ def test_a_spin_behind_is_refused_with_a_message() -> None:
 
 def test_beside_the_outer_follower_limits_a_turn_away_and_the_inner_one_a_turn_toward() -> None:
     cfg = GovernorConfig()
-    lo, hi = beside_rotation_bounds(60, 1, cfg)
-    # turning right (away from the follower on the left): it rides 0.42 m outside at ≤ 90 %
     d_cm = cfg.robot_width_cm + cfg.reference_gap_cm
-    assert -lo * cfg.rad_s_per_pct * d_cm == pytest.approx((90 - 60) * cfg.cm_s_per_pct)
-    # turning left, toward it, it keeps 30 % of the leader's speed
-    assert hi * cfg.rad_s_per_pct * d_cm == pytest.approx(0.7 * 60 * cfg.cm_s_per_pct)
+    lo, hi = beside_rotation_bounds(60, 1, cfg)
+    # turning right (away from the follower on the left): it rides 0.42 m outside, at
+    # most beside_follower_extra_pct above the leader (and under the absolute cap)
+    outer_pct = min(cfg.beside_follower_max_pct, 60 + cfg.beside_follower_extra_pct)
+    assert -lo * cfg.rad_s_per_pct * d_cm == pytest.approx((outer_pct - 60) * cfg.cm_s_per_pct)
+    # turning left, toward it, it keeps its share of the leader's speed
+    inner = (1 - cfg.beside_follower_min_share) * 60 * cfg.cm_s_per_pct
+    assert hi * cfg.rad_s_per_pct * d_cm == pytest.approx(inner)
     # two followers: the outermost is twice as far out, the bounds halve
     lo2, hi2 = beside_rotation_bounds(60, 2, cfg)
     assert lo2 == pytest.approx(lo / 2) and hi2 == pytest.approx(hi / 2)
     away = settle(Governor(cfg), (60, -30), mode=BESIDE)
     assert away.rotation_pct == math.trunc(lo) and "turn held" in away.message
+    # near the cap there is no speed left for the outside: no turn away at all
+    assert beside_rotation_bounds(cfg.beside_follower_max_pct, 1, cfg)[0] == 0.0
     assert settle(Governor(cfg), (0, 10), mode=BESIDE).rotation_pct == 0
 
 

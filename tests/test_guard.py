@@ -114,11 +114,13 @@ def test_no_turn_swings_a_corner_into_what_a_side_ranger_sees_near() -> None:
     vetoed = rear.step(0.4, status(dd=17, ee=8), True, (0, 15), (3, 4))
     assert vetoed.rotation_pct == 0 and "no turn toward ee" in vetoed.actions[0]
     assert rear.step(0.6, status(dd=17, ee=8), True, (0, -15), (3, 4)).rotation_pct == -15
-    # both near: no turn either way, driving straight on is still allowed
+    # both near: standing, no turn either way; driving on, a left turn carries the
+    # tail away as it swings (the way out), a right turn still swings the nose in
     both = Guard()
     results = feed(both, [{"dd": 10, "ee": 11}] * 2, command=(30, -10), pair=(3, 4))
     assert (results[-1].speed_pct, results[-1].rotation_pct) == (30, 0)
-    assert both.step(0.4, status(dd=10, ee=11), True, (30, 10), (3, 4)).rotation_pct == 0
+    assert both.step(0.4, status(dd=10, ee=11), True, (0, 10), (3, 4)).rotation_pct == 0
+    assert both.step(0.6, status(dd=10, ee=11), True, (30, 10), (3, 4)).rotation_pct == 10
 
 
 def test_no_readings_no_motion() -> None:

@@ -72,7 +72,7 @@ class DefaultConfig:
     """Behind: how fast the leader's line-of-sight offset is steered away."""
     heading_gain_per_s: float = 1.5
     side_gap_gain_per_s: float = 0.6  # beside: rate the side-gap error is closed by heading in
-    heading_max_deg: float = 20.0  # beside: largest heading used to close a side gap
+    heading_max_deg: float = 10.0  # beside: largest heading used to close a side gap
     side_gap_ki_per_s2: float = 0.15
     """Beside: integral gain on the side gap (rate per cm·s), against a steady bias."""
     lead_s: float = 0.2  # control acts on the estimate this far ahead (wheel lag)
@@ -91,6 +91,10 @@ class DefaultConfig:
     """The estimate starts only from this many consecutive valid pairs that agree…"""
     init_spread_cm: float = 3.0
     """…within this, in both their mean and their difference (one spike never starts it)."""
+    escape_speed_pct: int = 12
+    """Not locked on and nearer than 10 cm: back away (behind) or creep on (beside)…"""
+    escape_rotation_pct: int = 8
+    """…beside, turning away from the leader at this rate."""
     single_ray_search: bool = True
     """Not yet locked, with one ray on the leader: turn toward that ray's side."""
     search_rotation_pct: int = 15
@@ -242,6 +246,10 @@ class DefaultController:
         cfg = self.config
         i1, i2 = cfg.sensors.pair(mode)
         raw = (tel.distances_cm[i1], tel.distances_cm[i2])
+        # Nearer than the Sharp's 10 cm is not a distance, but it is not "nothing"
+        # either: the leader is at most that far. Read as the range's near end.
+        near = [0 < r < cfg.range_min_cm for r in raw]
+        raw = tuple(cfg.range_min_cm if n else r for n, r in zip(near, raw, strict=True))
         ok = [cfg.range_min_cm <= r <= cfg.range_max_cm for r in raw]
         return (raw[0] if ok[0] else None, raw[1] if ok[1] else None)
 
@@ -293,9 +301,38 @@ class DefaultController:
                 self._last_seen_s = inputs.now_s
                 self._lost_since_s = None
         lost_reason = self._lost_reason(inputs.now_s)
+        too_near = self._too_near(tel, inputs.mode)
+        if too_near is not None and (lost_reason is not None or not flt.initialized):
+            return self._emit(too_near, inputs.now_s)
         if lost_reason is not None:
             return self._emit(self._search(inputs.now_s, lost_reason), inputs.now_s)
         return self._emit(self._track(inputs), inputs.now_s)
+
+    def _too_near(self, tel: Telemetry, mode: FormationMode) -> FollowerCommand | None:
+        """Not locked on, with the pair reading under 10 cm: open the gap first.
+
+        Behind, back away slowly; beside, creep forward turning away from the leader
+        (the nose leaves it; the guard vetoes what would swing a corner into it).
+        """
+        cfg = self.config
+        i1, i2 = cfg.sensors.pair(mode)
+        near = [0 < tel.distances_cm[i] < cfg.range_min_cm for i in (i1, i2)]
+        if not any(near):
+            return None
+        if mode is FormationMode.BEHIND:
+            speed, rotation = -cfg.escape_speed_pct, 0
+        else:
+            speed, rotation = cfg.escape_speed_pct, cfg.escape_rotation_pct
+        reason = "leader nearer than 10 cm: opening the gap"
+        terms = ControlTerms(
+            None,
+            None,
+            PidTerms(output=speed),
+            PidTerms(output=rotation),
+            ControlState.CORRECTING,
+            reason,
+        )
+        return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
 
     def _consistent_start(self) -> bool:
         """Enough consecutive valid pairs, agreeing in mean and difference."""

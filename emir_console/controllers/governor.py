@@ -51,9 +51,12 @@ class GovernorConfig:
     """…and both rays must hit the plate this far inside its edges."""
     leader_speed_max_pct: float = 80.0
     """The followers' headroom: a robot ±10 % off nominal still catches up."""
-    beside_follower_max_pct: float = 90.0
-    """Beside, the outermost follower's speed on a turn away from it stays below this."""
-    beside_follower_min_share: float = 0.3
+    beside_follower_max_pct: float = 75.0
+    """Beside, the outermost follower's speed on a turn away from it stays below this…"""
+    beside_follower_extra_pct: float = 10.0
+    """…and no more than this above the leader's: its plant may be 10 % slower than the
+    leader's, and it needs speed to spare for correcting the gap and the slip."""
+    beside_follower_min_share: float = 0.5
     """Beside, the innermost follower keeps at least this share of the leader's speed."""
     speed_rise_pct_per_s: float = 60.0
     """Speed magnitude may grow this fast (it may always fall at once)."""
@@ -202,7 +205,8 @@ def beside_rotation_bounds(
         return (0.0, 0.0)
     d_cm = followers * (cfg.robot_width_cm + cfg.reference_gap_cm)
     v = speed_pct * cfg.cm_s_per_pct
-    vmax = cfg.beside_follower_max_pct * cfg.cm_s_per_pct
+    vmax_pct = min(cfg.beside_follower_max_pct, abs(speed_pct) + cfg.beside_follower_extra_pct)
+    vmax = vmax_pct * cfg.cm_s_per_pct
     slowest = cfg.beside_follower_min_share * abs(v)
     if v > 0:  # follower speed v − ω·d within [slowest, vmax]
         w_lo, w_hi = (v - vmax) / d_cm, (v - slowest) / d_cm

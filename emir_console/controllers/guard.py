@@ -61,6 +61,11 @@ class GuardConfig:
     front-left corner and a left turn (the nose swings left), dd on the right front and a
     right turn (the nose swings right), ee on the right rear and a left turn (the tail
     swings right)."""
+    rear_side: tuple[int, ...] = (4,)
+    """Of the turn hazards, the rangers at the body's rear half (their end is the tail)."""
+    swing_speed_pct: float = 10.0
+    """Moving faster than this, the swinging end is carried away from what it swings at
+    (forward for the tail, backward for the nose): no veto."""
     time_to_contact_s: float = 0.6
     """Closing faster than (distance − stop_cm) / this: speed scaled by the time left."""
     closing_noise_cm_s: float = 4.0
@@ -292,6 +297,14 @@ class Guard:
             # into what a side ranger sees near.
             for i, toward in cfg.turn_hazards:
                 if toward * rotation <= 0:
+                    continue
+                # Driving on, the end leaves the swing behind: only a nose that swings
+                # while the robot stands or drives forward (a tail while it stands or
+                # backs up) is a hazard.
+                front_end = i not in cfg.rear_side
+                if (front_end and speed < -cfg.swing_speed_pct) or (
+                    not front_end and speed > cfg.swing_speed_pct
+                ):
                     continue
                 group = next(g for g in (cfg.front, cfg.rear, cfg.right) if i in g)
                 r = self._rangers[i]
