@@ -445,6 +445,7 @@ class ControlLoop:
         result = guard.step(now_s, telemetry[index], fresh[index], command, pair)
         if not self.config.guard:
             return GuardResult(command[0], command[1])
+        result = self._successor_veto(index, telemetry, result)
         name = self.links[index].name
         if result.active:
             self.guard_steps[name] += 1
@@ -452,6 +453,36 @@ class ControlLoop:
                 self._event(now_s, "warning", f"guard on {name}: {'; '.join(result.actions)}")
         self._guard_was[index] = result.actions
         return result
+
+    def _successor_veto(
+        self, index: int, telemetry: list[Telemetry | None], result: GuardResult
+    ) -> GuardResult:
+        """No motion of robot ``index`` toward its follower, which reads it too near.
+
+        Behind, a predecessor backing up (or spinning, which swings its rear
+        corners) moves into the robot behind it; beside, a left turn swings its
+        nose into the follower on its left, where it has no rangers of its own.
+        """
+        if self._formation is FormationMode.OFF or index + 1 >= len(self.links):
+            return result
+        pair = self.config.sensors.pair(self._formation)
+        why = self._guards[index + 1].successor_near(telemetry[index + 1], pair)
+        if why is None:
+            return result
+        speed, rotation = result.speed_pct, result.rotation_pct
+        follower = self.links[index + 1].name
+        swing = self.config.guard_config.swing_speed_pct
+        if self._formation is FormationMode.BEHIND:
+            if speed < 0:
+                speed = 0
+            if rotation and abs(speed) <= swing:
+                rotation = 0
+        elif rotation > 0:
+            rotation = 0
+        if (speed, rotation) == (result.speed_pct, result.rotation_pct):
+            return result
+        action = f"nothing toward {follower}: its {why}"
+        return GuardResult(speed, rotation, (*result.actions, action), result.holds_formation)
 
     def _oriented(self, index: int, t: Telemetry) -> Telemetry:
         if self.links[index].name in self.config.flip_rotation:

@@ -309,3 +309,19 @@ def test_followers_can_ask_the_leader_for_a_gentler_turn(monkeypatch) -> None:
     tick(clock, links, loop)  # the follower's request applies from the next step
     snap = tick(clock, links, loop)
     assert snap.leader_command == (-30, 5)  # speed kept, turn halved
+
+
+def test_a_follower_reading_its_leader_too_near_vetoes_the_leaders_motion_toward_it() -> None:
+    """Beside, the leader has no rangers on its left, where its follower rides: a left
+    turn would swing its nose into it. Behind, backing up drives into the follower."""
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True, governor=False)
+    endpoints[1].distances = (80, 80, 80, 9, 10, 80)  # the follower's flank pair: 9/10 cm
+    loop.post(SetFormation(FormationMode.BESIDE))
+    stick.x, stick.y = 20, 30  # the operator turns the leader left, toward the follower
+    for _ in range(4):
+        snap = tick(clock, links, loop)
+    leader = snap.robots[0]
+    assert leader.requested is not None and leader.requested[1] > 0
+    assert leader.command is not None and leader.command[1] == 0
+    assert any("nothing toward blue" in g for g in leader.guard)
+    assert any("guard on red" in e.message for e in snap.events)

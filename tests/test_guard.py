@@ -126,3 +126,19 @@ def test_no_turn_swings_a_corner_into_what_a_side_ranger_sees_near() -> None:
 def test_no_readings_no_motion() -> None:
     result = Guard().step(0.0, None, False, (40, 0), BEHIND)
     assert (result.speed_pct, result.rotation_pct) == (0, 0) and result.active
+
+
+def test_the_followers_readings_guard_its_predecessor() -> None:
+    """The leader has one rear ranger and none on its left: behind, the follower's front
+    pair, beside, its right pair, say when the leader must not move toward it."""
+    follower = Guard()
+    feed(follower, [{"bb": 10, "cc": 11}] * 2, command=(0, 0))
+    assert "bb read 10 cm" in follower.successor_near(status(bb=10, cc=11), BEHIND)
+    # still latched until its own readings show the leader receding as a robot can
+    assert follower.successor_near(status(bb=17, cc=17), BEHIND) is not None
+    follower.step(1.0, status(bb=17, cc=17), True, (0, 0), BEHIND)
+    assert follower.successor_near(status(bb=17, cc=17), BEHIND) is None
+    # one spike on one ranger is not enough
+    fresh = Guard()
+    feed(fresh, [{"dd": 17, "ee": 17}], command=(0, 0), pair=(3, 4))
+    assert fresh.successor_near(status(dd=9, ee=17), (3, 4)) is None

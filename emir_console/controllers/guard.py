@@ -334,5 +334,32 @@ class Guard:
                 holds = True
         return GuardResult(speed, rotation, tuple(actions), holds)
 
+    def successor_near(self, telemetry: Telemetry | None, pair: tuple[int, int]) -> str | None:
+        """Does the robot following this guard's robot read its predecessor too near?
+
+        Called on the *follower's* guard: ``pair`` is its formation pair. The
+        predecessor cannot see its follower (behind, its one rear ranger; beside,
+        it has no left-side rangers at all), so the follower's raw readings guard
+        the predecessor's motion toward it. Returns why, or None.
+        """
+        if telemetry is None:
+            return None
+        cfg = self.config
+        for i in pair:
+            ranger = self._rangers[i]
+            reading = telemetry.distances_cm[i]
+            d = self._near_value(reading)
+            if ranger.latched:
+                return f"{RANGER_NAMES[i]} read {ranger.latched_cm:.0f} cm (fold-back zone)"
+            if d is not None and d <= cfg.fold_cm:
+                prev = ranger.last_cm
+                other = telemetry.distances_cm[pair[0] if i == pair[1] else pair[1]]
+                seen_twice = prev is not None and self._near_value(prev) is not None
+                seen_twice = seen_twice and self._near_value(prev) <= cfg.slow_cm  # type: ignore[operator]
+                partner = self._near_value(other)
+                if seen_twice or (partner is not None and partner <= cfg.slow_cm):
+                    return f"{RANGER_NAMES[i]} reads {reading} cm"
+        return None
+
     def _in_range(self, reading: int) -> bool:
         return self.config.range_min_cm <= reading <= self.config.range_max_cm
