@@ -1,0 +1,74 @@
+"""End to end: the hard courses on varied plants, from misaligned starts.
+
+Each case is one draw of ``benchmarks/robustness.py`` (varied plants the
+controllers are not told about, a start offset within ±5 cm and ±15°), run
+through the real loop, guard, governor and simulator on the virtual clock.
+The sweep of hundreds of draws is the benchmark's job; these pin a few hard
+ones, including the draw where a searching follower once swept its tail into
+the leader (sharp turns beside, 14.7° start).
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import pytest
+
+from emir_console.formation import FormationMode
+from emir_console.headless import RunOptions, run_simulated
+from emir_console.joystick import LeaderMapping, load_script
+from emir_console.sim.variation import vary_params
+
+COURSES = Path(__file__).resolve().parent.parent / "benchmarks" / "courses"
+
+# (course, formation, seed, vary seed, start gap cm, lateral cm, heading °, turn limit %)
+DRAWS = [
+    ("circle", "behind", 291412, 255633, -3.9, -4.7, -10.2, 10),
+    ("circle", "beside", 539852, 733315, -2.4, 0.8, 11.3, 10),
+    ("key_steps", "behind", 240153, 264181, 1.7, -3.1, 8.7, 10),
+    ("key_steps", "beside", 524985, 778984, 2.9, 1.5, -10.9, 10),
+    ("sharp_turns_30", "behind", 515838, 3443, 0.1, -3.3, -14.3, 30),
+    ("sharp_turns_30", "beside", 842388, 516519, 0.9, -0.7, 14.7, 30),
+    ("reverse", "behind", 657102, 998282, 0.0, -1.9, 9.6, 10),
+    ("reverse", "beside", 510789, 151630, 2.7, 1.7, -13.3, 10),
+]
+
+
+def asked_path_m(rows, full_speed_mps: float) -> float:
+    """What the script asks of the leader: Σ |Y| % · duration at its plant's top speed."""
+    return sum(abs(a.y) / 100 * (b.t_s - a.t_s) for a, b in itertools.pairwise(rows)) * (
+        full_speed_mps
+    )
+
+
+@pytest.mark.parametrize(
+    ("course", "formation", "seed", "vary", "gap", "lateral", "heading", "turn"),
+    DRAWS,
+    ids=[f"{d[0]}-{d[1]}" for d in DRAWS],
+)
+def test_hard_course_on_a_varied_plant_holds_the_formation(
+    course, formation, seed, vary, gap, lateral, heading, turn
+) -> None:
+    rows = load_script(str(COURSES / f"{course}.csv"))
+    summary = run_simulated(
+        RunOptions(
+            script=rows,
+            formation=FormationMode(formation),
+            seed=seed,
+            mapping=LeaderMapping(turn_limit_pct=turn),
+            world={
+                "vary_seed": vary,
+                "start_gap_error_cm": gap,
+                "start_lateral_error_cm": lateral,
+                "start_heading_error_deg": heading,
+            },
+        )
+    )
+    truth = summary["followers"]["blue"]["truth"]
+    assert summary["collisions"] == 0
+    assert truth["loss_events"] == 0
+    assert truth["gap_error_cm"]["rms"] < 3.0
+    # shaping is allowed, standing still is not
+    leader = vary_params(vary, ("red", "blue"))["red"]
+    assert summary["leader_path_m"] >= 0.8 * asked_path_m(rows, leader.full_speed_mps)
