@@ -92,6 +92,18 @@ class FaultyWire:
         self.last_send_s = None
 
 
+def _contact_note(world: World, snap) -> str:
+    """One line on a collision: when, what each robot was sent and why (for the fix)."""
+    parts = [f"t={world.now_s:.2f} s, formation {snap.formation}, broken={bool(snap.broken)}"]
+    for view in snap.robots:
+        tel = view.telemetry
+        seen = "" if tel is None else f" rangers {tel.distances_cm}"
+        guard = f" guard: {'; '.join(view.guard)}" if view.guard else ""
+        state = "" if view.terms is None else f" {view.terms.state}"
+        parts.append(f"{view.name} sent {view.command} asked {view.requested}{state}{seen}{guard}")
+    return " | ".join(parts)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=30.0)
@@ -122,6 +134,7 @@ def main() -> None:
     down_until: dict[str, float] = {}
     faults = {"silence": 0, "link drop": 0, "noise": 0}
     breaks = rearms = 0
+    contacts: list[str] = []
     broken_since: float | None = None
     baseline = None
     started = time.perf_counter()
@@ -163,7 +176,10 @@ def main() -> None:
                     broken_since = None
             elif snap is not None:
                 broken_since = None
+        before = world.collisions
         world.step(0.01)
+        if world.collisions > before and loop.snapshot is not None:
+            contacts.append(_contact_note(world, loop.snapshot))
         for link in links:
             link.pump()
     wall_s = time.perf_counter() - started
@@ -187,6 +203,8 @@ def main() -> None:
         f"collisions: {world.collisions}; log: {log_path.stat().st_size / 1e6:.1f} MB,"
         f" {recorder.lines} lines"
     )
+    for note in contacts:
+        print(f"  collision: {note}")
 
 
 if __name__ == "__main__":

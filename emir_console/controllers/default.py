@@ -62,9 +62,12 @@ class DefaultConfig:
     range_min_cm: int = 10
     range_max_cm: int = 80
     noise: FilterNoise = field(default_factory=FilterNoise)
-    beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=0.0)  # noqa: RUF009 - frozen
-    """Beside, the flank pair's tilt bias is not estimated: the edges there carry the
-    along-track slip, and a bias state soaked their corrections up (measured: worse)."""
+    beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0)  # noqa: RUF009 - frozen
+    """Beside, the flank pair's tilt bias is estimated with a small prior (1 cm ≈ 4°):
+    two Sharps' gain and offset errors can read 2.5–3.5 cm apart (10–14° of false tilt,
+    more than the 10° heading bound), and the follower then steered into the leader.
+    The gap's drift while moving tells a real heading from it. (A wider prior, 2 cm,
+    let the bias soak up the edges' along-track corrections.)"""
     speed: PidGains = PidGains(kp=3.0, ki=0.6, kd=0.0, out_limit=100.0)  # noqa: RUF009 - frozen
     """Speed channel: % per cm of gap error (behind) or along-track slip (beside)."""
     integral_limit_pct: float = 15.0

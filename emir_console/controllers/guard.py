@@ -66,6 +66,10 @@ class GuardConfig:
     swing_speed_pct: float = 10.0
     """Moving faster than this, the swinging end is carried away from what it swings at
     (forward for the tail, backward for the nose): no veto."""
+    near_cm: float = 15.0
+    """Within this, forward speed may not surge…"""
+    near_rise_pct: float = 12.0
+    """…above the robot's reported speed by more than this (per step)."""
     time_to_contact_s: float = 0.6
     """Closing faster than (distance − stop_cm) / this: speed scaled by the time left."""
     closing_noise_cm_s: float = 4.0
@@ -283,6 +287,7 @@ class Guard:
                 if new != speed:
                     speed = new
                     actions.append(why)
+            speed = self._no_surge(speed, telemetry.speed_pct, cfg.front, actions)
         elif speed < 0:
             scale, why = self._limit(cfg.rear)
             if why is not None:
@@ -334,6 +339,29 @@ class Guard:
                 holds = True
         return GuardResult(speed, rotation, tuple(actions), holds)
 
+    def _no_surge(
+        self, speed: int, reported_pct: int, group: tuple[int, ...], actions: list[str]
+    ) -> int:
+        """Near something, forward speed rises by at most ``near_rise_pct`` over what the
+        robot reports now: its wheels answer a command a few hundred ms late, and a surge
+        launched at 14 cm lands before the next reading can stop it."""
+        cfg = self.config
+        nearest = None
+        for i in group:
+            ranger = self._rangers[i]
+            d = None if ranger.last_cm is None else self._near_value(ranger.last_cm)
+            if d is None or d > cfg.near_cm or not self._confirmed(i, group, cfg.near_cm):
+                continue
+            if nearest is None or d < nearest[1]:
+                nearest = (i, d)
+        if nearest is None:
+            return speed
+        cap = max(int(reported_pct), 0) + int(cfg.near_rise_pct)
+        if speed <= cap:
+            return speed
+        actions.append(f"no surge: {RANGER_NAMES[nearest[0]]} reads {nearest[1]:.0f} cm")
+        return cap
+
     def successor_near(self, telemetry: Telemetry | None, pair: tuple[int, int]) -> str | None:
         """Does the robot following this guard's robot read its predecessor too near?
 
@@ -362,4 +390,7 @@ class Guard:
         return None
 
     def _in_range(self, reading: int) -> bool:
-        return self.config.range_min_cm <= reading <= self.config.range_max_cm
+        # Nearer than the Sharp's 10 cm is not "nothing": the leader is there, near (the
+        # stop zones handle nearness). Counted as unseen, it froze a beside follower whose
+        # rear ray read 9 cm: no forward, and both turns vetoed.
+        return 0 < reading <= self.config.range_max_cm
