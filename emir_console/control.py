@@ -14,6 +14,12 @@ Safety rules, in the order the code applies them:
   stopped until the operator picks a formation again (or turns it off).
 * After any stop — Space, a failsafe, an error, turn-off — the leader moves
   again only once the joystick has come back to neutral.
+* In formation, the governor shapes the leader's command to what the
+  followers can hold (:mod:`emir_console.controllers.governor`).
+* Last before a command is sent, the guard vetoes what each robot's raw
+  rangers say is unsafe, whatever the controller or the estimate believes
+  (:mod:`emir_console.controllers.guard`); a follower's readings also guard
+  its predecessor's motion toward it.
 * Stop, exit and any exception in a step send ``stop`` to every robot.
 """
 
@@ -80,6 +86,9 @@ BATTERY_CRITICAL_V = 10.7
 """Below this the loop warns: the robot cuts out at 10.5 V."""
 NEUTRAL_PCT = 5
 """A stick within this of the centre counts as neutral (for re-arming)."""
+GUARD_EVENT_GAP_S = 2.0
+"""The guard's activations on one robot are reported as an event at most this often
+(every activation is in the snapshot and the log)."""
 
 
 class Link(Protocol):
@@ -158,6 +167,7 @@ class ControlLoop:
         self._periods: deque[float] = deque(maxlen=50)
         self._guards = [Guard(self.config.guard_config) for _ in self.links]
         self._guard_was: list[tuple[str, ...]] = [() for _ in self.links]
+        self._guard_event_s = [float("-inf") for _ in self.links]
         self._governor = Governor(self.config.governor_config)
         self._follower_states: list[FollowerState] = []
         self._seq = 0
@@ -449,8 +459,11 @@ class ControlLoop:
         name = self.links[index].name
         if result.active:
             self.guard_steps[name] += 1
-            if not self._guard_was[index]:
+            # One event when the guard starts acting, not one per step of a flicker.
+            quiet = now_s - self._guard_event_s[index] >= GUARD_EVENT_GAP_S
+            if not self._guard_was[index] and quiet:
                 self._event(now_s, "warning", f"guard on {name}: {'; '.join(result.actions)}")
+                self._guard_event_s[index] = now_s
         self._guard_was[index] = result.actions
         return result
 
