@@ -160,7 +160,12 @@ class Guard:
                     reach = ranger.latched_cm + cfg.recede_noise_cm
                     reach += cfg.max_recede_cm_s * (now_s - ranger.latched_t_s)
                     far = cfg.range_max_cm if near is None else near
-                    if far <= reach:
+                    # A Sharp touching an object still reads something (its output
+                    # folds back to ~0.5 V, some 50 cm), not "nothing": "nothing"
+                    # twice in a row means the object is gone, whatever the reach.
+                    gone = near is None and ranger.prev_cm is not None
+                    gone = gone and self._near_value(ranger.prev_cm) is None
+                    if far <= reach or gone:
                         ranger.latched = False
 
     def _near_value(self, reading: int) -> float | None:
@@ -178,15 +183,17 @@ class Guard:
         now = self._near_value(ranger.last_cm)
         if now is None or now > limit_cm:
             return False
+        # Its own previous sample near as well (an object closing in), or a second
+        # ranger in the same zone now: not one spike.
         if ranger.prev_cm is not None:
             before = self._near_value(ranger.prev_cm)
-            if before is not None and before <= self.config.slow_cm:
+            if before is not None and before <= limit_cm + 1.0:
                 return True
         for other in group:
             if other == index or self._rangers[other].last_cm is None:
                 continue
             value = self._near_value(self._rangers[other].last_cm)  # type: ignore[arg-type]
-            if value is not None and value <= self.config.slow_cm:
+            if value is not None and value <= limit_cm + 1.0:
                 return True
         return False
 
@@ -207,7 +214,7 @@ class Guard:
             if d <= cfg.stop_cm and self._confirmed(i, group, cfg.stop_cm):
                 return 0.0, f"stop: {name} reads {ranger.last_cm} cm"
             if d < cfg.slow_cm and self._confirmed(i, group, cfg.slow_cm):
-                s = (d - cfg.stop_cm) / (cfg.slow_cm - cfg.stop_cm)
+                s = max(0.0, (d - cfg.stop_cm) / (cfg.slow_cm - cfg.stop_cm))
                 if s < scale:
                     scale, why = s, f"slow {s:.0%}: {name} reads {ranger.last_cm} cm"
             closing = self._closing_cm_s(ranger)
