@@ -142,3 +142,17 @@ def test_the_followers_readings_guard_its_predecessor() -> None:
     fresh = Guard()
     feed(fresh, [{"dd": 17, "ee": 17}], command=(0, 0), pair=(3, 4))
     assert fresh.successor_near(status(dd=9, ee=17), (3, 4)) is None
+
+
+def test_no_forward_when_the_side_nears_at_the_nose() -> None:
+    """Beside, dd (right front) at 9 cm and ee (right rear) at 15: the nose converges on
+    the leader's flank, and driving on closes it (seen with the thesis controller)."""
+    guard = Guard()
+    results = feed(guard, [{"dd": 10, "ee": 15}, {"dd": 9, "ee": 15}], command=(30, 0), pair=(3, 4))
+    assert results[-1].speed_pct == 0 and "nearer than ee" in results[-1].actions[0]
+    # turning the nose out is still allowed
+    out = guard.step(0.4, status(dd=9, ee=15), True, (0, 10), (3, 4))
+    assert out.rotation_pct == 10
+    # parallel at the same gap: driving on does not close it
+    parallel = feed(Guard(), [{"dd": 10, "ee": 10}] * 2, command=(30, 0), pair=(3, 4))
+    assert parallel[-1].speed_pct == 30

@@ -61,6 +61,10 @@ class GuardConfig:
     front-left corner and a left turn (the nose swings left), dd on the right front and a
     right turn (the nose swings right), ee on the right rear and a left turn (the tail
     swings right)."""
+    side_pair: tuple[int, int] = (3, 4)
+    """The side's (front, rear) rangers: dd, ee."""
+    converge_cm: float = 2.0
+    """The side's front ranger this much nearer than its rear one: the nose closes in."""
     rear_side: tuple[int, ...] = (4,)
     """Of the turn hazards, the rangers at the body's rear half (their end is the tail)."""
     swing_speed_pct: float = 10.0
@@ -187,7 +191,7 @@ class Guard:
         # ranger in the same zone now: not one spike.
         if ranger.prev_cm is not None:
             before = self._near_value(ranger.prev_cm)
-            if before is not None and before <= limit_cm + 1.0:
+            if before is not None and before <= max(limit_cm + 1.0, self.config.slow_cm):
                 return True
         for other in group:
             if other == index or self._rangers[other].last_cm is None:
@@ -295,6 +299,7 @@ class Guard:
                     speed = new
                     actions.append(why)
             speed = self._no_surge(speed, telemetry.speed_pct, cfg.front, actions)
+            speed = self._nose_in(speed, actions)
         elif speed < 0:
             scale, why = self._limit(cfg.rear)
             if why is not None:
@@ -345,6 +350,28 @@ class Guard:
                 actions.append(f"no forward: one ranger on the leader for {single:.1f} s")
                 holds = True
         return GuardResult(speed, rotation, tuple(actions), holds)
+
+    def _nose_in(self, speed: int, actions: list[str]) -> int:
+        """A side that nears at the nose (dd near and nearer than ee): driving forward
+        closes it, as a car drifting into a wall. No forward then; turning out stays."""
+        cfg = self.config
+        front_i, rear_i = cfg.side_pair
+        front, rear = self._rangers[front_i], self._rangers[rear_i]
+        if front.last_cm is None or rear.last_cm is None:
+            return speed
+        d_front = self._near_value(front.last_cm)
+        d_rear = self._near_value(rear.last_cm)
+        if d_front is None or d_front > cfg.side_stop_cm:
+            return speed
+        if not self._confirmed(front_i, cfg.right, cfg.side_stop_cm) and not front.latched:
+            return speed
+        if d_rear is not None and d_rear - d_front < cfg.converge_cm:
+            return speed  # parallel (or the tail nearer): driving on does not close it
+        actions.append(
+            f"no forward: {RANGER_NAMES[front_i]} reads {front.last_cm} cm, nearer than "
+            f"{RANGER_NAMES[rear_i]}"
+        )
+        return 0
 
     def _no_surge(
         self, speed: int, reported_pct: int, group: tuple[int, ...], actions: list[str]
