@@ -98,6 +98,8 @@ class DefaultConfig:
     """Not locked on and nearer than 10 cm: back away (behind) or creep on (beside)…"""
     escape_rotation_pct: int = 8
     """…beside, turning away from the leader at this rate."""
+    one_ray_lost_s: float = 1.5
+    """Locked on, with one ray on the leader this long: lost, search toward that ray."""
     single_ray_search: bool = True
     """Not yet locked, with one ray on the leader: turn toward that ray's side."""
     search_rotation_pct: int = 15
@@ -183,6 +185,8 @@ class DefaultController:
         were placed in formation; a re-acquisition may not)."""
         self._recent_pairs: list[tuple[int, int]] = []
         """The last consecutive valid pairs, for a consistent initialisation."""
+        self._both_seen_s: float | None = None
+        """When both rays last read the leader (a valid pair)."""
         self._one_ray_side = 0.0
         """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
         self._turn = reversing.LeaderTurnScale()
@@ -284,6 +288,8 @@ class DefaultController:
             readings = self._readings(tel, inputs.mode)
             both = readings[0] is not None and readings[1] is not None
             self._valid_pairs = self._valid_pairs + 1 if both else 0
+            if both or self._both_seen_s is None:
+                self._both_seen_s = inputs.now_s
             if both:
                 self._recent_pairs = [*self._recent_pairs, readings][-cfg.init_readings :]  # type: ignore[list-item]
             else:
@@ -373,6 +379,11 @@ class DefaultController:
             return "estimate too uncertain"
         if flt.divergent():
             return "readings no longer fit the estimate"
+        one_ray_s = now_s - (self._both_seen_s if self._both_seen_s is not None else now_s)
+        if one_ray_s > cfg.one_ray_lost_s and self._one_ray_side != 0.0:
+            # The other ray has been off the leader too long for the estimate to be trusted
+            # (it may be seeing the leader's side): search toward the ray that sees it.
+            return f"only one ranger on the leader for {one_ray_s:.1f} s"
         return None
 
     def _search(self, now_s: float, reason: str) -> FollowerCommand:
