@@ -40,6 +40,8 @@ class GuardConfig:
 
     front: tuple[int, ...] = (0, 1, 2)
     """aa (front-left corner), bb, cc: what forward motion approaches."""
+    forward_pair: tuple[int, int] = (1, 2)
+    """bb, cc: the forward pair, both on the leader's plate when following behind."""
     rear: tuple[int, ...] = (5,)
     """ff: what reversing approaches."""
     right: tuple[int, ...] = (3, 4)
@@ -52,7 +54,7 @@ class GuardConfig:
     """At or below: no motion toward it."""
     fold_cm: float = 12.0
     """At or below: fold-back territory, the object may be nearer than it reads (latched)."""
-    slow_cm: float = 14.0
+    slow_cm: float = 13.0
     """Below: speed toward it scaled down, reaching 0 at ``stop_cm``."""
     side_stop_cm: float = 11.0
     """A ranger in ``turn_hazards`` at or below this: no turn that swings toward it."""
@@ -390,6 +392,15 @@ class Guard:
                 nearest = (i, d)
         if nearest is None:
             return speed
+        # Both forward rays on one face, one nearer (a leader's plate seen on a curve):
+        # that is the formation, held by its controller. The surge to fear is toward
+        # something only one ranger sees: a corner, an edge, a side.
+        pair = [i for i in cfg.forward_pair if i != nearest[0]]
+        if nearest[0] in cfg.forward_pair and pair:
+            partner = self._rangers[pair[0]]
+            seen = partner.last_cm is not None and self._near_value(partner.last_cm) is not None
+            if seen:
+                return speed
         cap = max(int(reported_pct), 0) + int(cfg.near_rise_pct)
         if speed <= cap:
             return speed
