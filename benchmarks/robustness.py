@@ -652,7 +652,7 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         f"Generated {meta['date']} on commit {meta['commit']} by `benchmarks/robustness.py`:"
         f" {meta['draws']} draws × {len(VARIANTS)} controller variants = {len(records)} runs"
         f" on the virtual clock, {meta['elapsed_s']:.0f} s wall time with {meta['jobs']}"
-        " worker(s). The controller is being changed; rerun for current figures.",
+        " worker(s).",
         "",
         "```",
         meta["command"],
