@@ -157,3 +157,21 @@ def test_monitor_missing_port_fails_before_connecting(capsys) -> None:
     status, _, err = run(capsys, "monitor", "/dev/rfcomm-typo")
     assert status == 1
     assert "no such port '/dev/rfcomm-typo'" in err
+
+
+def test_a_closed_pipe_ends_run_quietly(tmp_path) -> None:
+    """Regression: ``emir-console run … | head`` ended in a BrokenPipe traceback."""
+    import subprocess
+    import sys
+
+    course = tmp_path / "course.csv"
+    course.write_text("t,x,y\n0,0,20\n1,0,0\n", encoding="utf-8")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "emir_console.cli", "run", "--headless", "--script", str(course)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # the reader is gone before the summary is printed
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0
+    assert b"Traceback" not in err and b"BrokenPipe" not in err
