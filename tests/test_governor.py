@@ -122,3 +122,15 @@ def test_without_the_envelope_only_the_followers_requests_apply() -> None:
         (100, 30), 0.2, BEHIND, [FollowerState("blue", turn_scale=0.5)], envelope=False
     )
     assert (result.speed_pct, result.rotation_pct) == (100, 15)
+
+
+def test_the_envelope_is_solved_when_the_governor_is_made_not_on_the_loops_first_turn() -> None:
+    """Regression: solving it took 0.94 s inside the control loop's first behind turn,
+    a stalled step close to the robots' own 1 s watchdog."""
+    cfg = dataclasses.replace(GovernorConfig(), behind_min_ray_cm=12.5)  # a fresh cache entry
+    before = behind_min_radius_cm.cache_info().misses
+    gov = Governor(cfg)
+    assert behind_min_radius_cm.cache_info().misses == before + 1
+    gov.step((40, 10), 0.2, BEHIND, BLUE)
+    assert behind_min_radius_cm.cache_info().misses == before + 1  # nothing solved in step
+    assert gov.behind_min_radius_cm == behind_min_radius_cm(cfg)

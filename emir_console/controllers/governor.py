@@ -29,7 +29,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from emir_console.controllers.estimation import behind_geometry, ray_hit
+from emir_console.controllers.estimation import PairGeometry, behind_geometry, ray_hit
 from emir_console.controllers.types import FormationMode
 
 
@@ -107,16 +107,13 @@ class GovernorResult:
 
 
 def _steady_pair(
-    radius_cm: float, offset_cm: float, lag_rad: float, cfg: GovernorConfig
+    radius_cm: float, offset_cm: float, lag_rad: float, geo: PairGeometry
 ) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
     """Both rays' (range, along) for a follower on a concentric circle, lagging by a chord.
 
     Leader axle on a circle of ``radius_cm`` turning left; the follower's axle
     on radius ``radius_cm + offset_cm``, ``lag_rad`` behind along the circle.
     """
-    geo = behind_geometry(
-        cfg.robot_length_cm, cfg.robot_width_cm, cfg.spacing_cm, cfg.reference_gap_cm
-    )
     rf = radius_cm + offset_cm
     # Follower at angle 0, the leader lag_rad further counter-clockwise; centre at origin.
     fx, fy, fh = rf, 0.0, math.pi / 2
@@ -132,14 +129,16 @@ def _steady_pose_ok(radius_cm: float, cfg: GovernorConfig) -> bool:
     """Is there a steady behind pose on a turn of this radius within the margins?"""
     half = cfg.robot_width_cm / 2 - cfg.behind_edge_margin_cm
     target = cfg.reference_gap_cm
-    for step in range(-60, 61):
-        offset = step * 0.5
+    geo = behind_geometry(
+        cfg.robot_length_cm, cfg.robot_width_cm, cfg.spacing_cm, cfg.reference_gap_cm
+    )
+    for offset in range(-30, 31):  # the follower's circle, cm outside the leader's
         # Bracket the lag by the chord between the axles: bodies touching … far apart.
         lo = 2 * math.asin(min(1.0, (cfg.robot_length_cm + 2) / (2 * radius_cm)))
         hi = 2 * math.asin(min(1.0, (cfg.robot_length_cm + 3 * target) / (2 * radius_cm)))
 
         def mean_range(lag: float, offset: float = offset) -> float | None:
-            a, b = _steady_pair(radius_cm, offset, lag, cfg)
+            a, b = _steady_pair(radius_cm, offset, lag, geo)
             if a is None or b is None:
                 return None
             return (a[0] + b[0]) / 2
@@ -148,13 +147,13 @@ def _steady_pose_ok(radius_cm: float, cfg: GovernorConfig) -> bool:
         if bracket is None:
             continue
         lo, hi = bracket
-        for _ in range(30):
+        for _ in range(20):
             mid = (lo + hi) / 2
             m = mean_range(mid)
             if m is None:
                 break
             lo, hi = (mid, hi) if m < target else (lo, mid)
-        a, b = _steady_pair(radius_cm, offset, (lo + hi) / 2, cfg)
+        a, b = _steady_pair(radius_cm, offset, (lo + hi) / 2, geo)
         if a is None or b is None:
             continue
         if min(a[0], b[0]) >= cfg.behind_min_ray_cm and max(abs(a[1]), abs(b[1])) <= half:
@@ -162,7 +161,7 @@ def _steady_pose_ok(radius_cm: float, cfg: GovernorConfig) -> bool:
     return False
 
 
-def _bracket(f, lo: float, hi: float, target: float, steps: int = 60):
+def _bracket(f, lo: float, hi: float, target: float, steps: int = 30):
     """Two neighbouring samples of ``f`` on [lo, hi] with ``target`` between them."""
     prev = None
     for k in range(steps + 1):
@@ -180,7 +179,7 @@ def behind_min_radius_cm(cfg: GovernorConfig) -> float:
     lo, hi = 20.0, 1000.0
     if not _steady_pose_ok(hi, cfg):
         return math.inf
-    for _ in range(30):
+    while hi - lo > 0.5:  # cm
         mid = (lo + hi) / 2
         lo, hi = (lo, mid) if _steady_pose_ok(mid, cfg) else (mid, hi)
     return hi
@@ -228,6 +227,9 @@ class Governor:
 
     def __init__(self, config: GovernorConfig | None = None) -> None:
         self.config = config or GovernorConfig()
+        # The envelope is solved once here (a fraction of a second), not on the control
+        # loop's first turn, where it would stall a step.
+        self.behind_min_radius_cm = behind_min_radius_cm(self.config)
         self.reset()
 
     def reset(self) -> None:
