@@ -389,7 +389,6 @@ class ControlLoop:
                 guard_actions.append(())
                 terms.append(None)
         self._follower_states = states
-        applied_scale = min((st.speed_scale for st in states), default=1.0)
 
         sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
         robots = tuple(
@@ -426,7 +425,6 @@ class ControlLoop:
                 period_s=statistics.fmean(periods) if periods else None,
                 jitter_s=statistics.pstdev(periods) if len(periods) > 1 else None,
                 turn_limit_pct=self._mapping.turn_limit_pct,
-                leader_scale=applied_scale,
                 leader_request=leader_request,
                 governor=tuple(text for _, text in governed.notes),
                 events=tuple(self._events),

@@ -68,8 +68,6 @@ class LoopSnapshot:
     jitter_s: float | None
     """Standard deviation of the measured period."""
     turn_limit_pct: float
-    leader_scale: float = 1.0
-    """How much the followers let the leader go (1 = full speed; 0 = waiting for them)."""
     leader_request: tuple[int, int] = (0, 0)
     """The operator's command as mapped, before the governor (leader_command is after)."""
     governor: tuple[str, ...] = ()
