@@ -383,7 +383,9 @@ class ControlLoop:
                 terms.append(result.terms)
             else:
                 controller.reset()
-                check = self._guarded(k, now_s, telemetry, fresh, (0, 0), None)
+                # Stopped, but its guard keeps reading (a fold-back latch must not be
+                # forgotten while the formation is off).
+                self._guarded(k, now_s, telemetry, fresh, (0, 0), None)
                 requested.append(None)
                 commands.append(None)
                 guard_actions.append(())

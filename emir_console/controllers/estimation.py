@@ -389,7 +389,11 @@ class LeaderPoseFilter:
         hit = self.predicted()[index]
         if hit is None:
             return False
-        sigma = math.hypot(self.range_sigma_cm(hit[0]), float(np.sqrt(max(self.cov[0, 0], 0.0))))
+        # The estimate's own spread along the ray (behind x, beside y) widens the margin.
+        ray = self.geometry.rays[index]
+        var = ray.dir_x**2 * self.cov[0, 0] + ray.dir_y**2 * self.cov[1, 1]
+        spread = float(np.sqrt(max(var, 0.0)))
+        sigma = math.hypot(self.range_sigma_cm(hit[0]), spread)
         return value - hit[0] > self.noise.gate_sigma * sigma + self.noise.beyond_margin_cm
 
     def _on_face_update(self) -> None:
