@@ -206,7 +206,7 @@ class Guard:
             if other == index or self._rangers[other].last_cm is None:
                 continue
             value = self._near_value(self._rangers[other].last_cm)  # type: ignore[arg-type]
-            if value is not None and value <= limit_cm + 1.0:
+            if value is not None and value <= limit_cm:
                 return True
         return False
 
