@@ -230,9 +230,11 @@ class EmirConsole(App[None]):
         try:
             self._redraw()
         except NoMatches:
-            main = self.screen_stack[0] if self.screen_stack else None
-            if main is not None and main.children and not self._closing:
-                raise  # a real missing widget, not the teardown
+            # Textual clears ``is_running`` before it prunes the screens, and
+            # prunes them a widget at a time: a half-emptied default screen
+            # is the teardown, not a bug.
+            if self.is_running and not self._closing:
+                raise  # a real missing widget while the app runs
 
     def _redraw(self) -> None:
         loop = self.session.loop

@@ -327,6 +327,24 @@ async def test_arena_view_draws_the_simulated_robots(tmp_path) -> None:
         session.shutdown()
 
 
+async def test_redraw_reports_a_missing_panel_while_the_app_runs(tmp_path) -> None:
+    """Only the teardown may lose widgets quietly: a panel missing while the
+    console runs is a bug, and the redraw says so."""
+    from textual.css.query import NoMatches
+
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            await app.query_one("#robot-red", RobotPanel).remove()
+            app._last_seq = -1  # the next snapshot is new to the redraw
+            with pytest.raises(NoMatches):
+                app.redraw()
+    finally:
+        session.shutdown()
+
+
 async def test_project_themes_load_and_the_choice_is_remembered(tmp_path) -> None:
     from emir_console.theming import load_themes, remembered_theme
 
