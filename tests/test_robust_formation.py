@@ -5,7 +5,8 @@ controllers are not told about, a start offset within ±5 cm and ±15°), run
 through the real loop, guard, governor and simulator on the virtual clock.
 The sweep of hundreds of draws is the benchmark's job; these pin a few hard
 ones, including the draw where a searching follower once swept its tail into
-the leader (sharp turns beside, 14.7° start).
+the leader (sharp turns beside, 14.7° start), and one whose flank rangers read a
+false tilt (S-curve beside).
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ DRAWS = [
     ("sharp_turns_30", "beside", 842388, 516519, 0.9, -0.7, 14.7, 30),
     ("reverse", "behind", 657102, 998282, 0.0, -1.9, 9.6, 10),
     ("reverse", "beside", 510789, 151630, 2.7, 1.7, -13.3, 10),
+    # Flank rays whose gains differ read a false tilt: with the side-gap integral held
+    # inside the heading bound this follower sat 6 cm too close for the whole S-curve.
+    ("s_curve", "beside", 20458, 520609, -3.7, 3.5, -2.9, 10),
 ]
 
 

@@ -78,6 +78,11 @@ class DefaultConfig:
     heading_max_deg: float = 10.0  # beside: largest heading used to close a side gap
     side_gap_ki_per_s2: float = 0.15
     """Beside: integral gain on the side gap (rate per cm·s), against a steady bias."""
+    side_bias_max_deg: float = 10.0
+    """Beside: the most heading the integral may add past ``heading_max_deg``. A tilt
+    the flank rays read falsely (two Sharps' unequal gains) shifts the estimated heading
+    by as much as 10°; with the integral inside the heading bound, a follower so biased
+    held a 5 cm side-gap error for a whole run."""
     lead_s: float = 0.2  # control acts on the estimate this far ahead (wheel lag)
     reverse_blend_cm_s: float = 3.0
     reverse: ReverseGains = ReverseGains()  # noqa: RUF009 - frozen
@@ -466,13 +471,14 @@ class DefaultController:
             psi_max = math.radians(cfg.heading_max_deg)
             # The integral answers what the rays cannot tell apart from a heading: two
             # rangers' unequal gains (an apparent tilt) and a robot that curves unseen.
+            bias_max = math.radians(cfg.side_bias_max_deg)
             if abs(v_l) > cfg.reverse_blend_cm_s:
                 self._side_integral += gap_error * inputs.dt_s
-                bound = psi_max * speed_ref / max(cfg.side_gap_ki_per_s2, 1e-9)
+                bound = bias_max * speed_ref / max(cfg.side_gap_ki_per_s2, 1e-9)
                 self._side_integral = clamp(self._side_integral, bound)
-            side = cfg.side_gap_gain_per_s * gap_error
-            side += cfg.side_gap_ki_per_s2 * self._side_integral
-            psi_des = blend * clamp(side / speed_ref, psi_max)
+            side_p = clamp(cfg.side_gap_gain_per_s * gap_error / speed_ref, psi_max)
+            side_i = clamp(cfg.side_gap_ki_per_s2 * self._side_integral / speed_ref, bias_max)
+            psi_des = blend * (side_p + side_i)
             heading_error = psi - psi_des
             w_cmd = w_l + cfg.heading_gain_per_s * heading_error
             angle_error_deg = math.degrees(heading_error)
