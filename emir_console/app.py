@@ -25,6 +25,7 @@ from textual.css.query import NoMatches
 from textual.message import Message
 from textual.screen import Screen
 from textual.widgets import Footer
+from textual.worker import Worker, WorkerState
 
 from emir_console import control
 from emir_console.config import save_gains
@@ -114,6 +115,9 @@ class EmirConsole(App[None]):
         self._gamepad_seen: str | None = None
         """True once a tmux client was seen attached (a detach then stops the robots)."""
         self._theme_failures: list[str] = []
+        self._loop_worker: Worker[None] | None = None
+        """The Textual thread worker running the control loop (None: the session runs it)."""
+        self._leaving = False
 
     # ---------------------------------------------------------------- layout
 
@@ -162,6 +166,12 @@ class EmirConsole(App[None]):
             self.notify(failure, severity="error")
         self.theme_changed_signal.subscribe(self, lambda theme: remember_theme(theme.name))
         self._install_signal_handlers()
+        loop = self.session.loop
+        if loop is not None and self.session.app_runs_loop and not loop.started:
+            # The loop's own pacing blocks: a thread worker, whose state is ours to see.
+            self._loop_worker = self.run_worker(
+                loop.run, name="control-loop", group="control", thread=True, exit_on_error=False
+            )
         self.set_interval(1 / REFRESH_HZ, self.redraw)
         if os.environ.get("TMUX"):
             self.set_interval(1.0, self._check_tmux_attached)
@@ -180,7 +190,36 @@ class EmirConsole(App[None]):
 
     def _hang_up(self) -> None:
         self._stop_robots_now()
-        self.exit()
+        self.run_worker(self._leave(), group="quit", exclusive=True)
+
+    def on_unmount(self) -> None:
+        """However the app ends (a crash included), its loop worker must end too: it
+        sends stop on its way out, and asyncio waits for the worker's thread."""
+        if self._loop_worker is not None and self.session.loop is not None:
+            self.session.loop.request_stop()
+
+    def on_worker_state_changed(self, event: Worker.StateChanged) -> None:
+        """The control loop's worker ended: say so, and make sure every robot stopped."""
+        if event.worker is not self._loop_worker or self._leaving:
+            return
+        if event.state is WorkerState.ERROR:
+            loop = self.session.loop
+            if loop is not None:
+                loop.stop_all_robots()  # run() stopped them on its way out; once more
+            error = event.worker.error
+            self.notify(
+                f"the control loop failed ({type(error).__name__}: {error});"
+                " every robot was sent stop. Restart emir-console to drive again.",
+                title="control loop stopped",
+                severity="error",
+                timeout=3600,
+            )
+        elif event.state in (WorkerState.SUCCESS, WorkerState.CANCELLED):
+            self.notify(
+                "the control loop ended; every robot was sent stop",
+                severity="error",
+                timeout=3600,
+            )
 
     def _check_tmux_attached(self) -> None:
         """Inside tmux a dropped SSH session sends no SIGHUP: stop when nobody is attached."""
@@ -293,9 +332,20 @@ class EmirConsole(App[None]):
             self.session.loop.post(control.StopAll("quit"))
             self.session.loop.stop_all_robots()
 
-    def action_quit_console(self) -> None:
-        """Stop every robot, then leave."""
+    async def action_quit_console(self) -> None:
+        """Stop every robot, end the control loop, then leave."""
         self._stop_robots_now()
+        await self._leave()
+
+    async def _leave(self) -> None:
+        """End the loop (it sends stop on its way out) and wait for it, then exit."""
+        if self._leaving:
+            return
+        self._leaving = True
+        loop = self.session.loop
+        if loop is not None:
+            # Off the UI thread: the wait is at most a loop period, bounded at 2 s.
+            await asyncio.to_thread(loop.stop)
         self.exit()
 
     def action_stop_all(self) -> None:

@@ -313,7 +313,7 @@ def cmd_console(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     session = Session(options)
     try:
-        session.start()
+        session.start(run_loop=False)  # the app runs the loop in a thread worker
     except LinkError as exc:
         return _fail(str(exc), 1)
     try:

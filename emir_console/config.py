@@ -127,8 +127,12 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
         [robots]              # leader first
         red = "/dev/rfcomm0"
         blue = "/dev/rfcomm1"
-        [gains.default]
-        gap_kp = 3.0
+        [gains.default]       # dotted names, as the gains dialog shows them
+        "speed.kp" = 3.0
+        lead_s = 0.2
+
+    A name that is not a gain (``gap_kp``) is refused when the console starts,
+    with the list of the names that are.
     """
     path = path or default_config_path()
     try:

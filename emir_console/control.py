@@ -175,6 +175,11 @@ class ControlLoop:
         self._listeners: list[Callable[[LoopSnapshot], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._run_lock = threading.Lock()
+        self._run_thread: threading.Thread | None = None
+        """The thread executing :meth:`run` (its own, or a host's worker thread)."""
+        self._finished = threading.Event()
+        self._started = False
         self.snapshot: LoopSnapshot | None = None
         """The newest snapshot (replaced atomically each step)."""
         self.guard_steps: dict[str, int] = {link.name: 0 for link in self.links}
@@ -211,24 +216,56 @@ class ControlLoop:
     def period_s(self) -> float:
         return 1.0 / self.config.rate_hz
 
+    @property
+    def started(self) -> bool:
+        """True once :meth:`start` or :meth:`run` was called (a loop runs once)."""
+        return self._started
+
+    @property
+    def running(self) -> bool:
+        """True while :meth:`run` is stepping, in whichever thread runs it."""
+        return self._started and not self._finished.is_set()
+
     def start(self) -> ControlLoop:
-        """Run the loop in its own thread, paced by ``clock``."""
-        self._stop.clear()
+        """Run the loop in its own daemon thread, paced by ``clock``.
+
+        A host with its own thread management (the console's Textual worker)
+        calls :meth:`run` in a thread of its own instead.
+        """
+        self._started = True
         self._thread = threading.Thread(target=self.run, name="control-loop", daemon=True)
         self._thread.start()
         return self
 
-    def stop(self, timeout_s: float = 2.0) -> None:
-        """Stop the thread; every robot is sent ``stop`` on the way out."""
+    def request_stop(self) -> None:
+        """Ask :meth:`run` to end after the current step (returns at once)."""
         self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=timeout_s)
+
+    def stop(self, timeout_s: float = 2.0) -> bool:
+        """End the loop and wait for its thread; every robot is sent ``stop``.
+
+        Returns False if the loop's thread did not end within ``timeout_s``
+        (the robots are sent stop all the same).
+        """
+        self._stop.set()
+        ended = True
+        if self._started and self._run_thread is not threading.current_thread():
+            ended = self._finished.wait(timeout=timeout_s)
         self.stop_all_robots()
+        return ended
 
     def run(self) -> None:
-        """The thread's body: steps at the configured rate until :meth:`stop`."""
-        next_s = self.clock()
+        """The loop's body: steps at the configured rate until :meth:`stop`.
+
+        Every robot is sent stop on the way out, however the loop ends (an
+        exception escaping here still stops them, then propagates to the host).
+        """
+        if not self._run_lock.acquire(blocking=False):
+            raise RuntimeError("this control loop is already running")
+        self._started = True
+        self._run_thread = threading.current_thread()
         try:
+            next_s = self.clock()
             while not self._stop.is_set():
                 self.step_safely(self.clock())
                 next_s += self.period_s
@@ -238,6 +275,7 @@ class ControlLoop:
                 self._stop.wait(max(0.0, next_s - now))
         finally:
             self.stop_all_robots()
+            self._finished.set()
 
     def stop_all_robots(self) -> None:
         """Send ``stop`` to every robot (twice: the radio may lose one)."""

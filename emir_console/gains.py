@@ -42,27 +42,34 @@ def tunable(config: Any, prefix: str = "") -> dict[str, float]:
     return out
 
 
-def with_value(config: Any, path: str, value: float) -> Any:
-    """A copy of ``config`` with the number at ``path`` set to ``value``."""
+def with_value(config: Any, path: str, value: float, _whole: str | None = None) -> Any:
+    """A copy of ``config`` with the number at ``path`` set to ``value``.
+
+    Errors name the whole dotted path (``speed.kp``), as the file and the dialog do.
+    """
+    whole = path if _whole is None else _whole
     if not math.isfinite(value):
-        raise GainError(f"{path} = {value} is not a finite number")
+        raise GainError(f"{whole} = {value} is not a finite number")
     head, _, rest = path.partition(".")
     names = {f.name for f in dataclasses.fields(config)}
     if head not in names:
-        raise GainError(f"unknown gain {path!r}; known: {', '.join(sorted(tunable(config)))}")
+        if _whole is None:
+            known = ", ".join(sorted(tunable(config)))
+            raise GainError(f"unknown gain {whole!r}; known: {known}")
+        raise GainError(f"unknown gain {whole!r}")
     current = getattr(config, head)
     if rest:
         if not dataclasses.is_dataclass(current):
             raise GainError(f"{head} has no part {rest!r}")
-        return dataclasses.replace(config, **{head: with_value(current, rest, value)})
+        return dataclasses.replace(config, **{head: with_value(current, rest, value, whole)})
     if isinstance(current, bool) or not isinstance(current, int | float):
-        raise GainError(f"{path} is not a number")
+        raise GainError(f"{whole} is not a number")
     if isinstance(current, int):
         if value != int(value):
-            raise GainError(f"{path} = {value:g} must be a whole number")
+            raise GainError(f"{whole} = {value:g} must be a whole number")
         value = int(value)
     if value < 0:
-        raise GainError(f"{path} = {value:g} must not be negative")
+        raise GainError(f"{whole} = {value:g} must not be negative")
     return dataclasses.replace(config, **{head: value})
 
 

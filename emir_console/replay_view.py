@@ -253,6 +253,12 @@ class _ReplayLoop:
     def stop_all_robots(self) -> None:
         pass
 
+    def request_stop(self) -> None:
+        pass
+
+    def stop(self, timeout_s: float = 2.0) -> bool:
+        return True
+
 
 class ReplaySession:
     """What the app needs of a session, read from a log."""
@@ -261,6 +267,7 @@ class ReplaySession:
     phone = None
     recorder = None
     server = None
+    app_runs_loop = False  # a replay drives no robot: there is no control loop to run
 
     def __init__(self, run: RecordedRun, clock=time.monotonic) -> None:
         self.run = run

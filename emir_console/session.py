@@ -109,25 +109,29 @@ class Session:
         self.recorder: Recorder | None = None
         self._recorder_lock = threading.Lock()
         self._shut = False
+        self.app_runs_loop = False
+        """True when :meth:`start` left the loop for the app to run (its thread worker)."""
 
     @property
     def robot_names(self) -> list[str]:
         return list(self.options.ports or self.options.sim_robots)
 
-    def start(self) -> Session:
+    def start(self, *, run_loop: bool = True) -> Session:
         """Serve the simulator (if any), open every link, start the sources and the loop.
 
+        With ``run_loop=False`` the loop is built but not run: the console runs
+        it in a Textual thread worker (app.py), so that the app sees its state.
         A port that does not exist, or that this user may not open, raises a
         LinkError here, before any UI opens; nothing is left running.
         """
         try:
-            self._start()
+            self._start(run_loop)
         except BaseException:
             self.shutdown()
             raise
         return self
 
-    def _start(self) -> None:
+    def _start(self, run_loop: bool) -> None:
         opts = self.options
         if self.simulated:
             from emir_console.sim.server import serve_in_background
@@ -173,7 +177,10 @@ class Session:
         # After any stop the keyboard's latched set-point is zeroed: driving
         # resumes only from a fresh key press (a gamepad must be centred).
         self.loop.disarm_listeners.append(self.keyboard.zero)
-        self.loop.start()
+        if run_loop:
+            self.loop.start()
+        else:
+            self.app_runs_loop = True
 
     def _gamepad_button(self, action: str) -> None:
         callback = self.on_gamepad_button

@@ -11,6 +11,7 @@ import functools
 from pathlib import Path
 
 import pytest
+from textual.worker import WorkerState
 
 from emir_console.app import make_app
 from emir_console.control import ControlLoop, LoopConfig
@@ -32,7 +33,7 @@ def live_session(tmp_path: Path, **options) -> Session:
         SessionOptions(
             gamepad=False, log_dir=tmp_path / "runs", config_path=tmp_path / "c.toml", **options
         )
-    ).start()
+    ).start(run_loop=False)  # as the console does: the app runs the loop in a worker
 
 
 async def until(pilot, condition, timeout_s: float = 5.0) -> bool:
@@ -95,24 +96,133 @@ async def test_keys_drive_the_leader_and_the_formation_follows(tmp_path) -> None
             assert firmware(session, name).commands_received["stop"] > 0
 
 
+def stops_received(session: Session) -> dict[str, int]:
+    with session.server.lock:
+        return {n: firmware(session, n).commands_received["stop"] for n in session.robot_names}
+
+
+def wait_for(condition, timeout_s: float = 3.0) -> bool:
+    """Poll ``condition`` off the app (after it has exited), up to a generous deadline."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return condition()
+
+
 async def test_quit_while_driving_stops_every_robot(tmp_path) -> None:
+    """The app's own quit path, checked before any test cleanup runs."""
     session = live_session(tmp_path)
     app = make_app(session)
     try:
         async with app.run_test(size=(80, 24)) as pilot:
             loop = session.loop
             assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
+            assert app._loop_worker is not None and loop.running  # the app runs the loop
             await pilot.press("b", "up", "up", "up", "up", "up")
             assert await until(pilot, lambda: loop.snapshot.leader_command[0] >= 40)
-            await pilot.pause(0.6)
+            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
+            before = stops_received(session)
             await pilot.press("q")
+        # run_test has returned: the app exited. Nothing has cleaned up yet.
+        assert not loop.running  # the loop ended with the app, not with the session
+        assert app._loop_worker.state is WorkerState.SUCCESS
+        # Stop packets (the firmware's own 1 s watchdog sends none) reached every robot.
+        assert wait_for(
+            lambda: all(n > before[name] for name, n in stops_received(session).items())
+        ), (before, stops_received(session))
+        with session.server.lock:
+            assert all(firmware(session, n).mode == 0 for n in session.robot_names)
     finally:
         session.shutdown()
-    assert not session.loop._thread.is_alive()  # the loop never outlives the app
-    with session.server.lock:
-        for name in ("red", "blue"):
-            assert firmware(session, name).commands_received["stop"] > 0
-            assert firmware(session, name).mode == 0
+
+
+async def test_an_app_that_exits_any_other_way_ends_its_loop(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            loop = session.loop
+            assert await until(pilot, lambda: loop.snapshot is not None and loop.running)
+            app.exit()  # not the quit action: no stop was asked for
+        assert wait_for(lambda: not loop.running)
+    finally:
+        session.shutdown()
+
+
+async def test_ctrl_c_quits_through_the_same_path(tmp_path) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            loop = session.loop
+            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
+            await pilot.press("up", "up", "up")
+            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
+            before = stops_received(session)
+            await pilot.press("ctrl+c")
+        assert not loop.running
+        assert wait_for(lambda: stops_received(session)["red"] > before["red"])
+    finally:
+        session.shutdown()
+
+
+async def test_quitting_while_the_redraw_is_due_is_quiet(tmp_path, monkeypatch) -> None:
+    """Textual prunes the screen a widget at a time on the way out; a redraw that
+    lands in between (as a due timer can) must not fail the exit."""
+    session = live_session(tmp_path)
+    app = make_app(session)
+    redraws_in_teardown = []
+
+    def redraw_now(panel) -> None:
+        app._last_seq = -1  # a fresh snapshot for the redraw
+        redraws_in_teardown.append(panel.id)
+        app.redraw()
+
+    monkeypatch.setattr(RobotPanel, "on_unmount", redraw_now, raising=False)
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            assert await until(pilot, lambda: app._last_seq >= 0)
+            await pilot.press("q")
+        assert redraws_in_teardown  # the redraw did run mid-teardown…
+        assert app.return_code in (0, None)  # …and the app exited cleanly
+    finally:
+        session.shutdown()
+
+
+async def test_a_failing_loop_is_shown_and_the_robots_stop(tmp_path) -> None:
+    """An exception that escapes the loop ends its worker: the screen says so and
+    every robot is sent stop."""
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            loop = session.loop
+            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
+            await pilot.press("up", "up", "up")
+            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
+            before = stops_received(session)
+            clock = loop.clock
+
+            def broken_clock() -> float:
+                raise OSError("clock source gone")
+
+            loop.clock = broken_clock
+            assert await until(pilot, lambda: app._loop_worker.state is WorkerState.ERROR)
+            loop.clock = clock
+            assert await until(
+                pilot, lambda: all(n > before[k] for k, n in stops_received(session).items())
+            )
+            assert await until(
+                pilot,
+                lambda: any("clock source gone" in str(n.message) for n in app._notifications),
+            )
+    finally:
+        session.shutdown()
 
 
 async def test_turn_off_asks_first(tmp_path) -> None:
@@ -187,6 +297,7 @@ class FrozenSession:
     """A session whose loop ran on the virtual clock and then stopped: a still frame."""
 
     simulated = True
+    app_runs_loop = False  # a still frame: nothing steps the loop any more
     server = None
     gamepad = None
     phone = None

@@ -128,9 +128,26 @@ def test_start_offset_values(text, expected) -> None:
     assert parse_vary_seed(None) is None and parse_vary_seed(" 12 ") == 12
 
 
-def test_ports_lists_or_advises(capsys) -> None:
+def test_ports_lists_or_advises(capsys, monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    from emir_console import cli
+
+    monkeypatch.setattr(cli, "list_ports", lambda: [])
     status, out, _ = run(capsys, "ports")
-    assert status == 0 and out.strip()
+    assert status == 0
+    assert "bluetoothctl paired-devices" in out and "rfcomm bind" in out  # what to check
+    ports = [
+        SimpleNamespace(device="/dev/rfcomm0", description="eMIR red", hwid="n/a"),
+        SimpleNamespace(device="/dev/ttyUSB0", description="", hwid="USB VID:PID=0403:6001"),
+    ]
+    monkeypatch.setattr(cli, "list_ports", lambda: ports)
+    status, out, _ = run(capsys, "ports")
+    assert status == 0
+    assert out.splitlines() == [
+        "/dev/rfcomm0  eMIR red",
+        "/dev/ttyUSB0  -  [USB VID:PID=0403:6001]",
+    ]
 
 
 def test_monitor_prints_packets_and_stats_and_sends_no_motion() -> None:

@@ -152,7 +152,8 @@ controller = "thesis"
 blue = "/dev/rfcomm1"
 red = "socket://127.0.0.1:7001"
 [gains.default]
-gap_kp = 3
+"speed.kp" = 3
+[gains.thesis]
 "distance.kp" = 2.5
 angle.ki = 0.1
 """,
@@ -163,8 +164,67 @@ angle.ki = 0.1
     assert cfg.rate_hz == 10.0 and isinstance(cfg.rate_hz, float)
     assert cfg.turn_limit_pct == 25.5
     assert cfg.controller == "thesis"
-    assert cfg.gains == {"default": {"gap_kp": 3, "distance.kp": 2.5, "angle": {"ki": 0.1}}}
+    assert cfg.gains == {
+        "default": {"speed.kp": 3},
+        "thesis": {"distance.kp": 2.5, "angle": {"ki": 0.1}},
+    }
     assert cfg.path == path
+
+
+def _options(tmp_path: Path, text: str, *argv: str):
+    from emir_console.cli import build_parser, session_options
+
+    path = write(tmp_path, text)
+    return session_options(build_parser().parse_args(["--config", str(path), *argv]))
+
+
+def test_gains_from_the_file_reach_the_controllers(tmp_path: Path) -> None:
+    options, _theme = _options(
+        tmp_path, '[gains.default]\n"speed.kp" = 2.5\n[gains.thesis]\nangle.ki = 0.25\n'
+    )
+    assert options.controller_configs["default"].speed.kp == 2.5
+    assert options.controller_configs["thesis"].angle.ki == 0.25
+
+
+@pytest.mark.parametrize(
+    ("line", "needle"),
+    [
+        ("gap_kp = 3", "unknown gain 'gap_kp'; known: "),
+        ("init_readings = 2.5", "init_readings = 2.5 must be a whole number"),
+        ('"speed.kp" = -1', "speed.kp = -1 must not be negative"),
+        ('"speed.kp" = inf', "speed.kp = inf is not a finite number"),
+        ('"speed.kp" = nan', "speed.kp = nan is not a finite number"),
+    ],
+)
+def test_a_gain_that_is_not_one_is_refused_at_start_up(tmp_path: Path, line, needle) -> None:
+    with pytest.raises(ConfigError) as info:
+        _options(tmp_path, f"[gains.default]\n{line}\n")
+    assert needle in str(info.value)
+    assert "[gains.default]" in str(info.value)  # where to fix it
+
+
+def test_the_command_line_wins_over_the_config_file(tmp_path: Path) -> None:
+    text = """
+rate_hz = 10
+turn_limit_pct = 25
+controller = "thesis"
+[robots]
+red = "socket://127.0.0.1:7001"
+blue = "socket://127.0.0.1:7002"
+"""
+    options, _ = _options(tmp_path, text)
+    assert (options.rate_hz, options.controller) == (10.0, "thesis")
+    assert options.mapping.turn_limit_pct == 25
+    assert list(options.ports) == ["red", "blue"]
+    options, _ = _options(
+        tmp_path,
+        text,
+        "--rate", "7", "--controller", "default", "--turn-limit", "15",
+        "--port", "yellow=socket://127.0.0.1:7003", "--port", "red=socket://127.0.0.1:7001",
+    )  # fmt: skip
+    assert (options.rate_hz, options.controller) == (7.0, "default")
+    assert options.mapping.turn_limit_pct == 15
+    assert list(options.ports) == ["yellow", "red"]  # the command line's robots, leader first
 
 
 def test_bad_toml_names_the_file_and_the_line(tmp_path: Path) -> None:

@@ -46,10 +46,22 @@ class Endpoint:
     def write(self, data: bytes) -> None:
         self.received += self.parser.feed(data)
 
+    rotation_pct = 0
+    azimuth_deg = 0.0
+
     def read(self) -> bytes:
         if self.silent:
             return b""
-        return p.encode_status(self.distances, self.battery_v, 0, 0, 0, 0, 1)
+        return p.encode_status(
+            self.distances,
+            self.battery_v,
+            0,
+            self.rotation_pct,
+            0,
+            0,
+            1,
+            azimuth_deg=self.azimuth_deg,
+        )
 
     def names(self) -> list[str]:
         return [f.name for f in self.received]
@@ -289,6 +301,14 @@ def test_flipped_robot_gets_negated_rotation_and_reports_are_turned_back() -> No
     snap = tick(clock, links, loop)
     assert endpoints[0].last().args() == (30, -10)  # this firmware turns left on -r
     assert snap.leader_command == (30, 10)
+    # Turning left, both robots report it their own way: the flipped one as -r and a
+    # falling azimuth. The loop turns red's reports back; blue's pass unchanged.
+    for endpoint in endpoints:
+        endpoint.rotation_pct, endpoint.azimuth_deg = -10, 350.0
+    snap = tick(clock, links, loop)
+    red, blue = snap.robots[0].telemetry, snap.robots[1].telemetry
+    assert (red.rotation_pct, red.azimuth_deg) == (10, 10.0)
+    assert (blue.rotation_pct, blue.azimuth_deg) == (-10, 350.0)
 
 
 def test_followers_can_ask_the_leader_for_a_gentler_turn(monkeypatch) -> None:

@@ -15,6 +15,7 @@ import pty
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -182,8 +183,11 @@ def test_exception_in_the_controller_stops_every_robot(field: Field, monkeypatch
     def broken(_inputs):
         raise ZeroDivisionError("a bug in a controller")
 
+    before = {name: field.stops_received(name) for name in ("red", "blue")}
     monkeypatch.setattr(field.session.loop._controllers[0], "step", broken)
-    assert field.all_stopped_within(1.5)
+    assert field.all_stopped_within(2.0)
+    # Stop packets, which the robots' own 1 s watchdog would not have sent:
+    assert wait_for(lambda: all(field.stops_received(n) > before[n] for n in before), 2.0)
     assert wait_for(lambda: field.snap is not None and field.snap.error is not None, 2.0)
     assert "a bug in a controller" in field.snap.error
     assert field.responsive()
@@ -207,15 +211,22 @@ def test_console_crash_still_stops_the_robots(field: Field, monkeypatch) -> None
 
         def run(self) -> None:
             s = self.session
+            if s.app_runs_loop:  # what the real app does, in its thread worker
+                threading.Thread(target=s.loop.run, daemon=True).start()
             assert wait_for(lambda: s.loop.snapshot is not None and s.loop.snapshot.armed)
             s.keyboard.step(dy=3)
             assert wait_for(lambda: field.moving("red"))
+            before.update({name: field.stops_received(name) for name in ("red", "blue")})
             raise RuntimeError("the UI fell over")
+
+    before: dict[str, int] = {}
 
     monkeypatch.setattr(app_module, "make_app", lambda session, theme=None: CrashingApp(session))
     with pytest.raises(RuntimeError, match="the UI fell over"):
         cli.main(["--no-gamepad", "--port", f"red={urls['red']}", "--port", f"blue={urls['blue']}"])
-    assert field.all_stopped_within(1.5)
+    # cmd_console's own stops (the robots' 1 s watchdog sends no packet):
+    assert all(field.stops_received(n) > before[n] for n in before), before
+    assert field.all_stopped_within(2.0)
 
 
 # ---------------------------------------------------------------- signals

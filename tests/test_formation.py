@@ -250,7 +250,9 @@ def test_default_lost_leader_stops_then_searches_toward_its_last_bearing():
     assert lost, "the leader must be declared lost"
     # lost within lost_after_s (+ one step) and never any forward speed after that
     first = gone.index(lost[0])
-    assert first * 0.2 <= cfg.lost_after_s + 0.2
+    # The last usable reading was at t = 1.2 s; the first step without one is t = 1.4 s.
+    lost_at_s = 1.4 + first * 0.2
+    assert cfg.lost_after_s < lost_at_s - 1.2 <= cfg.lost_after_s + 0.2
     assert all(c.speed_pct == 0 for c in gone[first:])
     assert lost[0].rotation_pct == -cfg.search_rotation_pct  # toward the right
     assert lost[0].leader_speed_scale == 0.0
