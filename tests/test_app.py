@@ -259,8 +259,9 @@ async def test_record_key_writes_a_log_that_replays(tmp_path) -> None:
             assert await until(pilot, lambda: session.recorder is not None)
             path = session.recorder.path
             await pilot.press("b")
-            await pilot.pause(1.5)
-            assert "REC" in app.query_one("#drive").render().plain
+            seq = session.loop.snapshot.seq if session.loop.snapshot else 0
+            assert await until(pilot, lambda: session.loop.snapshot.seq >= seq + 8, 10.0)
+            assert await until(pilot, lambda: "REC" in app.query_one("#drive").render().plain)
             await pilot.press("r")
             assert await until(pilot, lambda: session.recorder is None)
     finally:

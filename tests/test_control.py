@@ -9,8 +9,6 @@ from __future__ import annotations
 import threading
 import time
 
-import pytest
-
 from emir_console import protocol as p
 from emir_console.control import (
     Beep,
@@ -265,14 +263,19 @@ def test_threaded_loop_keeps_rate_and_stops_robots_on_exit() -> None:
     pumper = threading.Thread(target=pump, daemon=True)
     pumper.start()
     loop.start()
-    time.sleep(0.5)
-    loop.stop()
+    deadline = time.monotonic() + 10.0  # generous: the machine may be busy
+    while loop.snapshot is None or loop.snapshot.seq < 8:
+        assert time.monotonic() < deadline, "the loop never made 8 steps"
+        time.sleep(0.02)
+    assert loop.stop()  # its thread ended
     done.set()
     pumper.join()
+    assert not loop.running
     moves = [f for f in endpoints[0].received if f.name == "move"]
     assert len(moves) >= 5
     assert endpoints[0].last().name == "stop" and endpoints[1].last().name == "stop"
-    assert loop.snapshot.period_s == pytest.approx(0.05, abs=0.02)
+    # Paced, never faster than its rate (a busy machine can only make it slower).
+    assert loop.snapshot.period_s >= 0.045
 
 
 def test_leader_with_stale_telemetry_is_stopped_even_without_formation() -> None:

@@ -75,6 +75,11 @@ class Field:
         seq = self.snap.seq
         return wait_for(lambda: self.snap.seq >= seq + 2, 2.0)
 
+    def after_steps(self, steps: int) -> None:
+        """Let the loop make ``steps`` more decisions (by its count, not the clock)."""
+        seq = self.snap.seq
+        assert wait_for(lambda: self.snap.seq >= seq + steps, 10.0), "the loop stalled"
+
 
 @pytest.fixture
 def field(tmp_path):
@@ -127,12 +132,12 @@ def test_follower_out_of_range_stops_everyone_until_the_operator_acts(field: Fie
         ),
         6.0,
     )
-    time.sleep(1.0)
+    field.after_steps(5)
     assert field.snap.broken is not None  # no automatic resume
     assert not field.moving("red") and not field.moving("blue")
     field.session.loop.post(control.SetFormation(FormationMode.BEHIND))  # the operator re-arms
     assert wait_for(lambda: field.snap.broken is None)
-    time.sleep(0.6)
+    field.after_steps(3)
     assert not field.moving("red")  # the latched set-point was zeroed: a fresh key is needed
     field.session.keyboard.step(dy=2)
     assert wait_for(lambda: field.moving("red"), 3.0)
@@ -158,14 +163,17 @@ def test_port_vanishes_and_comes_back(field: Field) -> None:
     # It comes back by itself (reconnection with back-off), the formation does not.
     assert wait_for(lambda: field.snap.robots[1].link.state is LinkState.CONNECTED, 8.0)
     assert field.snap.robots[1].link.reconnects >= 1
-    time.sleep(0.8)
+    field.after_steps(4)
     assert field.snap.broken is not None and not field.moving("red")
 
 
 def test_noisy_line_keeps_running_and_counts_what_it_drops(field: Field) -> None:
     field.drive_in_formation()
     field.proxies["blue"].noise = 0.004  # about one packet in seven damaged
-    time.sleep(3.0)
+    assert wait_for(
+        lambda: field.snap.robots[1].link.bad_total > 0 and field.proxies["blue"].corrupted > 0,
+        15.0,
+    )
     stats = field.snap.robots[1].link
     assert stats.bad_total > 0 and field.proxies["blue"].corrupted > 0
     assert stats.frames_ok > 0 and field.snap.error is None

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from emir_console.gamepad import Gamepad, stick_to_axis
@@ -63,9 +61,12 @@ def test_gamepad_drives_the_simulated_leader(tmp_path) -> None:
         world = session.server.world
         with session.server.lock:
             start_x = world.pose("red").x_m
-        time.sleep(1.5)
-        with session.server.lock:
-            assert world.pose("red").x_m > start_x + 0.1  # the red robot drove forward
+
+        def red_x() -> float:
+            with session.server.lock:
+                return world.pose("red").x_m
+
+        assert wait_for(lambda: red_x() > start_x + 0.1, 10.0)  # the red robot drove forward
         stick.axis(1, 0)  # let go: the leader stops
         assert wait_for(lambda: session.loop.snapshot.leader_command == (0, 0))
     finally:

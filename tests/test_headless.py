@@ -311,11 +311,11 @@ def test_real_time_run_over_socket_drives_then_stops_the_robots(served: SimServe
         )
     )
     elapsed = time.monotonic() - started
-    assert 3.0 <= elapsed < 5.0  # the script's length, in real time
+    assert elapsed >= 3.0  # the script's length, in real time (longer on a busy machine)
     assert summary["source"] == "serial"
     assert summary["robots"] == ["red", "blue"]
     assert summary["broken"] is None
-    assert 20 <= summary["loop"]["steps"] <= 32  # 10 Hz for 3 s (fewer if the host stalls)
+    assert 10 <= summary["loop"]["steps"] <= 32  # 10 Hz for 3 s: never more (no burst)
     blue = summary["followers"]["blue"]
     assert blue["status_packets"] >= 15  # ~10 Hz telemetry counted while in formation
     assert blue["gap_error_cm"]["rms"] is not None

@@ -209,3 +209,31 @@ def test_checksum_suspect_when_every_packet_fails() -> None:
     with RobotLink("loop://", on_connect=(), silence_timeout_s=0, verify_checksum=False) as link:
         link.send(wrong)
         assert wait_for(lambda: link.latest() is not None)
+
+
+def test_packet_rate_counts_a_window_and_restarts_on_reconnect() -> None:
+    """The rate on a virtual clock: 10 Hz status reads 10/s once the 2 s window is full,
+    reads the true rate before it is full, and counts from a reconnection afresh."""
+    from emir_console import protocol
+    from emir_console.link import RATE_WINDOW_S, Receiver
+
+    now = [100.0]
+    receiver = Receiver(clock=lambda: now[0])
+    status = protocol.encode_status((80, 17, 17, 80, 80, 80), 12.3, 0, 0, 0, 0, 1)
+
+    def arrive(seconds: float, hz: float) -> None:
+        for _ in range(round(seconds * hz)):
+            now[0] += 1 / hz
+            receiver.feed(status)
+
+    arrive(1.0, 10)
+    assert receiver.packets_per_s(now[0]) == pytest.approx(10, abs=0.5)  # 1 s in: not 5
+    arrive(3.0, 10)
+    assert receiver.packets_per_s(now[0]) == pytest.approx(10, abs=0.5)
+    arrive(RATE_WINDOW_S, 4)  # the line degrades to 4 Hz: the old packets leave the window
+    assert receiver.packets_per_s(now[0]) == pytest.approx(4, abs=0.5)
+    now[0] += 5.0  # down for 5 s, then reconnected
+    receiver.restart_rate(now[0])
+    assert receiver.packets_per_s(now[0]) == 0
+    arrive(1.0, 10)  # counted from the reconnection, not over the 2 s it was down
+    assert receiver.packets_per_s(now[0]) == pytest.approx(10, abs=0.5)

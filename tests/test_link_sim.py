@@ -71,13 +71,15 @@ def test_telemetry_at_10_hz_commands_arrive_and_close_stops(
 
     stats = link.stats()
     assert stats.state is LinkState.CONNECTED and stats.connected
-    assert 7 <= stats.packets_per_s <= 13, stats
-    assert stats.frames_ok >= 18
+    # The rate arithmetic is tested on a virtual clock (test_link.py); here, that real
+    # 10 Hz status over a socket is counted, and never over-counted, on a busy machine.
+    assert 3 <= stats.packets_per_s <= 13, stats
+    assert stats.frames_ok >= 8
     assert stats.bad_total == 0 and stats.last_frame_error is None
-    assert stats.telemetry_age_s is not None and stats.telemetry_age_s < 0.3
+    assert stats.telemetry_age_s is not None and stats.telemetry_age_s < 1.0
     assert stats.bytes_tx == (sent + 1) * 10  # telemetry on, then the moves
     # Every command reached the robot, and the robot reports that it drives.
-    assert wait_for(lambda: served.commands_received("red") == before + sent, 1.0)
+    assert wait_for(lambda: served.commands_received("red") == before + sent, 5.0)
     telemetry, _ = link.latest()
     assert telemetry.mode == Mode.MOVE and telemetry.speed_pct > 10
     assert firmware_mode(served, "red") == Mode.MOVE

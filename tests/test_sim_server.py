@@ -71,11 +71,18 @@ def test_client_can_reconnect_and_a_second_client_is_refused(server: SimServer) 
         intruder.settimeout(1.0)
         assert intruder.recv(100) == b""  # closed at once: one client per robot
     first.close()
-    time.sleep(0.05)
-    with serial.serial_for_url(url, timeout=0.05) as second:
-        second.write(P.stop())
-        assert status_frames(second, 0.3)  # the robot still streams to the new client
-    assert server.commands_received("blue") == 2
+    deadline = time.monotonic() + 5.0  # the server notices the close on its own time
+    attempts = 0
+    while True:
+        attempts += 1
+        with serial.serial_for_url(url, timeout=0.05) as second:
+            second.write(P.stop())
+            if status_frames(second, 0.3):  # the robot streams to the new client
+                break
+        assert time.monotonic() < deadline, "the robot never served a second client"
+    # The first client's stop, then each new client's (one refused while the first lingered
+    # may be lost with its connection).
+    assert 2 <= server.commands_received("blue") <= 1 + attempts
 
 
 def test_pty_end_to_end() -> None:
