@@ -29,7 +29,7 @@ from textual.worker import Worker, WorkerState
 
 from emir_console import control
 from emir_console.config import save_gains
-from emir_console.formation import CONTROLLERS, FormationMode
+from emir_console.formation import CONTROLLERS, REFERENCE_GAP_CM, FormationMode
 from emir_console.gains import default_config, to_toml
 from emir_console.screens import ConfirmScreen, GainsScreen, HelpScreen
 from emir_console.session import Session
@@ -134,7 +134,7 @@ class EmirConsole(App[None]):
                 yield TimePlot(
                     f"gap {follower} → {lead}",
                     unit="cm",
-                    reference=17.0,
+                    reference=REFERENCE_GAP_CM,
                     band=2.0,
                     span=(0.0, 40.0),
                     id="gap-plot",

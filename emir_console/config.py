@@ -16,9 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from emir_console.formation import CONTROLLERS
-
-ROBOT_COLOURS: dict[str, str] = {"red": "#d8363a", "blue": "#3a6fd8", "yellow": "#e8c21c"}
-"""The three eMIRs and their top-plate colours."""
+from emir_console.robots import LAB_ROBOTS, ROBOT_COLOURS  # noqa: F401 - re-exported
 
 
 class ConfigError(ValueError):
@@ -31,7 +29,7 @@ def default_config_path() -> Path:
 
 
 def parse_port_specs(
-    specs: Iterable[str], known: Iterable[str] = ROBOT_COLOURS, *, source: str = "--port"
+    specs: Iterable[str], known: Iterable[str] = LAB_ROBOTS, *, source: str = "--port"
 ) -> dict[str, str]:
     """``NAME=URL`` pairs (leader first) to an ordered {name: url}.
 
@@ -64,7 +62,7 @@ def parse_port_specs(
     return ports
 
 
-def parse_robot_names(text: str, known: Iterable[str] = ROBOT_COLOURS) -> list[str]:
+def parse_robot_names(text: str, known: Iterable[str] = LAB_ROBOTS) -> list[str]:
     """``red,blue`` to a list, validated (known names, none twice, at least one)."""
     known = list(known)
     names = [n.strip().lower() for n in text.split(",") if n.strip()]

@@ -61,7 +61,16 @@ from emir_console.intents import (
 from emir_console.joystick import JoystickReading, JoystickSource, LeaderMapping
 from emir_console.link import LinkState, LinkStats
 from emir_console.protocol import Telemetry
-from emir_console.snapshot import Event, LoopSnapshot, RobotView
+from emir_console.snapshot import (
+    BATTERY_CRITICAL_V,
+    BATTERY_CUTOUT_V,
+    BATTERY_WARNING_V,
+    STALE_AFTER_S,
+    Event,
+    LoopSnapshot,
+    RobotView,
+    battery_band,
+)
 
 __all__ = [
     "BATTERY_CRITICAL_V",
@@ -81,9 +90,6 @@ __all__ = [
     "TurnOff",
 ]
 
-BATTERY_WARNING_V = 11.0
-BATTERY_CRITICAL_V = 10.7
-"""Below this the loop warns: the robot cuts out at 10.5 V."""
 NEUTRAL_PCT = 5
 """A stick within this of the centre counts as neutral (for re-arming)."""
 GUARD_EVENT_GAP_S = 2.0
@@ -112,7 +118,7 @@ class Link(Protocol):
 @dataclass
 class LoopConfig:
     rate_hz: float = 5.0
-    stale_after_s: float = 0.5
+    stale_after_s: float = STALE_AFTER_S
     controller: str = "default"
     formation: FormationMode = FormationMode.OFF
     mapping: LeaderMapping = field(default_factory=LeaderMapping)
@@ -576,18 +582,17 @@ class ControlLoop:
         for link, t in zip(self.links, telemetry, strict=True):
             if t is None:
                 continue
-            if t.battery_v < BATTERY_CRITICAL_V:
-                state = "critical"
-            elif t.battery_v < BATTERY_WARNING_V:
-                state = "warning"
-            else:
-                state = "ok"
+            state = battery_band(t.battery_v)
             if state != self._battery_state[link.name] and state != "ok":
                 self._event(
                     now_s,
                     "error" if state == "critical" else "warning",
                     f"{link.name}'s battery is {t.battery_v:.1f} V"
-                    + (": it cuts out at 10.5 V, stop and charge" if state == "critical" else ""),
+                    + (
+                        f": it cuts out at {BATTERY_CUTOUT_V:g} V, stop and charge"
+                        if state == "critical"
+                        else ""
+                    ),
                 )
             self._battery_state[link.name] = state
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 from emir_console.controllers.default import DefaultConfig, DefaultController
 from emir_console.controllers.thesis import ThesisConfig, ThesisController
 from emir_console.controllers.types import (
+    REFERENCE_GAP_CM,
     Controller,
     ControlState,
     ControlTerms,
@@ -50,6 +51,7 @@ def make_controller(name: str, config: ThesisConfig | DefaultConfig | None = Non
 
 __all__ = [
     "CONTROLLERS",
+    "REFERENCE_GAP_CM",
     "ControlState",
     "ControlTerms",
     "Controller",

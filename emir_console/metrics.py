@@ -10,10 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from emir_console.formation import FormationMode, SensorPairs
+from emir_console.formation import REFERENCE_GAP_CM, FormationMode, SensorPairs
 from emir_console.protocol import IR_MAX_CM, IR_MIN_CM, Telemetry
 
-REFERENCE_GAP_CM = 17.0
 IN_FORMATION_GAP_CM = 3.0
 """A follower is "in formation" while its gap is within this of the reference…"""
 IN_FORMATION_BEARING_DEG = 10.0

@@ -11,6 +11,12 @@ from textual.screen import ModalScreen
 from textual.widgets import Button, Input, Label, Markdown
 
 from emir_console.gains import GainError, tunable, with_value
+from emir_console.snapshot import (
+    BATTERY_CRITICAL_V,
+    BATTERY_CUTOUT_V,
+    BATTERY_WARNING_V,
+    STALE_AFTER_S,
+)
 
 HELP = """\
 # emir-console keys
@@ -47,8 +53,8 @@ again only once the stick or set-point has come back to neutral.
 | q | quit: every robot is stopped first |
 
 **Warnings**: a red panel border means the robot's link is down or its
-telemetry is older than 0.5 s; yellow, its battery is below 11.0 V (at 10.7 V
-it turns red: the robot cuts out at 10.5 V). "formation broken" means a
+telemetry is older than {stale:g} s; yellow, its battery is below {warn:.1f} V (at {crit:.1f} V
+it turns red: the robot cuts out at {cut:.1f} V). "formation broken" means a
 member went silent or unreachable: every robot was stopped; fix the cause,
 then press b or n (or o to drive the leader alone).
 """
@@ -107,7 +113,14 @@ class HelpScreen(ModalScreen[None]):
 
     def compose(self) -> ComposeResult:
         with VerticalScroll():
-            yield Markdown(HELP)
+            yield Markdown(
+                HELP.format(
+                    stale=STALE_AFTER_S,
+                    warn=BATTERY_WARNING_V,
+                    crit=BATTERY_CRITICAL_V,
+                    cut=BATTERY_CUTOUT_V,
+                )
+            )
 
     def action_dismiss(self) -> None:  # type: ignore[override]
         self.dismiss(None)

@@ -3,11 +3,32 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from emir_console.formation import ControlTerms, FormationMode
-from emir_console.joystick import JoystickReading
-from emir_console.link import LinkStats
+from emir_console.link_types import LinkStats
 from emir_console.protocol import Telemetry
+
+if TYPE_CHECKING:  # joystick.py holds the phone reader's thread; a snapshot is plain data
+    from emir_console.joystick import JoystickReading
+
+BATTERY_WARNING_V = 11.0
+"""Below this a robot's battery is low: the loop warns, its panel turns yellow."""
+BATTERY_CRITICAL_V = 10.7
+"""Below this it is critical: the loop warns again, its panel turns red."""
+BATTERY_CUTOUT_V = 10.5
+"""The robot cuts out here."""
+STALE_AFTER_S = 0.5
+"""Status older than this is stale: the loop stops a follower on it, panels grey it."""
+
+
+def battery_band(battery_v: float) -> str:
+    """``ok``, ``warning`` or ``critical`` for a battery voltage."""
+    if battery_v < BATTERY_CRITICAL_V:
+        return "critical"
+    if battery_v < BATTERY_WARNING_V:
+        return "warning"
+    return "ok"
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,12 @@ CORE = [
     "emir_console.controllers.estimation",
     "emir_console.controllers.odometry",
     "emir_console.metrics",
+    "emir_console.snapshot",
+    "emir_console.link_types",
+    "emir_console.robots",
+    "emir_console.controllers.guard",
+    "emir_console.controllers.governor",
+    "emir_console.controllers.types",
     "emir_console.sim.model",
     "emir_console.sim.sensors",
     "emir_console.sim.firmware",
@@ -32,6 +38,31 @@ def test_core_modules_import_no_io_or_ui() -> None:
         "import importlib, json, sys\n"
         f"for name in {CORE!r}: importlib.import_module(name)\n"
         f"print(json.dumps([m for m in {FORBIDDEN!r} if m in sys.modules]))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert json.loads(out) == []
+
+
+ENGINE = [
+    "emir_console.control",
+    "emir_console.session",
+    "emir_console.headless",
+    "emir_console.record",
+    "emir_console.recorded",
+    "emir_console.replay",
+]
+"""The second tier: threads and I/O, but never the UI (headless runs and the loop
+must not need Textual)."""
+UI = ["textual", "rich"]
+
+
+def test_engine_modules_import_no_ui() -> None:
+    code = (
+        "import importlib, json, sys\n"
+        f"for name in {ENGINE!r}: importlib.import_module(name)\n"
+        f"print(json.dumps([m for m in {UI!r} if m in sys.modules]))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True

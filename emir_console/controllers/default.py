@@ -29,6 +29,7 @@ from emir_console.controllers.reversing import (
     reverse_rotation,
 )
 from emir_console.controllers.types import (
+    REFERENCE_GAP_CM,
     ControlState,
     ControlTerms,
     FollowerCommand,
@@ -48,7 +49,7 @@ class DefaultConfig:
     """Every constant of the default controller, with units in the names."""
 
     sensors: SensorPairs = field(default_factory=SensorPairs)
-    reference_gap_cm: float = 17.0
+    reference_gap_cm: float = REFERENCE_GAP_CM
     robot_length_cm: float = 30.0
     robot_width_cm: float = 25.0  # the leader's rear plate is its full width
     wheel_speed_mps_at_100: float = 0.30

@@ -30,14 +30,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from emir_console.controllers.estimation import PairGeometry, behind_geometry, ray_hit
-from emir_console.controllers.types import FormationMode
+from emir_console.controllers.types import REFERENCE_GAP_CM, FormationMode
 
 
 @dataclass(frozen=True)
 class GovernorConfig:
     """The geometry and limits the envelope is derived from (units in the names)."""
 
-    reference_gap_cm: float = 17.0
+    reference_gap_cm: float = REFERENCE_GAP_CM
     robot_length_cm: float = 30.0
     robot_width_cm: float = 25.0
     """The leader's rear plate spans its full width."""

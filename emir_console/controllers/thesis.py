@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass, field
 
 from emir_console.controllers.types import (
+    REFERENCE_GAP_CM,
     ControlState,
     ControlTerms,
     FollowerCommand,
@@ -29,7 +30,7 @@ class ThesisConfig:
     sensors: SensorPairs = field(default_factory=SensorPairs)
     distance: PidGains = PidGains(2.0, 0.1, 0.6, 50.0)  # noqa: RUF009 - frozen
     angle: PidGains = PidGains(2.0, 0.1, 0.6, 50.0)  # noqa: RUF009 - frozen
-    reference_cm: int = 17
+    reference_cm: int = round(REFERENCE_GAP_CM)
     dead_band_low_cm: int = 15
     """Strictly between low and high the distance counts as the reference."""
     dead_band_high_cm: int = 19

@@ -16,6 +16,9 @@ from typing import Protocol
 
 from emir_console.protocol import Telemetry
 
+REFERENCE_GAP_CM = 17.0
+"""The formation's gap: the follower keeps 17 cm behind, or beside, the leader."""
+
 
 class FormationMode(enum.StrEnum):
     """How followers sit relative to their predecessor."""

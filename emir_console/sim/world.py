@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from emir_console.controllers.types import REFERENCE_GAP_CM
+from emir_console.robots import ROBOT_COLOURS
 from emir_console.sim.firmware import Firmware
 from emir_console.sim.model import (
     Pose,
@@ -31,18 +33,6 @@ from emir_console.sim.model import (
 )
 from emir_console.sim.sensors import RayBundle, SensorBank, cast_rays, cone_offsets_rad
 from emir_console.sim.variation import vary_params
-
-ROBOT_COLOURS: dict[str, str] = {
-    "red": "#d62728",
-    "blue": "#1f77b4",
-    "yellow": "#f2c500",
-    "green": "#2ca02c",
-    "orange": "#ff7f0e",
-    "purple": "#9467bd",
-    "white": "#f0f0f0",
-    "black": "#303030",
-}
-"""Known robot names and their top-plate colours (the lab owns red, blue, yellow)."""
 
 FORMATIONS = ("behind", "beside")
 CONTACT_M = 0.003
@@ -62,7 +52,7 @@ class WorldConfig:
     """Robot names; the first leads, each next one follows the previous."""
     formation: str = "behind"
     """"behind": a column along +x; "beside": each robot on the previous one's left."""
-    gap_cm: float = 17.0
+    gap_cm: float = REFERENCE_GAP_CM
     """Start gap between facing body faces."""
     start_gap_error_cm: float = 0.0
     """Added to each follower's start gap."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from rich.text import Text
 
-from emir_console.config import ROBOT_COLOURS
+from emir_console.robots import ROBOT_COLOURS
 
 _EIGHTHS = " ▏▎▍▌▋▊▉"
 

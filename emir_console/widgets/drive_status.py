@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from rich.text import Text
 
-from emir_console.control import LoopSnapshot
+from emir_console.snapshot import LoopSnapshot
 from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import clip as _clip
 

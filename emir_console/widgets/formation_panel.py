@@ -4,13 +4,17 @@ from __future__ import annotations
 
 from rich.text import Text
 
-from emir_console.control import LoopSnapshot
-from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
+from emir_console.formation import (
+    REFERENCE_GAP_CM,
+    ControlState,
+    ControlTerms,
+    FormationMode,
+    PidTerms,
+)
+from emir_console.snapshot import LoopSnapshot
 from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import clip as _clip
 from emir_console.widgets._text import number, robot_label
-
-REFERENCE_GAP_CM = 17.0
 
 
 class FormationPanel(LinesWidget):

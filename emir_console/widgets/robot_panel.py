@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from rich.text import Text
 
-from emir_console.control import BATTERY_CRITICAL_V, BATTERY_WARNING_V, RobotView
 from emir_console.describe import SENSOR_NAMES
 from emir_console.formation import FormationMode, SensorPairs
 from emir_console.link import LinkState
 from emir_console.protocol import IR_MAX_CM, Telemetry
+from emir_console.snapshot import STALE_AFTER_S, RobotView
 from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import bar, robot_colour, robot_label
 from emir_console.widgets._text import clip as _clip
@@ -53,7 +53,7 @@ class RobotPanel(LinesWidget):
         self.view = view
         self.formation = formation
         lost = view.link.state is not LinkState.CONNECTED or (
-            view.telemetry_age_s is not None and view.telemetry_age_s > 0.5
+            view.telemetry_age_s is not None and view.telemetry_age_s > STALE_AFTER_S
         )
         self.set_class(lost, "-lost")
         self.set_class(not lost and (view.battery != "ok" or bool(view.guard)), "-warning")
@@ -76,7 +76,7 @@ class RobotPanel(LinesWidget):
             age = view.telemetry_age_s
             if age is None:
                 return "connected, no telemetry yet"
-            return "connected" if age <= 0.5 else f"silent {age:.1f} s"
+            return "connected" if age <= STALE_AFTER_S else f"silent {age:.1f} s"
         return str(state)
 
     def build(self) -> Text:
@@ -144,9 +144,9 @@ class RobotPanel(LinesWidget):
         return Text("  ").join(self._ir_cell(i, t.distances_cm[i]) for i in pair)
 
     def _battery_line(self, view: RobotView, t: Telemetry) -> Text:
-        if t.battery_v < BATTERY_CRITICAL_V:
+        if view.battery == "critical":  # the loop's band (snapshot.battery_band)
             style = f"bold reverse {self.colour('error', 'red')}"
-        elif t.battery_v < BATTERY_WARNING_V:
+        elif view.battery == "warning":
             style = f"bold {self.colour('warning', 'yellow')}"
         else:
             style = ""
