@@ -31,10 +31,9 @@ from emir_console import control
 from emir_console.config import save_gains
 from emir_console.formation import CONTROLLERS, REFERENCE_GAP_CM, FormationMode
 from emir_console.gains import default_config, to_toml
-from emir_console.screens import ConfirmScreen, GainsScreen, HelpScreen
+from emir_console.screens import ArenaScreen, ConfirmScreen, GainsScreen, HelpScreen
 from emir_console.session import Session
 from emir_console.theming import DEFAULT_THEME, load_themes, remember_theme
-from emir_console.widgets.arena import ArenaView, world_source
 from emir_console.widgets.drive_status import DriveStatus
 from emir_console.widgets.formation_panel import FormationPanel
 from emir_console.widgets.plot import TimePlot
@@ -53,23 +52,6 @@ class GamepadButton(Message):
     action: str
 
 
-class ArenaScreen(Screen[None]):
-    """The simulated arena from above, full screen."""
-
-    BINDINGS = [Binding("v,escape", "app.pop_screen", "Back")]
-
-    def __init__(self, session: Session) -> None:
-        super().__init__()
-        self.session = session
-
-    def compose(self) -> ComposeResult:
-        yield ArenaView(world_source(self.session.server), id="arena")
-        yield Footer()
-
-    def on_mount(self) -> None:
-        self.set_interval(1 / REFRESH_HZ, self.query_one(ArenaView).refresh)
-
-
 class EmirConsole(App[None]):
     """The eMIR operator console."""
 
@@ -84,25 +66,45 @@ class EmirConsole(App[None]):
     ToastRack { dock: top; align: right top; margin-bottom: 0; margin-top: 1; }
     """
     BINDINGS = [
-        Binding("q", "quit_console", "Quit", id="quit"),
-        Binding("ctrl+c", "quit_console", "Quit", id="quit_ctrl_c", show=False, priority=True),
-        Binding("space", "stop_all", "STOP", id="stop", priority=True),
-        Binding("b", "formation('behind')", "Behind", id="behind"),
-        Binding("n", "formation('beside')", "Beside", id="beside"),
-        Binding("o", "formation('off')", "Off", id="off"),
-        Binding("h", "beep", "Beep", id="beep"),
-        Binding("question_mark,f1", "help", "Help", id="help"),
-        Binding("x", "turn_off", "Turn off", id="turn_off"),
-        Binding("r", "record", "Rec", id="record"),
-        Binding("t", "toggle_controller", "Controller", id="controller", show=False),
-        Binding("g", "gains", "Gains", id="gains", show=False),
-        Binding("v", "arena", "Arena", id="arena", show=False),
-        Binding("up,w", "drive(0, 1)", "Faster", id="faster", show=False, priority=True),
-        Binding("down,s", "drive(0, -1)", "Slower", id="slower", show=False, priority=True),
-        Binding("left,a", "drive(1, 0)", "Left", id="left", show=False, priority=True),
-        Binding("right,d", "drive(-1, 0)", "Right", id="right", show=False, priority=True),
-        Binding("c", "straight", "Straight", id="straight", show=False),
-    ]
+        # Each tooltip is the key's line in the help screen (screens/help.py builds the
+        # table from these), so the keys on screen are the keys that work. The footer
+        # shows those with show=True in this order.
+        Binding("up,w", "drive(0, 1)", "Faster", id="faster", show=False, priority=True,
+                tooltip="speed Y + 10 %"),
+        Binding("down,s", "drive(0, -1)", "Slower", id="slower", show=False, priority=True,
+                tooltip="speed Y − 10 %"),
+        Binding("left,a", "drive(1, 0)", "Left", id="left", show=False, priority=True,
+                tooltip="turn X + 20 (left is +)"),
+        Binding("right,d", "drive(-1, 0)", "Right", id="right", show=False, priority=True,
+                tooltip="turn X − 20"),
+        Binding("c", "straight", "Straight", id="straight", show=False,
+                tooltip="turn back to straight (X = 0)"),
+        Binding("q", "quit_console", "Quit", id="quit",
+                tooltip="quit: every robot is stopped first"),
+        Binding("ctrl+c", "quit_console", "Quit", id="quit_ctrl_c", show=False, priority=True,
+                tooltip="quit: every robot is stopped first"),
+        Binding("space", "stop_all", "STOP", id="stop", priority=True,
+                tooltip="**stop everything**: set-point to zero, every robot stopped, "
+                "formation off"),
+        Binding("b", "formation('behind')", "Behind", id="behind",
+                tooltip="formation behind (also re-arms a broken formation)"),
+        Binding("n", "formation('beside')", "Beside", id="beside",
+                tooltip="formation beside (also re-arms a broken formation)"),
+        Binding("o", "formation('off')", "Off", id="off",
+                tooltip="formation off: drive the leader alone"),
+        Binding("h", "beep", "Beep", id="beep", tooltip="every robot beeps"),
+        Binding("question_mark,f1", "help", "Help", id="help", tooltip="this help"),
+        Binding("x", "turn_off", "Turn off", id="turn_off",
+                tooltip="turn every robot off (asks first)"),
+        Binding("r", "record", "Rec", id="record",
+                tooltip="start / stop recording a log (`emir-console replay FILE`)"),
+        Binding("t", "toggle_controller", "Controller", id="controller", show=False,
+                tooltip="switch controller (default ↔ thesis)"),
+        Binding("g", "gains", "Gains", id="gains", show=False,
+                tooltip="tune the controller's gains live (and save them to the config)"),
+        Binding("v", "arena", "Arena", id="arena", show=False,
+                tooltip="arena view (simulator only)"),
+    ]  # fmt: skip
 
     def __init__(self, session: Session, *, theme: str | None = None) -> None:
         super().__init__()
@@ -387,7 +389,7 @@ class EmirConsole(App[None]):
             self.notify(f"recording saved: {path} (emir-console replay {path})")
 
     def action_help(self) -> None:
-        self.push_screen(HelpScreen())
+        self.push_screen(HelpScreen(self.BINDINGS))
 
     def action_toggle_controller(self) -> None:
         snap = None if self.session.loop is None else self.session.loop.snapshot

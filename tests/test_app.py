@@ -291,6 +291,26 @@ async def test_help_and_beep_and_palette_actions(tmp_path) -> None:
         session.shutdown()
 
 
+def test_the_help_table_is_the_apps_bindings() -> None:
+    """Every key the app binds is in the help table, with its own help text; the
+    README's key table names each of them too."""
+    from emir_console.app import EmirConsole
+    from emir_console.screens.help import help_markdown, key_label, key_rows
+
+    rows = dict(key_rows(EmirConsole.BINDINGS))
+    assert rows["↑ / w"] == "speed Y + 10 %"
+    assert rows["q / Ctrl+C"] == "quit: every robot is stopped first"  # one action, one row
+    text = help_markdown(EmirConsole.BINDINGS)
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    for binding in EmirConsole.BINDINGS:
+        assert binding.tooltip, f"{binding.key}: no help text (its tooltip)"
+        for key in binding.key.split(","):
+            label = key_label(key)
+            assert label in text
+            assert f"`{label}`" in readme, f"README's key table lacks {label}"
+    assert "older than 0.5 s" in text and "below 11.0 V" in text  # from snapshot.py
+
+
 # ---------------------------------------------------------------- snapshots
 
 
