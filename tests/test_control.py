@@ -6,6 +6,7 @@ parser, on a hand-advanced clock, so every step is exact.
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -348,3 +349,156 @@ def test_a_follower_reading_its_leader_too_near_vetoes_the_leaders_motion_toward
     assert leader.command is not None and leader.command[1] == 0
     assert any("nothing toward blue" in g for g in leader.guard)
     assert any("guard on red" in e.message for e in snap.events)
+
+
+# ------------------------------------------------------------ failsafes, one by one
+
+
+def test_leader_link_down_stops_it_and_driving_resumes_only_from_neutral() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+    stick.y = 30
+    tick(clock, links, loop)
+    assert endpoints[0].last().args() == (30, 0)
+    links[0].set_connected(False, "Bluetooth dropped")
+    snap = tick(clock, links, loop)
+    assert snap.holding == "red's link is reconnecting: leader stopped"
+    assert snap.leader_command == (0, 0) and not snap.robots[0].sent
+    assert endpoints[1].last().name == "stop"  # the follower is not left moving
+    links[0].set_connected(True)
+    snap = tick(clock, links, loop)  # back, the stick still at 30: not driven
+    assert snap.holding is None and not snap.armed
+    assert endpoints[0].last().name == "stop"
+    stick.y = 0
+    tick(clock, links, loop)
+    stick.y = 30
+    snap = tick(clock, links, loop)
+    assert snap.armed and endpoints[0].last().args() == (30, 0)
+
+
+def test_formation_waits_for_a_robot_that_never_spoke_without_breaking() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+    endpoints[1].silent = True  # blue switched on late
+    loop.post(SetFormation(FormationMode.BEHIND))
+    stick.y = 30
+    for _ in range(3):
+        snap = tick(clock, links, loop)
+        assert snap.holding == "waiting for the first telemetry from blue"
+        assert snap.broken is None
+        assert endpoints[0].last().name == "stop" and endpoints[1].last().name == "stop"
+    endpoints[1].silent = False
+    snap = tick(clock, links, loop)
+    assert snap.holding is None and snap.broken is None
+    assert endpoints[0].last().name == "move"  # the leader drives once both are heard
+
+
+def test_battery_bands_raise_one_event_per_change() -> None:
+    clock, endpoints, links, _stick, loop = rig(1)
+
+    def messages() -> list[str]:
+        return [e.message for e in loop.snapshot.events if "battery" in e.message]
+
+    for volts, band in [
+        (12.3, "ok"),
+        (10.9, "warning"),
+        (10.9, "warning"),
+        (10.8, "warning"),
+        (10.6, "critical"),
+        (10.6, "critical"),
+        (12.0, "ok"),
+        (10.95, "warning"),
+    ]:
+        endpoints[0].battery_v = volts
+        snap = tick(clock, links, loop)
+        assert snap.robots[0].battery == band, volts
+    assert messages() == [
+        "red's battery is 10.9 V",
+        "red's battery is 10.6 V: it cuts out at 10.5 V, stop and charge",
+        "red's battery is 10.9 V",  # low again after a recharge: said again
+    ]  # fmt: skip
+
+
+def test_a_failing_snapshot_listener_is_reported_and_the_loop_goes_on() -> None:
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+
+    def broken(_snapshot) -> None:
+        raise KeyError("recorder bug")
+
+    loop.add_listener(broken)
+    stick.y = 30
+    first = tick(clock, links, loop)
+    assert first is loop.snapshot and endpoints[0].last().args() == (30, 0)
+    snap = tick(clock, links, loop)
+    assert snap.seq == first.seq + 1 and endpoints[0].last().args() == (30, 0)
+    assert any("snapshot listener failed: 'recorder bug'" in e.message for e in snap.events)
+
+
+def test_stop_all_reaches_the_others_when_one_link_raises(monkeypatch) -> None:
+    clock, endpoints, links, _stick, loop = rig(3, start_armed=True)
+    tick(clock, links, loop)
+
+    def broken(_packet) -> bool:
+        raise OSError("write failed")
+
+    monkeypatch.setattr(links[0], "send", broken)
+    before = [e.names().count("stop") for e in endpoints]
+    loop.stop_all_robots()
+    after = [e.names().count("stop") for e in endpoints]
+    assert after[0] == before[0]
+    assert after[1] == before[1] + 2 and after[2] == before[2] + 2  # twice: radios lose one
+
+
+def test_a_stalled_machine_gets_no_burst_of_commands() -> None:
+    """After a stall the loop resumes at its rate; it does not replay the missed steps."""
+    offset = [0.0]
+    stall_after = 3
+    stamps: list[float] = []
+    links = [VirtualLink("red", Endpoint().write, Endpoint().read, time.monotonic)]
+
+    def clock() -> float:
+        return time.monotonic() + offset[0]
+
+    loop = ControlLoop(links, StickAt(), LoopConfig(rate_hz=10), clock=clock)
+
+    def on_step(_snapshot) -> None:
+        stamps.append(time.monotonic())
+        if len(stamps) == stall_after:
+            offset[0] += 2.0  # the machine froze for 2 s (20 periods)
+
+    loop.add_listener(on_step)
+    loop.start()
+    deadline = time.monotonic() + 10.0
+    while len(stamps) < stall_after + 4:
+        assert time.monotonic() < deadline, "the loop stalled"
+        time.sleep(0.01)
+    assert loop.stop()
+    after = stamps[stall_after:]
+    gaps = [b - a for a, b in itertools.pairwise(after)]
+    # A burst replays the missed 20 steps back to back (gaps ≈ 0); paced, each waits
+    # about a period (0.1 s). A busy machine only makes the gaps longer.
+    assert min(gaps) > 0.05, gaps
+
+
+def test_a_lagging_follower_slows_the_leader_and_a_lost_one_stops_it(monkeypatch) -> None:
+    from dataclasses import replace
+
+    clock, endpoints, links, stick, loop = rig(
+        2, start_armed=True, controller="thesis", governor=False
+    )
+    loop.post(SetFormation(FormationMode.BEHIND))
+    tick(clock, links, loop)
+    controller = loop._controllers[0]
+    real_step = controller.step
+    scale = [0.5]
+    monkeypatch.setattr(
+        controller, "step", lambda inputs: replace(real_step(inputs), leader_speed_scale=scale[0])
+    )
+    stick.y = 40
+    tick(clock, links, loop)  # a follower's request applies from the next step
+    snap = tick(clock, links, loop)
+    assert snap.leader_request == (40, 0) and snap.leader_command == (20, 0)
+    assert endpoints[0].last().args() == (20, 0)
+    assert any("leader held to 50% for blue" in note for note in snap.governor)
+    scale[0] = 0.0  # lost: the leader must stop
+    tick(clock, links, loop)
+    snap = tick(clock, links, loop)
+    assert snap.leader_command == (0, 0) and endpoints[0].last().name == "stop"
