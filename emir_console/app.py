@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import os
 import signal
 import subprocess
@@ -39,6 +40,8 @@ from emir_console.widgets.formation_panel import FormationPanel
 from emir_console.widgets.plot import TimePlot
 from emir_console.widgets.robot_panel import RobotPanel
 
+TURN_LIMITS_PCT = (5, 10, 15, 20, 30)
+"""The turn limits the palette offers (10 % is the thesis's; 30 % for sharp turns)."""
 REFRESH_HZ = 5.0
 """Redraw rate: enough to follow a 5 Hz loop, modest over SSH."""
 PLOT_PERIOD_S = 0.5
@@ -362,6 +365,10 @@ class EmirConsole(App[None]):
     def action_formation(self, mode: str) -> None:
         self._post(control.SetFormation(FormationMode(mode)))
 
+    def action_turn_limit(self, pct: float) -> None:
+        """The leader's largest turn rate r, live (as --turn-limit at start)."""
+        self._post(control.SetTurnLimit(pct))
+
     def action_beep(self) -> None:
         self._post(control.Beep(3))
 
@@ -472,6 +479,14 @@ class EmirConsole(App[None]):
         yield SystemCommand("Tune gains", "Edit the controller's gains live", self.action_gains)
         yield SystemCommand("Arena view", "Simulated robots from above", self.action_arena)
         yield SystemCommand("Help: keys", "The driving scheme and every key", self.action_help)
+        snap = self.session.loop.snapshot if self.session.loop is not None else None
+        now = f"now {snap.turn_limit_pct:g} %" if snap is not None else ""
+        for pct in TURN_LIMITS_PCT:
+            yield SystemCommand(
+                f"Turn limit {pct} %",
+                f"The leader's largest turn r ({now}; behind, the governor may hold it lower)",
+                functools.partial(self.action_turn_limit, pct),
+            )
 
 
 def make_app(session: Session, *, theme: str | None = None) -> EmirConsole:

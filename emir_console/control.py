@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import statistics
 import threading
 import time
@@ -625,8 +626,15 @@ class ControlLoop:
                 self._controllers = [self._make() for _ in self.links[1:]]
             self._event(now_s, "info", f"new gains for {intent.name}")
         elif isinstance(intent, SetTurnLimit):
-            self._mapping = dataclasses.replace(self._mapping, turn_limit_pct=intent.turn_limit_pct)
-            self._event(now_s, "info", f"turn limit {intent.turn_limit_pct:g} %")
+            pct = intent.turn_limit_pct
+            if not (isinstance(pct, int | float) and math.isfinite(pct) and 0 < pct <= 100):
+                self._event(
+                    now_s, "error", f"turn limit {pct!r} refused: give 1..100 %; it stays "
+                    f"{self._mapping.turn_limit_pct:g} %",
+                )  # fmt: skip
+                return
+            self._mapping = dataclasses.replace(self._mapping, turn_limit_pct=pct)
+            self._event(now_s, "info", f"turn limit {pct:g} %")
         elif isinstance(intent, Beep):
             for link in self.links:
                 link.send(protocol.beep(intent.duration_ds))

@@ -284,9 +284,13 @@ async def test_help_and_beep_and_palette_actions(tmp_path) -> None:
             assert await until(
                 pilot, lambda: firmware(session, "blue").commands_received["beep"] == 1
             )
-            titles = [c.title for c in app.get_system_commands(app.screen)]
+            commands = {c.title: c for c in app.get_system_commands(app.screen)}
             for title in ("Stop everything", "Formation behind", "Turn robots off", "Theme"):
-                assert title in titles
+                assert title in commands
+            # The turn limit, live from the palette (nothing else posts SetTurnLimit).
+            assert session.loop.snapshot.turn_limit_pct == 10
+            commands["Turn limit 30 %"].callback()
+            assert await until(pilot, lambda: session.loop.snapshot.turn_limit_pct == 30)
     finally:
         session.shutdown()
 

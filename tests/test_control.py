@@ -16,6 +16,7 @@ from emir_console.control import (
     ControlLoop,
     LoopConfig,
     SetFormation,
+    SetTurnLimit,
     StopAll,
     TurnOff,
 )
@@ -502,3 +503,19 @@ def test_a_lagging_follower_slows_the_leader_and_a_lost_one_stops_it(monkeypatch
     tick(clock, links, loop)
     snap = tick(clock, links, loop)
     assert snap.leader_command == (0, 0) and endpoints[0].last().name == "stop"
+
+
+def test_the_turn_limit_changes_live_and_a_bad_one_is_refused() -> None:
+    clock, endpoints, links, stick, loop = rig(1, start_armed=True)
+    stick.x, stick.y = 100, 30  # hard left: r clamps to the limit
+    assert tick(clock, links, loop).leader_command == (30, 10)  # the thesis's 10 %
+    loop.post(SetTurnLimit(30))
+    snap = tick(clock, links, loop)
+    assert snap.turn_limit_pct == 30 and snap.leader_command == (30, 30)
+    assert endpoints[0].last().args() == (30, 30)
+    for bad in (0, -5, 150, float("nan")):
+        loop.post(SetTurnLimit(bad))
+        snap = tick(clock, links, loop)
+        assert snap.turn_limit_pct == 30 and snap.leader_command == (30, 30)
+    refused = [e.message for e in snap.events if "refused" in e.message]
+    assert len(refused) == 4 and "give 1..100 %; it stays 30 %" in refused[0]
