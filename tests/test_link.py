@@ -7,6 +7,7 @@ import errno
 import os
 import select
 import socket
+import threading
 import time
 import tty
 from collections.abc import Iterator
@@ -16,6 +17,7 @@ import serial
 
 from emir_console import protocol as p
 from emir_console.link import (
+    LinkError,
     LinkState,
     PortBusyError,
     PortNotFoundError,
@@ -237,3 +239,178 @@ def test_packet_rate_counts_a_window_and_restarts_on_reconnect() -> None:
     assert receiver.packets_per_s(now[0]) == 0
     arrive(1.0, 10)  # counted from the reconnection, not over the 2 s it was down
     assert receiver.packets_per_s(now[0]) == pytest.approx(10, abs=0.5)
+
+
+# ------------------------------------------------------------ reconnection, one by one
+
+
+class RecordingStop(threading.Event):
+    """The link's stop event, recording each back-off wait and not sleeping it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.waits: list[float] = []
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.waits.append(timeout)
+        return super().wait(0.001)
+
+
+class ScriptedPort:
+    """A port that serves ``chunks`` of bytes, then fails or stays quiet."""
+
+    def __init__(self, chunks=(), *, fail_write: bool = False, fail_after: bool = False) -> None:
+        self.chunks = list(chunks)
+        self.fail_write = fail_write
+        self.fail_after = fail_after
+        self.written: list[bytes] = []
+        self.closed = False
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.chunks[0]) if self.chunks else 0
+
+    def read(self, _n: int) -> bytes:
+        if self.chunks:
+            return self.chunks.pop(0)
+        if self.fail_after:
+            raise serial.SerialException("device reports readiness to read but returned no data")
+        time.sleep(0.005)
+        return b""
+
+    def write(self, data: bytes) -> int:
+        if self.fail_write:
+            raise serial.SerialException("write failed: [Errno 5] Input/output error")
+        self.written.append(data)
+        return len(data)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_back_off_doubles_to_its_cap_and_resets_after_a_connection() -> None:
+    attempts: list[int] = []
+    port = ScriptedPort()
+
+    def opener(_url: str):
+        attempts.append(1)
+        if len(attempts) <= 6:
+            raise LinkError("connection refused (robot off?)")
+        return port if len(attempts) == 7 else ScriptedPort()
+
+    link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.25, backoff_max_s=2.0,
+                     silence_timeout_s=0)  # fmt: skip
+    stop = link._stop = RecordingStop()
+    link.start()  # the first attempt fails at once: the thread retries
+    try:
+        assert wait_for(lambda: link.stats().state is LinkState.CONNECTED, 5.0)
+        # 5 failed retries after the first: 0.25, 0.5, 1, 2, 2 (capped), then success.
+        assert stop.waits[:6] == [0.25, 0.5, 1.0, 2.0, 2.0, 2.0]
+        assert link.stats().last_error == "connection refused (robot off?)"
+        assert port.written == [p.telemetry(True)]  # telemetry on after the connection
+        port.fail_after = True  # the port drops: the next retry waits the initial 0.25 s
+        assert wait_for(lambda: len(attempts) == 8 and link.stats().connected, 5.0)
+        assert stop.waits[6] == 0.25
+    finally:
+        link.close(stop_robot=False)
+
+
+def test_a_write_failure_drops_the_port_and_reconnects() -> None:
+    ports = [ScriptedPort(fail_write=True), ScriptedPort()]
+    opened: list[ScriptedPort] = []
+
+    def opener(_url: str):
+        opened.append(ports[len(opened)])
+        return opened[-1]
+
+    link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.01,
+                     silence_timeout_s=0, on_connect=())  # fmt: skip
+    link.start()
+    try:
+        assert not link.send(p.move(30, 0))  # the write fails: not sent, counted
+        assert wait_for(lambda: len(opened) == 2 and link.stats().connected, 5.0)
+        stats = link.stats()
+        assert stats.reconnects == 1 and stats.tx_dropped == 1
+        assert "write failed" in stats.last_error and ports[0].closed
+        assert link.send(p.move(30, 0)) and ports[1].written == [p.move(30, 0)]
+    finally:
+        link.close(stop_robot=False)
+
+
+def test_a_partial_frame_is_not_completed_by_the_next_connection() -> None:
+    """Half a status packet, then the port drops: the new connection's bytes must not
+    be glued onto the old half (the parser restarts with the connection)."""
+    first_half = STATUS[: len(STATUS) // 2]
+    ports = [
+        ScriptedPort([first_half], fail_after=True),
+        ScriptedPort([STATUS[len(STATUS) // 2 :], STATUS]),
+    ]
+    opened: list[ScriptedPort] = []
+
+    def opener(_url: str):
+        opened.append(ports[len(opened)])
+        return opened[-1]
+
+    link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.01,
+                     silence_timeout_s=0, on_connect=())  # fmt: skip
+    link.start()
+    try:
+        assert wait_for(lambda: link.stats().frames_ok >= 1, 5.0)
+        stats = link.stats()
+        # Only the whole packet on the new connection counts; the stitched halves do not.
+        assert stats.frames_ok == 1 and stats.reconnects == 1
+    finally:
+        link.close(stop_robot=False)
+
+
+def test_the_reader_survives_an_internal_error_and_says_so() -> None:
+    calls: list[int] = []
+
+    class BuggyPort(ScriptedPort):
+        def read(self, n: int) -> bytes:
+            calls.append(1)
+            if len(calls) == 1:
+                raise ZeroDivisionError("a bug in a port driver")
+            return super().read(n)
+
+    ports = [BuggyPort(), ScriptedPort([STATUS])]
+    opened: list[ScriptedPort] = []
+
+    def opener(_url: str):
+        opened.append(ports[min(len(opened), 1)])
+        return opened[-1]
+
+    link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.01,
+                     silence_timeout_s=0, on_connect=())  # fmt: skip
+    link.start()
+    try:
+        assert wait_for(lambda: link.stats().frames_ok == 1, 5.0)  # reconnected, reading
+        assert link._thread.is_alive()
+        stats = link.stats()
+        assert stats.last_error == (
+            "internal error in the reader: ZeroDivisionError: a bug in a port driver"
+        )
+        assert stats.reconnects == 1 and opened[0].closed
+    finally:
+        link.close(stop_robot=False)
+
+
+def test_the_packet_rate_restarts_with_each_connection() -> None:
+    now = [0.0]
+    ports = [ScriptedPort([STATUS] * 5, fail_after=True), ScriptedPort()]
+    opened: list[ScriptedPort] = []
+
+    def opener(_url: str):
+        opened.append(ports[len(opened)])
+        now[0] += 10.0 if len(opened) == 1 else 0.5  # back 0.5 s later: inside the window
+        return opened[-1]
+
+    link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.01,
+                     silence_timeout_s=0, on_connect=(), clock=lambda: now[0])  # fmt: skip
+    link.start()
+    try:
+        assert wait_for(lambda: len(opened) == 2 and link.stats().connected, 5.0)
+        # The five packets of the first connection are not this connection's rate.
+        assert link.stats().frames_ok == 5 and link.stats().packets_per_s == 0
+    finally:
+        link.close(stop_robot=False)
