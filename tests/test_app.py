@@ -225,6 +225,43 @@ async def test_a_failing_loop_is_shown_and_the_robots_stop(tmp_path) -> None:
         session.shutdown()
 
 
+async def test_a_tmux_detach_stops_every_robot(tmp_path, monkeypatch) -> None:
+    """Inside tmux a dropped SSH session sends no SIGHUP: the console polls whether
+    anyone is attached, and the last client leaving stops everything."""
+    from types import SimpleNamespace
+
+    from emir_console import app as app_module
+
+    attached = ["1"]
+    monkeypatch.setattr(
+        app_module.subprocess,
+        "run",
+        lambda *a, **k: SimpleNamespace(stdout=attached[0] + "\n", returncode=0),
+    )
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            loop = session.loop
+            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
+            await pilot.press("up", "up", "up")
+            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
+            app._check_tmux_attached()  # somebody is attached: nothing happens
+            seq = loop.snapshot.seq
+            assert await until(pilot, lambda: loop.snapshot.seq >= seq + 2)
+            assert loop.snapshot.leader_command == (30, 0)
+            before = stops_received(session)
+            attached[0] = "0"  # the SSH session dropped
+            app._check_tmux_attached()
+            assert session.keyboard.setpoint == (0, 0)
+            assert await until(
+                pilot, lambda: all(n > before[k] for k, n in stops_received(session).items())
+            )
+            assert any("tmux session detached" in e.message for e in loop.snapshot.events)
+    finally:
+        session.shutdown()
+
+
 async def test_turn_off_asks_first(tmp_path) -> None:
     session = live_session(tmp_path)
     app = make_app(session)

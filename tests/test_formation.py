@@ -426,3 +426,57 @@ def test_default_turns_toward_the_one_ray_that_sees_the_leader_before_it_locks()
     right_only = run_pairs(DefaultController(), [(255, 17)] * 3)
     assert all(c.speed_pct == 0 for c in left_only + right_only)
     assert left_only[-1].rotation_pct > 0 and right_only[-1].rotation_pct < 0
+
+
+# ------------------------------------------------------------ losing and finding the leader
+
+
+def test_default_searches_left_when_the_leader_drifted_left():
+    ctl = DefaultController()
+    cfg = ctl.config
+    run_pairs(ctl, [(17, 17)] * 5, leader=(30, 0))
+    run_pairs(ctl, [(17, 90)] * 2, leader=(30, 0), t0=1.0)  # the right ray leaves the plate
+    gone = run_pairs(ctl, [(90, 90)] * 30, leader=(30, 0), t0=1.4)
+    lost = [c for c in gone if c.terms.state is ControlState.LEADER_LOST]
+    assert lost and all(c.speed_pct == 0 for c in lost)
+    assert lost[0].rotation_pct == cfg.search_rotation_pct  # toward the left
+    assert "searching left" in lost[0].terms.reason
+
+
+def test_default_loses_the_leader_beside_and_stops():
+    ctl = DefaultController()
+    cfg = ctl.config
+    tracking = run_pairs(ctl, [(17, 17)] * 8, mode=BESIDE, leader=(30, 0))
+    assert tracking[-1].terms.state is not ControlState.LEADER_LOST
+    assert tracking[-1].speed_pct > 0
+    gone = run_pairs(ctl, [(90, 90)] * 10, mode=BESIDE, leader=(30, 0), t0=1.6)
+    lost = [k for k, c in enumerate(gone) if c.terms.state is ControlState.LEADER_LOST]
+    assert lost, "beside, a leader out of both side rangers must be declared lost"
+    first = lost[0]
+    # The last usable reading was at t = 1.4 s; the first step without one is t = 1.6 s.
+    assert cfg.lost_after_s < 1.6 + first * 0.2 - 1.4 <= cfg.lost_after_s + 0.2 + 1e-9
+    assert all(c.speed_pct == 0 and c.leader_speed_scale == 0.0 for c in gone[first:])
+
+
+def test_default_declares_an_estimate_too_uncertain_to_drive_on_lost():
+    """The same readings, two sigma limits: past the limit the follower stops."""
+    pairs = [(17, 17)] * 6
+    strict = DefaultController(DefaultConfig(lost_gap_sigma_cm=0.05))
+    cmds = run_pairs(strict, pairs, leader=(30, 0))
+    assert cmds[-1].terms.state is ControlState.LEADER_LOST
+    assert "estimate too uncertain" in cmds[-1].terms.reason and cmds[-1].speed_pct == 0
+    normal = run_pairs(DefaultController(), pairs, leader=(30, 0))
+    assert normal[-1].terms.state is not ControlState.LEADER_LOST
+
+
+def test_default_reacquires_only_after_reacquire_steps_good_pairs():
+    """After a loss the estimate restarts from ``reacquire_steps`` consecutive valid pairs
+    (at least ``init_readings``, which alone governs with the defaults: 3 ≥ 2)."""
+    cfg = DefaultConfig(reacquire_steps=5)
+    ctl = DefaultController(cfg)
+    run_pairs(ctl, [(17, 17)] * 5)
+    gone = run_pairs(ctl, [(90, 90)] * 6, t0=1.0)
+    assert gone[-1].terms.state is ControlState.LEADER_LOST
+    back = run_pairs(ctl, [(17, 17)] * cfg.reacquire_steps, t0=2.2)
+    assert all(c.terms.state is ControlState.LEADER_LOST for c in back[:-1])
+    assert back[-1].terms.state is not ControlState.LEADER_LOST
