@@ -65,8 +65,11 @@ class EmirConsole(App[None]):
     #robots { width: 1fr; min-width: 38; }
     #side { width: 1fr; min-width: 40; }
     TimePlot { height: 1fr; min-height: 5; max-height: 12; }
-    /* Toasts at the top right, so they never hide the drive line. */
+    /* Toasts at the top right, so they never hide the drive line; over a dialog, at
+       the bottom right, below it (the dialogs leave those rows free), so that they
+       never cover its title. */
     ToastRack { dock: top; align: right top; margin-bottom: 0; margin-top: 1; }
+    ModalScreen ToastRack { dock: bottom; align: right bottom; margin-top: 0; margin-bottom: 0; }
     """
     BINDINGS = [
         # Each tooltip is the key's line in the help screen (screens/help.py builds the

@@ -42,6 +42,39 @@ def tunable(config: Any, prefix: str = "") -> dict[str, float]:
     return out
 
 
+TUNING_NAMES = frozenset(
+    {
+        "kp",
+        "ki",
+        "kd",
+        "lead_s",
+        "integral_limit_pct",
+        "heading_max_deg",
+        "side_bias_max_deg",
+        "max_speed_pct",
+        "max_rotation_pct",
+        "speed_limit_pct",
+        "min_leader_scale",
+    }
+)
+"""Numbers an operator tunes (besides any ``*_gain_*`` and ``*_ki_*``): the rest is
+geometry, noise models and thresholds, shown under "Advanced"."""
+
+
+def is_tuning_gain(path: str) -> bool:
+    """True for a gain an operator tunes (``speed.kp``, ``heading_gain_per_s``)."""
+    if path.startswith(("noise.", "beside_noise.", "sensors.", "reverse.")):
+        return False
+    last = path.rsplit(".", 1)[-1]
+    return last in TUNING_NAMES or "_gain_" in last or "_ki_" in last
+
+
+def split_tuning(values: dict[str, float]) -> tuple[dict[str, float], dict[str, float]]:
+    """(the tuning gains, everything else), each in the config's order."""
+    tuning = {k: v for k, v in values.items() if is_tuning_gain(k)}
+    return tuning, {k: v for k, v in values.items() if k not in tuning}
+
+
 def with_value(config: Any, path: str, value: float, _whole: str | None = None) -> Any:
     """A copy of ``config`` with the number at ``path`` set to ``value``.
 

@@ -464,6 +464,36 @@ async def test_gains_dialog_applies_live_and_saves_to_the_config(tmp_path) -> No
     assert apply_all(default_config("thesis"), table).distance.kp == 3.5  # next start uses it
 
 
+async def test_gains_dialog_shows_the_tuning_gains_first_and_toasts_clear_its_title(
+    tmp_path,
+) -> None:
+    session = live_session(tmp_path)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(80, 24), notifications=True) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            await pilot.press("g")  # the default controller: 87 numbers
+            assert await until(pilot, lambda: app.screen.query("#gain-speed--kp"))
+            screen = app.screen
+            inputs = list(screen.query("Input"))
+            assert inputs[0].id == "gain-speed--kp"  # what an operator tunes, first
+            advanced = screen.query_one("#advanced")
+            assert advanced.collapsed  # geometry and noise models out of the way
+            assert advanced.query_one("#gain-noise--range_sigma_cm") is not None
+            tuning_ids = {i.id for i in screen.query_one("#tuning").query("Input")}
+            assert "gain-noise--range_sigma_cm" not in tuning_ids
+            assert "gain-robot_length_cm" not in tuning_ids
+            # A toast while the dialog is open (e.g. "all robots stopped…") never covers
+            # the dialog's title line.
+            app.notify("all robots stopped (Space pressed); formation off", timeout=30)
+            await pilot.pause(0.3)
+            title = screen.query_one("Label").region
+            toasts = list(screen.query("Toast"))
+            assert toasts and all(not t.region.overlaps(title) for t in toasts)
+    finally:
+        session.shutdown()
+
+
 async def test_gains_dialog_rejects_a_bad_number(tmp_path) -> None:
     session = live_session(tmp_path)
     app = make_app(session)

@@ -8,24 +8,26 @@ from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Grid, Horizontal, Vertical, VerticalScroll
 from textual.screen import ModalScreen
-from textual.widgets import Button, Input, Label
+from textual.widgets import Button, Collapsible, Input, Label
 
-from emir_console.gains import GainError, tunable, with_value
+from emir_console.gains import GainError, split_tuning, tunable, with_value
 
 
 class GainsScreen(ModalScreen[tuple[str, Any] | None]):
     """Edit the current controller's numbers; Apply returns ("apply"|"save", config)."""
 
     DEFAULT_CSS = """
-    GainsScreen { align: center middle; }
+    /* Top-aligned, 80 % high: the bottom rows stay free for toasts. */
+    GainsScreen { align: center top; }
     GainsScreen > Vertical {
-        width: 90%; max-width: 90; height: 90%;
+        width: 90%; max-width: 90; height: 80%; margin-top: 1;
         border: round $primary; background: $surface; padding: 0 1;
     }
     GainsScreen Grid { grid-size: 2; grid-columns: 1fr 16; height: auto; grid-gutter: 0 1; }
     GainsScreen Grid Label { padding: 1 0 0 0; }
     GainsScreen Horizontal { height: auto; align: center middle; }
     GainsScreen #error { color: $error; height: auto; }
+    GainsScreen Collapsible { padding: 0; border-top: none; }
     """
     BINDINGS = [Binding("escape", "cancel", "Cancel")]
 
@@ -40,15 +42,30 @@ class GainsScreen(ModalScreen[tuple[str, Any] | None]):
             yield Label(
                 f"[b]{self.controller}[/b] gains — applied live; Save also writes the config"
             )
-            with VerticalScroll(), Grid():
-                for path, value in self.values.items():
-                    yield Label(path)
-                    yield Input(str(value), id=f"gain-{path.replace('.', '--')}")
+            tuning, advanced = split_tuning(self.values)
+            with VerticalScroll():
+                with Grid(id="tuning"):
+                    yield from self._rows(tuning)
+                with (
+                    Collapsible(
+                        title=f"Advanced: geometry, noise models, thresholds ({len(advanced)})",
+                        collapsed=True,
+                        id="advanced",
+                    ),
+                    Grid(),
+                ):
+                    yield from self._rows(advanced)
             yield Label("", id="error")
             with Horizontal():
                 yield Button("Apply", variant="primary", id="apply")
                 yield Button("Apply + save", variant="success", id="save")
                 yield Button("Cancel", id="cancel")
+
+    @staticmethod
+    def _rows(values: dict[str, float]):
+        for path, value in values.items():
+            yield Label(path)
+            yield Input(str(value), id=f"gain-{path.replace('.', '--')}")
 
     def _collect(self) -> Any:
         config = self.config

@@ -89,9 +89,9 @@ class HelpScreen(ModalScreen[None]):
     """The key scheme and what each warning means."""
 
     DEFAULT_CSS = """
-    HelpScreen { align: center middle; }
+    HelpScreen { align: center top; }
     HelpScreen > VerticalScroll {
-        width: 90%; max-width: 100; height: 90%;
+        width: 90%; max-width: 100; height: 80%; margin-top: 1;
         border: round $primary; background: $surface; padding: 0 1;
     }
     """
