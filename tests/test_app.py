@@ -268,8 +268,7 @@ async def test_turn_off_asks_first(tmp_path) -> None:
     try:
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("x")
-            await pilot.pause(0.1)
-            assert app.screen.__class__.__name__ == "ConfirmScreen"
+            assert await until(pilot, lambda: app.screen.__class__.__name__ == "ConfirmScreen")
             await pilot.press("n")  # cancelled: nothing sent
             await pilot.pause(0.5)
             with session.server.lock:
@@ -519,13 +518,15 @@ async def test_arena_view_draws_the_simulated_robots(tmp_path) -> None:
     try:
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("v")
-            await pilot.pause(0.4)
-            assert app.screen.__class__.__name__ == "ArenaScreen"
-            drawing = app.screen.query_one("#arena").render().plain
-            assert sum(1 for ch in drawing if 0x2800 < ord(ch) <= 0x28FF) > 20
+            assert await until(pilot, lambda: app.screen.__class__.__name__ == "ArenaScreen")
+
+            def dots() -> int:
+                drawing = app.screen.query_one("#arena").render().plain
+                return sum(1 for ch in drawing if 0x2800 < ord(ch) <= 0x28FF)
+
+            assert await until(pilot, lambda: dots() > 20)  # both robots drawn
             await pilot.press("v")
-            await pilot.pause(0.1)
-            assert app.screen.__class__.__name__ != "ArenaScreen"
+            assert await until(pilot, lambda: app.screen.__class__.__name__ != "ArenaScreen")
     finally:
         session.shutdown()
 

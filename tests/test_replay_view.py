@@ -69,12 +69,11 @@ async def test_viewer_shows_the_log_and_seeks(log) -> None:
         await pilot.pause(0.3)
         await pilot.press("space")  # pause
         assert not session.player.playing
+        paused_at = session.player.position_s()
         await pilot.press("right", "right")
         await pilot.pause(0.3)
-        position = session.player.t_s - session.run.start_s
-        assert 9.5 <= position <= 10.5 or position == pytest.approx(
-            session.run.end_s - session.run.start_s
-        )
+        # Two 5 s seeks from where it paused (or the end), however long the pause took.
+        assert session.player.t_s == pytest.approx(min(paused_at + 10.0, session.run.end_s))
         bar = app.query_one("#replay-bar").render()
         assert "REPLAY run.jsonl" in str(bar) and "paused" in str(bar)
         panel = app.query_one("#robot-blue").render().plain
