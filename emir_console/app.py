@@ -483,11 +483,11 @@ class EmirConsole(App[None]):
         yield SystemCommand("Arena view", "Simulated robots from above", self.action_arena)
         yield SystemCommand("Help: keys", "The driving scheme and every key", self.action_help)
         snap = self.session.loop.snapshot if self.session.loop is not None else None
-        now = f"now {snap.turn_limit_pct:g} %" if snap is not None else ""
+        now = f"now {snap.turn_limit_pct:g} %; " if snap is not None else ""
         for pct in TURN_LIMITS_PCT:
             yield SystemCommand(
                 f"Turn limit {pct} %",
-                f"The leader's largest turn r ({now}; behind, the governor may hold it lower)",
+                f"The leader's largest turn r ({now}behind, the governor may hold it lower)",
                 functools.partial(self.action_turn_limit, pct),
             )
 

@@ -560,16 +560,32 @@ async def test_project_themes_load_and_the_choice_is_remembered(tmp_path) -> Non
     (bad_dir / "broken.toml").write_text('name = "x"\nprimary = \n')
     _, failed = load_themes(bad_dir)
     assert failed and "broken.toml" in failed[0]
+    import tomllib
+
+    shipped = Path(__file__).resolve().parent.parent / "themes"
+    contrast = tomllib.loads((shipped / "emir-high-contrast.toml").read_text(encoding="utf-8"))
+    night = tomllib.loads((shipped / "emir-night.toml").read_text(encoding="utf-8"))
     session = live_session(tmp_path)
     app = make_app(session, theme="emir-high-contrast")
     try:
         async with app.run_test(size=(100, 30)) as pilot:
-            assert app.theme == "emir-high-contrast"
+            from textual.color import Color
+
+            def shows(variable: str, colour: str) -> bool:
+                """The app's CSS variable is this colour (Textual rounds by a unit or so)."""
+                a = Color.parse(app.get_css_variables()[variable]).rgb
+                b = Color.parse(colour).rgb
+                return all(abs(x - y) <= 2 for x, y in zip(a, b, strict=True))
+
+            # The file's colours reach the CSS the widgets are drawn with.
+            assert shows("primary", contrast["primary"])
+            assert shows("background", contrast["background"])
+            assert not shows("primary", night["primary"])
             app.theme = "emir-night"
-            await pilot.pause(0.1)
+            assert await until(pilot, lambda: shows("primary", night["primary"]))
+            assert await until(pilot, lambda: remembered_theme() == "emir-night")
     finally:
         session.shutdown()
-    assert remembered_theme() == "emir-night"
 
 
 def test_console_with_a_mistyped_port_fails_before_the_ui(capsys) -> None:
