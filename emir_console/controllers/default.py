@@ -30,6 +30,10 @@ from emir_console.controllers.reversing import (
 )
 from emir_console.controllers.types import (
     REFERENCE_GAP_CM,
+    ROBOT_LENGTH_CM,
+    ROBOT_WIDTH_CM,
+    TRACK_M,
+    WHEEL_SPEED_MPS_AT_100,
     ControlState,
     ControlTerms,
     FollowerCommand,
@@ -39,6 +43,7 @@ from emir_console.controllers.types import (
     PidTerms,
     SensorPairs,
     clamp,
+    spin_rate_per_pct,
     stopped,
 )
 from emir_console.protocol import Telemetry
@@ -50,10 +55,10 @@ class DefaultConfig:
 
     sensors: SensorPairs = field(default_factory=SensorPairs)
     reference_gap_cm: float = REFERENCE_GAP_CM
-    robot_length_cm: float = 30.0
-    robot_width_cm: float = 25.0  # the leader's rear plate is its full width
-    wheel_speed_mps_at_100: float = 0.30
-    track_m: float = 0.22
+    robot_length_cm: float = ROBOT_LENGTH_CM
+    robot_width_cm: float = ROBOT_WIDTH_CM  # the leader's rear plate is its full width
+    wheel_speed_mps_at_100: float = WHEEL_SPEED_MPS_AT_100
+    track_m: float = TRACK_M
     command_lag_s: float = 0.3  # first-order lag of the robots' own wheel loop
     motion_source: str = "odometry"
     """"odometry": both robots' reported motion (counters, azimuth, rates, validated;
@@ -140,7 +145,7 @@ class DefaultConfig:
     @property
     def rad_s_per_pct(self) -> float:
         """Spin rate per % of rotation command (r = 100 % ≈ 156 °/s by default)."""
-        return 2 * self.wheel_speed_mps_at_100 / self.track_m / 100.0
+        return spin_rate_per_pct(self.wheel_speed_mps_at_100, self.track_m)
 
     def geometry(self, mode: FormationMode) -> PairGeometry:
         """The sensing geometry of ``mode``."""

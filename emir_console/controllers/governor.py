@@ -30,7 +30,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from emir_console.controllers.estimation import PairGeometry, behind_geometry, ray_hit
-from emir_console.controllers.types import REFERENCE_GAP_CM, FormationMode
+from emir_console.controllers.types import (
+    RANGER_SPACING_CM,
+    REFERENCE_GAP_CM,
+    ROBOT_LENGTH_CM,
+    ROBOT_WIDTH_CM,
+    TRACK_M,
+    WHEEL_SPEED_MPS_AT_100,
+    FormationMode,
+    spin_rate_per_pct,
+)
 
 
 @dataclass(frozen=True)
@@ -38,13 +47,13 @@ class GovernorConfig:
     """The geometry and limits the envelope is derived from (units in the names)."""
 
     reference_gap_cm: float = REFERENCE_GAP_CM
-    robot_length_cm: float = 30.0
-    robot_width_cm: float = 25.0
+    robot_length_cm: float = ROBOT_LENGTH_CM
+    robot_width_cm: float = ROBOT_WIDTH_CM
     """The leader's rear plate spans its full width."""
-    spacing_cm: float = 14.0
+    spacing_cm: float = RANGER_SPACING_CM
     """Between the two rays of a formation pair."""
-    wheel_speed_mps_at_100: float = 0.30
-    track_m: float = 0.22
+    wheel_speed_mps_at_100: float = WHEEL_SPEED_MPS_AT_100
+    track_m: float = TRACK_M
     behind_min_ray_cm: float = 13.0
     """Behind, in a steady turn the nearer ray must read at least this (fold-back below 12)."""
     behind_edge_margin_cm: float = 2.0
@@ -69,7 +78,7 @@ class GovernorConfig:
 
     @property
     def rad_s_per_pct(self) -> float:
-        return 2 * self.wheel_speed_mps_at_100 / self.track_m / 100.0
+        return spin_rate_per_pct(self.wheel_speed_mps_at_100, self.track_m)
 
 
 @dataclass(frozen=True)

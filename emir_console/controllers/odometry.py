@@ -34,6 +34,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+from emir_console.controllers.types import TRACK_M, WHEEL_SPEED_MPS_AT_100, spin_rate_per_pct
+
 State = tuple[float, float, float]
 """A pose: x_cm, y_cm, heading_rad."""
 
@@ -59,9 +61,9 @@ def between(a: State, b: State) -> State:
 class OdometryConfig:
     """Scales and thresholds of one robot's odometry."""
 
-    cm_s_per_pct: float = 0.30
+    cm_s_per_pct: float = WHEEL_SPEED_MPS_AT_100
     """Wheel speed per % of speed (0.30 m/s at 100 %, the doc's decision)."""
-    rad_s_per_pct: float = 2 * 0.30 / 0.22 / 100
+    rad_s_per_pct: float = spin_rate_per_pct(WHEEL_SPEED_MPS_AT_100, TRACK_M)
     command_lag_s: float = 0.3
     path_cm_per_unit: float = 1.03
     angle_deg_per_unit: float = 2.14

@@ -18,6 +18,20 @@ from emir_console.protocol import Telemetry
 
 REFERENCE_GAP_CM = 17.0
 """The formation's gap: the follower keeps 17 cm behind, or beside, the leader."""
+ROBOT_LENGTH_CM = 30.0
+ROBOT_WIDTH_CM = 25.0
+"""An eMIR's body (its rear plate spans the full width)."""
+RANGER_SPACING_CM = 14.0
+"""Between the two rays of a formation pair (L in the thesis)."""
+WHEEL_SPEED_MPS_AT_100 = 0.30
+"""Wheel speed at a 100 % speed command (emir-robot.md's decision)."""
+TRACK_M = 0.22
+"""Between the wheels."""
+
+
+def spin_rate_per_pct(wheel_speed_mps_at_100: float, track_m: float) -> float:
+    """rad/s per % of rotation command: both wheels at ±r % turn at 2 v / track."""
+    return 2 * wheel_speed_mps_at_100 / track_m / 100.0
 
 
 class FormationMode(enum.StrEnum):
@@ -47,7 +61,7 @@ class SensorPairs:
 
     behind: tuple[int, int] = (1, 2)
     beside: tuple[int, int] = (3, 4)
-    spacing_cm: float = 14.0
+    spacing_cm: float = RANGER_SPACING_CM
 
     def pair(self, mode: FormationMode) -> tuple[int, int]:
         """The (s1, s2) indices for ``mode``."""
