@@ -2,7 +2,7 @@
 
 Each *draw* picks a course (``benchmarks/courses/*.csv``, round-robin with the
 formation so every course × formation cell gets the same number of draws), a
-simulator seed, a plant-variation seed (``vary_params``) and a start offset
+simulator seed, a plant-variation seed (``WorldConfig.vary_seed``) and a start offset
 (gap and lateral within ±5 cm, heading within ±15°). Every draw runs four
 times on the same world: the default and the thesis controller, each with the
 raw-reading guard on (the shipped configuration) and off. A draw depends only
@@ -42,19 +42,8 @@ from typing import Any
 from emir_console.formation import FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import JoystickReading, LeaderMapping, ScriptRow, load_script
+from emir_console.sim.variation import describe_variation
 from emir_console.sim.world import World, WorldConfig
-
-try:  # being written alongside this benchmark; nominal plants until it lands
-    from emir_console.sim.variation import vary_params
-except Exception as exc:  # missing, or half-written: either way the sweep still runs
-    vary_params = None
-    VARY_MISSING = f"{type(exc).__name__}: {exc}"
-else:
-    VARY_MISSING = ""
-try:
-    from emir_console.sim.variation import describe_variation
-except Exception:
-    describe_variation = None
 
 ROOT = Path(__file__).resolve().parent.parent
 COURSES_DIR = Path(__file__).resolve().parent / "courses"
@@ -116,7 +105,7 @@ class Draw:
     seed: int
     """Simulator seed (sensor noise, gain errors)."""
     vary_seed: int
-    """Plant-variation seed; applied only when ``vary_params`` exists."""
+    """Plant-variation seed (``WorldConfig.vary_seed``; not applied with --nominal-plants)."""
     start_gap_error_cm: float
     start_lateral_error_cm: float
     start_heading_error_deg: float
@@ -140,15 +129,6 @@ def make_draw(sweep_seed: int, index: int) -> Draw:
     )
 
 
-def variation_mode() -> str:
-    """How plants are varied: ``"world"`` (WorldConfig.vary_seed), ``"params"``, ``"none"``."""
-    if vary_params is None:
-        return "none"
-    if "vary_seed" in {f.name for f in dataclasses.fields(WorldConfig)}:
-        return "world"
-    return "params"
-
-
 def world_options(draw: Draw, mode: str) -> dict[str, Any]:
     """The WorldConfig options of a draw."""
     world: dict[str, Any] = {
@@ -158,8 +138,6 @@ def world_options(draw: Draw, mode: str) -> dict[str, Any]:
     }
     if mode == "world":
         world["vary_seed"] = draw.vary_seed
-    elif mode == "params":
-        world["params"] = vary_params(draw.vary_seed, ROBOTS)
     return world
 
 
@@ -177,74 +155,26 @@ def asked_path_m(
 # ------------------------------------------------------------------- runs
 
 
-@functools.cache
-def _cli_run_flags() -> frozenset[str]:
-    """The option strings ``emir-console run`` accepts today (the CLI is changing)."""
-    try:
-        from emir_console.cli import build_parser
-
-        for action in build_parser()._actions:
-            if isinstance(action, argparse._SubParsersAction) and "run" in action.choices:
-                return frozenset(
-                    s for a in action.choices["run"]._actions for s in a.option_strings
-                )
-    except Exception:  # a reproduce line is a courtesy, never a failure
-        pass
-    return frozenset()
-
-
-CLI_CANDIDATES = {
-    "vary_seed": ("--vary", "--vary-seed", "--plant-seed"),
-    "start_gap_error_cm": ("--start-gap-error", "--start-gap-error-cm", "--start-gap"),
-    "start_lateral_error_cm": (
-        "--start-lateral-error",
-        "--start-lateral-error-cm",
-        "--start-lateral",
-    ),
-    "start_heading_error_deg": (
-        "--start-heading-error",
-        "--start-heading-error-deg",
-        "--start-heading",
-    ),
-    "no_guard": ("--no-guard",),
-}
-
-
 def reproduce(draw: Draw, controller: str, guard: bool, mode: str, sweep_seed: int) -> str:
-    """An ``emir-console run --headless`` line for one run, and the exact fallback."""
-    flags = _cli_run_flags()
+    """An ``emir-console run --headless`` line for one run, and the exact rerun here."""
+    offset = (draw.start_gap_error_cm, draw.start_lateral_error_cm, draw.start_heading_error_deg)
     parts = [
         "emir-console run --headless",
         f"--script benchmarks/courses/{draw.course}.csv",
         f"--formation {draw.formation} --controller {controller}",
         f"--seed {draw.seed} --turn-limit {draw.turn_limit_pct:g}",
+        # "=" so that a negative gap parses as a value
+        "--start-offset=" + ",".join(f"{x:g}" for x in offset),
     ]
-    offset = (draw.start_gap_error_cm, draw.start_lateral_error_cm, draw.start_heading_error_deg)
-    wanted: list[tuple[str, Any]] = []
-    if mode in ("world", "params"):
-        wanted.append(("vary_seed", draw.vary_seed))
-    if "--start-offset" in flags:  # one flag for all three; "=" so a negative gap parses
-        parts.append("--start-offset=" + ",".join(f"{x:g}" for x in offset))
-    else:
-        keys = ("start_gap_error_cm", "start_lateral_error_cm", "start_heading_error_deg")
-        wanted += zip(keys, offset, strict=True)
+    if mode == "world":
+        parts.append(f"--vary {draw.vary_seed}")
     if not guard:
-        wanted.append(("no_guard", None))
-    missing = []
-    for key, value in wanted:
-        flag = next((f for f in CLI_CANDIDATES[key] if f in flags), None)
-        if flag is None:
-            missing.append(key if value is None else f"{key}={value:g}")
-        else:
-            parts.append(flag if value is None else f"{flag} {value:g}")
-    line = " ".join(parts)
-    if missing:
-        line += f"  # not in the CLI yet: {', '.join(missing)}"
+        parts.append("--no-guard")
     rerun = f"python benchmarks/robustness.py --seed {sweep_seed} --rerun {draw.index}"
     rerun += f" --controller {controller}" + ("" if guard else " --no-guard")
     if mode == "nominal":
         rerun += " --nominal-plants"
-    return f"{line}\n{rerun}"
+    return f"{' '.join(parts)}\n{rerun}"
 
 
 def _total(counts: Any) -> int:
@@ -275,9 +205,7 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
     sim = World(WorldConfig(robots=ROBOTS, formation=draw.formation, seed=draw.seed, **world))
     plant = sim.params(ROBOTS[0])
     plants = (
-        {name: describe_variation(sim.params(name)) for name in ROBOTS}
-        if describe_variation is not None and mode in ("world", "params")
-        else None
+        {name: describe_variation(sim.params(name)) for name in ROBOTS} if mode == "world" else None
     )
     asked = asked_path_m(script, mapping, plant.full_speed_mps)
     follower = summary["followers"][ROBOTS[1]]
@@ -286,7 +214,7 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
     bearing = truth.get("bearing_error_deg") or {}
     return {
         **dataclasses.asdict(draw),
-        "vary_applied": mode in ("world", "params"),
+        "vary_applied": mode == "world",
         "controller": controller,
         "guard": guard,
         "collisions": summary["collisions"],
@@ -626,9 +554,7 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
     checks = sorted(targets(shipped), key=lambda c: c[0])  # failures first
     failed = sum(1 for ok, _ in checks if not ok)
     verdicts = [f"{'PASS' if ok else 'FAIL'}  {text}" for ok, text in checks]
-    warn = meta["variation_warning"]
     term = [
-        *([f"WARNING: {warn}"] if warn else []),
         f"Targets, {variant_name(*VARIANTS[0])}: {failed} of {len(checks)} FAIL",
         *(f"  {v}" for v in verdicts),
         "",
@@ -658,7 +584,6 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         meta["command"],
         "```",
         "",
-        *([f"**WARNING: {warn}**", ""] if warn else []),
         f"Each draw: a course × formation cell (round-robin, so all {len(CELLS)} cells get the"
         f" same number of draws), a simulator seed, a plant-variation seed ({meta['variation']}),"
         f" a start offset drawn uniformly within gap ±{START_GAP_CM:g} cm, lateral"
@@ -742,14 +667,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--controller", default="default", help="with --rerun (default)")
     parser.add_argument("--no-guard", action="store_true", help="with --rerun: guard off")
     args = parser.parse_args(argv)
-    mode = "nominal" if args.nominal_plants else variation_mode()
-    warning = ""
-    if mode == "none":
-        warning = (
-            f"emir_console.sim.variation.vary_params is not available ({VARY_MISSING}):"
-            " every plant is NOMINAL; only seeds and start offsets vary."
-        )
-        print(f"\n{'!' * 78}\nWARNING: {warning}\n{'!' * 78}\n", file=sys.stderr)
+    mode = "nominal" if args.nominal_plants else "world"
 
     if args.rerun is not None:
         draw = make_draw(args.seed, args.rerun)
@@ -786,11 +704,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "elapsed_s": elapsed,
         "variation": {
             "world": "WorldConfig(vary_seed=…)",
-            "params": "vary_params(vary_seed, robots) as WorldConfig.params",
-            "none": "NOT APPLIED: vary_params missing, nominal plants",
             "nominal": "not applied: --nominal-plants, every plant nominal",
         }[mode],
-        "variation_warning": warning,
     }
     term, md = report(records, meta)
     print("\n".join(term))
