@@ -113,6 +113,16 @@ def wait_for(condition, timeout_s: float = 3.0) -> bool:
     return condition()
 
 
+async def drive_the_leader(pilot, session: Session, *keys: str) -> dict[str, int]:
+    """Once the loop is armed, press ``keys`` (default: ↑ three times, 30 %) and wait
+    until the leader really moves; returns the stop packets each robot had by then."""
+    loop = session.loop
+    assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
+    await pilot.press(*(keys or ("up", "up", "up")))
+    assert await until(pilot, lambda: firmware(session, "red").mode != 0)
+    return stops_received(session)
+
+
 async def test_quit_while_driving_stops_every_robot(tmp_path) -> None:
     """The app's own quit path, checked before any test cleanup runs."""
     session = live_session(tmp_path)
@@ -120,12 +130,9 @@ async def test_quit_while_driving_stops_every_robot(tmp_path) -> None:
     try:
         async with app.run_test(size=(80, 24)) as pilot:
             loop = session.loop
-            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
+            before = await drive_the_leader(pilot, session, "b", "up", "up", "up", "up", "up")
             assert app._loop_worker is not None and loop.running  # the app runs the loop
-            await pilot.press("b", "up", "up", "up", "up", "up")
-            assert await until(pilot, lambda: loop.snapshot.leader_command[0] >= 40)
-            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
-            before = stops_received(session)
+            assert await until(pilot, lambda: loop.snapshot.leader_command[0] >= 40)  # ramped
             await pilot.press("q")
         # run_test has returned: the app exited. Nothing has cleaned up yet.
         assert not loop.running  # the loop ended with the app, not with the session
@@ -159,10 +166,7 @@ async def test_ctrl_c_quits_through_the_same_path(tmp_path) -> None:
     try:
         async with app.run_test(size=(80, 24)) as pilot:
             loop = session.loop
-            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
-            await pilot.press("up", "up", "up")
-            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
-            before = stops_received(session)
+            before = await drive_the_leader(pilot, session)
             await pilot.press("ctrl+c")
         assert not loop.running
         assert wait_for(lambda: stops_received(session)["red"] > before["red"])
@@ -202,10 +206,7 @@ async def test_a_failing_loop_is_shown_and_the_robots_stop(tmp_path) -> None:
     try:
         async with app.run_test(size=(100, 30)) as pilot:
             loop = session.loop
-            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
-            await pilot.press("up", "up", "up")
-            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
-            before = stops_received(session)
+            before = await drive_the_leader(pilot, session)
             clock = loop.clock
 
             def broken_clock() -> float:
@@ -243,9 +244,7 @@ async def test_a_tmux_detach_stops_every_robot(tmp_path, monkeypatch) -> None:
     try:
         async with app.run_test(size=(80, 24)) as pilot:
             loop = session.loop
-            assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
-            await pilot.press("up", "up", "up")
-            assert await until(pilot, lambda: firmware(session, "red").mode != 0)
+            await drive_the_leader(pilot, session)
             app._check_tmux_attached()  # somebody is attached: nothing happens
             seq = loop.snapshot.seq
             assert await until(pilot, lambda: loop.snapshot.seq >= seq + 2)

@@ -288,6 +288,18 @@ class ScriptedPort:
         self.closed = True
 
 
+def serving(*ports: ScriptedPort):
+    """An opener handing out ``ports`` in turn (the last one again once they run out),
+    and the list of those it opened."""
+    opened: list[ScriptedPort] = []
+
+    def opener(_url: str) -> ScriptedPort:
+        opened.append(ports[min(len(opened), len(ports) - 1)])
+        return opened[-1]
+
+    return opener, opened
+
+
 def test_back_off_doubles_to_its_cap_and_resets_after_a_connection() -> None:
     attempts: list[int] = []
     port = ScriptedPort()
@@ -317,11 +329,7 @@ def test_back_off_doubles_to_its_cap_and_resets_after_a_connection() -> None:
 
 def test_a_write_failure_drops_the_port_and_reconnects() -> None:
     ports = [ScriptedPort(fail_write=True), ScriptedPort()]
-    opened: list[ScriptedPort] = []
-
-    def opener(_url: str):
-        opened.append(ports[len(opened)])
-        return opened[-1]
+    opener, opened = serving(*ports)
 
     link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.01,
                      silence_timeout_s=0, on_connect=())  # fmt: skip
@@ -345,11 +353,7 @@ def test_a_partial_frame_is_not_completed_by_the_next_connection() -> None:
         ScriptedPort([first_half], fail_after=True),
         ScriptedPort([STATUS[len(STATUS) // 2 :], STATUS]),
     ]
-    opened: list[ScriptedPort] = []
-
-    def opener(_url: str):
-        opened.append(ports[len(opened)])
-        return opened[-1]
+    opener, _ = serving(*ports)
 
     link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.01,
                      silence_timeout_s=0, on_connect=())  # fmt: skip
@@ -374,11 +378,7 @@ def test_the_reader_survives_an_internal_error_and_says_so() -> None:
             return super().read(n)
 
     ports = [BuggyPort(), ScriptedPort([STATUS])]
-    opened: list[ScriptedPort] = []
-
-    def opener(_url: str):
-        opened.append(ports[min(len(opened), 1)])
-        return opened[-1]
+    opener, opened = serving(*ports)
 
     link = RobotLink("socket://robot", opener=opener, backoff_initial_s=0.01,
                      silence_timeout_s=0, on_connect=())  # fmt: skip
