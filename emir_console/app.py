@@ -32,6 +32,7 @@ from emir_console import control
 from emir_console.config import save_gains
 from emir_console.formation import CONTROLLERS, REFERENCE_GAP_CM, FormationMode
 from emir_console.gains import default_config, to_toml
+from emir_console.metrics import IN_FORMATION_GAP_CM
 from emir_console.screens import ArenaScreen, ConfirmScreen, GainsScreen, HelpScreen
 from emir_console.session import Session
 from emir_console.theming import DEFAULT_THEME, load_themes, remember_theme
@@ -140,20 +141,20 @@ class EmirConsole(App[None]):
                 follower = names[1] if len(names) > 1 else names[0]
                 lead = names[0]
                 yield TimePlot(
-                    f"gap {follower} → {lead}",
+                    f"gap {follower} → {lead} (rangers)",
                     unit="cm",
                     reference=REFERENCE_GAP_CM,
-                    band=2.0,
+                    band=IN_FORMATION_GAP_CM,
                     span=(0.0, 40.0),
                     id="gap-plot",
                 )
                 yield TimePlot(
-                    f"bearing {follower}",
+                    f"relative heading {follower} (estimate)",
                     unit="°",
                     reference=0.0,
-                    band=5.0,
-                    span=(-30.0, 30.0),
-                    id="bearing-plot",
+                    band=0.0,  # on a curve the heading is large by design: no error band
+                    span=(-45.0, 45.0),
+                    id="heading-plot",
                 )
         yield DriveStatus(id="drive")
         yield Footer()
@@ -293,16 +294,15 @@ class EmirConsole(App[None]):
             self.query_one(f"#robot-{view.name}", RobotPanel).show(view, snap.formation)
         self.query_one(FormationPanel).show(snap)
         follower = snap.robots[1] if len(snap.robots) > 1 else None
-        terms = None if follower is None else follower.terms
         gap_plot = self.query_one("#gap-plot", TimePlot)
-        bearing_plot = self.query_one("#bearing-plot", TimePlot)
-        gap_plot.add(snap.t_s, None if terms is None else terms.gap_cm)
-        bearing_plot.add(snap.t_s, None if terms is None else terms.bearing_deg)
+        heading_plot = self.query_one("#heading-plot", TimePlot)
+        gap_plot.add(snap.t_s, None if follower is None else follower.measured_gap_cm)
+        heading_plot.add(snap.t_s, None if follower is None else follower.relative_heading_deg)
         if snap.t_s - self._plots_drawn_s >= PLOT_PERIOD_S:
             # 30 s across ~90 dot columns: a column every 0.3 s; 2 Hz redraw is smooth.
             self._plots_drawn_s = snap.t_s
             gap_plot.redraw()
-            bearing_plot.redraw()
+            heading_plot.redraw()
         drive = self.session.drive
         gamepad = self.session.gamepad
         pad_name = gamepad.device_name if gamepad is not None else None

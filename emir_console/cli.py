@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from emir_console import __version__, protocol
+from emir_console.calibration import CalibrationError
 from emir_console.config import (
     ConfigError,
     default_config_path,
@@ -206,6 +207,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             )
         robots = list(ports) if ports else parse_robot_names(args.robots)
         world = _world_options(args, simulated=not ports)
+        calibration = _run_calibration(args, robots, ports, world)
         options = RunOptions(
             script=rows,
             robots=robots,
@@ -220,12 +222,107 @@ def cmd_run(args: argparse.Namespace) -> int:
             ports=ports,
             guard=not args.no_guard,
             governor=not args.no_governor,
+            calibration=calibration,
         )
         summary = run_real_time(options) if ports else run_simulated(options)
-    except (ScriptError, ConfigError, LogError, LinkError) as exc:
+    except (ScriptError, ConfigError, LogError, LinkError, CalibrationError) as exc:
         return _fail(str(exc))
     print(json.dumps(summary), flush=True)
     return 0
+
+
+def _run_calibration(args, robots, ports, world) -> dict:
+    """Real robots: the config file's calibration. Simulated: measured now, if asked."""
+    from emir_console.calibrate import simulated_calibration
+
+    if ports:
+        if args.calibrate:
+            raise ConfigError(
+                "--calibrate measures simulated robots; calibrate real ones once with"
+                " emir-console calibrate --port …, and run reads the config file"
+            )
+        cfg = load_config(Path(args.config) if args.config else None, required=bool(args.config))
+        return {name: c for name, c in cfg.calibration.items() if name in robots}
+    if not args.calibrate:
+        return {}
+    return simulated_calibration(
+        robots,
+        FormationMode(args.formation),
+        seed=args.seed,
+        vary_seed=world.get("vary_seed"),
+    )
+
+
+# ---------------------------------------------------------------- calibrate
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Measure each follower's formation rangers at known gaps; save the corrections."""
+    from emir_console.calibrate import (
+        Plan,
+        calibrations,
+        describe,
+        fit,
+        measure_real,
+        measure_simulated,
+    )
+    from emir_console.calibration import RobotCalibration
+    from emir_console.config import save_table
+
+    try:
+        ports = parse_port_specs(args.port) if args.port else None
+        robots = list(ports) if ports else parse_robot_names(args.robots)
+        distances = [args.at] + ([args.second] if args.second is not None else [])
+        plan = Plan(tuple(robots), FormationMode(args.formation), tuple(distances), args.samples)
+        config_path = Path(args.config) if args.config else default_config_path()
+        existing = load_config(config_path).calibration if ports else {}
+        if ports:
+            links = [RobotLink(url, name=name) for name, url in ports.items()]
+            started = []
+            try:
+                for link in links:
+                    started.append(link.start())
+                stages = measure_real(plan, links, _prompt)
+            finally:
+                for link in started:
+                    link.close()
+        else:
+            vary = _world_options(args, simulated=True).get("vary_seed")
+            stages = measure_simulated(plan, seed=args.seed, vary_seed=vary)
+        fits = fit(plan, stages)
+    except (ConfigError, CalibrationError, LinkError) as exc:
+        return _fail(str(exc))
+    for line in describe(plan, fits):
+        print(line)
+    fitted = calibrations(fits)
+    if not ports:
+        print(
+            "simulated robots: nothing saved (run --calibrate measures them before a run);"
+            " on real robots give --port NAME=URL for each"
+        )
+        return 0
+    if args.dry_run:
+        print(f"--dry-run: {config_path} left as it was")
+        return 0
+    when = time.strftime("%Y-%m-%d %H:%M")
+    for name, calibration in fitted.items():
+        merged = existing.get(name, RobotCalibration()).merged(calibration)
+        gaps = ", ".join(f"{d:g}" for d in distances)
+        comment = f"emir-console calibrate {when}, {plan.formation} at {gaps} cm"
+        try:
+            save_table(config_path, f"[calibration.{name}]", merged.to_toml(name, comment))
+        except OSError as exc:
+            return _fail(f"cannot write {config_path}: {exc.strerror or exc}", 1)
+    print(f"saved to {config_path}: {', '.join(f'[calibration.{n}]' for n in fitted)}")
+    return 0
+
+
+def _prompt(message: str) -> None:
+    print(message, end=": ", flush=True)
+    try:
+        input()
+    except EOFError:
+        raise CalibrationError("no operator at the terminal to place the robots") from None
 
 
 # ---------------------------------------------------------------- replay
@@ -292,6 +389,9 @@ def session_options(args: argparse.Namespace):
         verify_checksum=not args.no_verify_checksum,
         controller_configs=configs,
         config_path=config_path,
+        # The file's ranger corrections are the real robots' (emir-console calibrate);
+        # simulated robots are not those robots.
+        calibration={n: c for n, c in file_cfg.calibration.items() if n in ports} if ports else {},
         flip_rotation=tuple(
             parse_robot_names(",".join(args.flip_rotation))
             if args.flip_rotation
@@ -451,8 +551,37 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not shape the leader to the formation's envelope (simulated robots only)",
     )
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="simulated robots: calibrate their rangers at the reference gap first, as an"
+        " operator would (real robots use the config file's [calibration.NAME])",
+    )
+    p.add_argument("--config", metavar="FILE", help="config file for real robots' calibration")
     add_world_options(p)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser(
+        "calibrate",
+        help="measure the formation rangers at a known gap and save their corrections",
+        description="Stand the robots in formation, still, each follower square to the robot"
+        " ahead at --at cm (and, asked for, at --second cm). Each follower's formation pair"
+        " (bb/cc behind, dd/ee beside) is read for --samples status packets per gap; the"
+        " corrections (reading × scale + offset) go into the config file's"
+        " [calibration.NAME] tables, which the console and run use. Without --port the"
+        " simulated robots are measured and nothing is saved.",
+    )
+    p.add_argument("--port", action="append", metavar="NAME=URL", help="a real robot, leader first")
+    p.add_argument("--robots", default="red,blue", help="simulated robots, leader first")
+    p.add_argument("--formation", choices=["behind", "beside"], default="behind")
+    p.add_argument("--at", type=float, default=17.0, metavar="CM", help="the gap (17 cm)")
+    p.add_argument("--second", type=float, metavar="CM", help="a second gap, for a scale (30)")
+    p.add_argument("--samples", type=int, default=50, help="status packets per gap (50)")
+    p.add_argument("--config", metavar="FILE", help=f"config file ({default_config_path()})")
+    p.add_argument("--dry-run", action="store_true", help="measure and print, save nothing")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    add_world_options(p)
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser(
         "replay",

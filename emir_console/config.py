@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from emir_console.calibration import CalibrationError, RobotCalibration, calibration_from_table
 from emir_console.formation import CONTROLLERS
 from emir_console.robots import LAB_ROBOTS, ROBOT_COLOURS  # noqa: F401 - re-exported
 
@@ -101,6 +102,8 @@ class FileConfig:
     flip_rotation: list[str] = field(default_factory=list)
     """Robots whose firmware turns the other way (positive r turns right)."""
     gains: dict[str, dict[str, float]] = field(default_factory=dict)
+    calibration: dict[str, RobotCalibration] = field(default_factory=dict)
+    """Per robot: its rangers' corrections (``emir-console calibrate`` writes them)."""
     path: Path | None = None
 
 
@@ -112,6 +115,7 @@ _TOP_KEYS = {
     "controller",
     "gains",
     "flip_rotation",
+    "calibration",
 }
 
 
@@ -128,6 +132,8 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
         [gains.default]       # dotted names, as the gains dialog shows them
         "speed.kp" = 3.0
         lead_s = 0.2
+        [calibration.blue]    # emir-console calibrate writes these
+        bb = { scale = 1.0, offset_cm = -0.84 }
 
     A name that is not a gain (``gap_kp``) is refused when the console starts,
     with the list of the names that are.
@@ -215,15 +221,38 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
                         f"{path}: [gains.{controller}] {name} = {number!r} must be a number"
                     )
     cfg.gains = gains
+    cfg.calibration = _calibration(path, data.get("calibration", {}))
     return cfg
 
 
+def _calibration(path: Path, tables: object) -> dict[str, RobotCalibration]:
+    if not isinstance(tables, dict) or not all(isinstance(v, dict) for v in tables.values()):
+        raise ConfigError(f"{path}: [calibration.NAME] tables expected, e.g. [calibration.blue]")
+    out: dict[str, RobotCalibration] = {}
+    for robot, table in tables.items():
+        if robot not in LAB_ROBOTS:
+            raise ConfigError(
+                f"{path}: [calibration.{robot}] names no robot; known robots:"
+                f" {', '.join(LAB_ROBOTS)}"
+            )
+        try:
+            out[robot] = calibration_from_table(table, f"{path}: [calibration.{robot}]")
+        except CalibrationError as exc:
+            raise ConfigError(str(exc)) from None
+    return out
+
+
 def save_gains(path: Path, controller: str, table: str) -> None:
-    """Write the ``[gains.CONTROLLER]`` table into the config file, keeping the rest.
+    """Write the ``[gains.CONTROLLER]`` table into the config file, keeping the rest."""
+    save_table(path, f"[gains.{controller}]", table)
+
+
+def save_table(path: Path, header: str, table: str) -> None:
+    """Write ``table`` (starting with ``header``, e.g. ``[calibration.blue]``) into the
+    config file, keeping the rest.
 
     An existing table of that name is replaced; the file is created if needed.
     """
-    header = f"[gains.{controller}]"
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -234,7 +263,7 @@ def save_gains(path: Path, controller: str, table: str) -> None:
     for line in lines:
         stripped = line.strip()
         if stripped.startswith("["):
-            skipping = stripped == header
+            skipping = stripped.split("#", 1)[0].strip() == header
         if not skipping:
             out.append(line)
     while out and not out[-1].strip():

@@ -33,11 +33,12 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 from emir_console import protocol
+from emir_console.calibration import RobotCalibration
 from emir_console.controllers.governor import FollowerState, Governor, GovernorConfig
 from emir_console.controllers.guard import Guard, GuardConfig, GuardResult
 from emir_console.formation import (
@@ -61,6 +62,7 @@ from emir_console.intents import (
 )
 from emir_console.joystick import JoystickReading, JoystickSource, LeaderMapping
 from emir_console.link import LinkState, LinkStats
+from emir_console.metrics import RunFigures
 from emir_console.protocol import Telemetry
 from emir_console.snapshot import (
     BATTERY_CRITICAL_V,
@@ -135,6 +137,9 @@ class LoopConfig:
     governor_config: GovernorConfig = field(default_factory=GovernorConfig)
     sensors: SensorPairs = field(default_factory=SensorPairs)
     """Which ranger pair each formation follows with (the guard's blind timers watch it)."""
+    calibration: Mapping[str, RobotCalibration] = field(default_factory=dict)
+    """Per robot: its rangers' corrections, applied to every status before the
+    controllers, the guard and the figures see it (none: the readings as sent)."""
 
 
 class ControlLoop:
@@ -195,6 +200,29 @@ class ControlLoop:
         """Per kind of shaping (turn, spin, speed, …): steps in which the governor acted."""
         self.disarm_listeners: list[Callable[[], None]] = []
         """Called on every disarm (a latched keyboard set-point zeroes itself)."""
+        self.figures = RunFigures(
+            [link.name for link in self.links],
+            self.config.calibration,
+            self.config.sensors,
+            lock=threading.Lock(),
+        )
+        """The measured formation figures, fed every status packet while the formation is on."""
+        for link in self.links:
+            add_listener = getattr(link, "add_listener", None)
+            if add_listener is not None:
+                add_listener(self._figures_listener(link.name))
+
+    def _figures_listener(self, name: str) -> Callable[[object, float], None]:
+        def listen(frame: object, _t_s: float) -> None:
+            # The formation as last published, as a log's reader sees it: a replay of
+            # the log gives the same figures.
+            snap = self.snapshot
+            if isinstance(frame, Telemetry):
+                formation = FormationMode.OFF if snap is None else snap.formation
+                broken = snap is not None and snap.broken is not None
+                self.figures.add_status(name, frame, formation, broken)
+
+        return listen
 
     # ---------------------------------------------------------------- API
 
@@ -451,6 +479,7 @@ class ControlLoop:
                 battery=self._battery_state[link.name],
                 requested=requested[i],
                 guard=guard_actions[i],
+                measured=self.figures.view(link.name) if formation_on else None,
             )
             for i, link in enumerate(self.links)
         )
@@ -543,6 +572,10 @@ class ControlLoop:
         return GuardResult(speed, rotation, (*result.actions, action), result.holds_formation)
 
     def _oriented(self, index: int, t: Telemetry) -> Telemetry:
+        """A robot's status as the controllers use it: calibrated, and turned back if flipped."""
+        calibration = self.config.calibration.get(self.links[index].name)
+        if calibration is not None and not calibration.identity:
+            t = dataclasses.replace(t, distances_cm=calibration.apply(t.distances_cm))
         if self.links[index].name in self.config.flip_rotation:
             # Everything that turns with the robot turns the other way in its reports.
             return dataclasses.replace(

@@ -11,7 +11,7 @@ SENSOR_NAMES = ("aa", "bb", "cc", "dd", "ee", "ff")
 def distance_text(distance_cm: int) -> str:
     """A range reading, with out-of-range readings shown as such."""
     if Telemetry.in_range(distance_cm):
-        return f"{distance_cm:3d}"
+        return f"{distance_cm:3.0f}"
     return " >80" if distance_cm > 80 else " <10"
 
 

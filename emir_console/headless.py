@@ -16,12 +16,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from emir_console.calibration import RobotCalibration
 from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot
 from emir_console.formation import FormationMode
 from emir_console.joystick import LeaderMapping, ScriptedJoystick, ScriptRow
 from emir_console.link import RobotLink, VirtualLink
-from emir_console.metrics import LOST_CM, FollowerMetrics
-from emir_console.protocol import Frame, Telemetry
+from emir_console.metrics import LOST_CM
 from emir_console.record import Recorder
 
 PHYSICS_STEP_S = 0.01
@@ -52,31 +52,9 @@ class RunOptions:
     """The raw-reading guard under the controller (False only to measure a bare one)."""
     governor: bool = True
     """Shape the leader's command to the formation's envelope."""
-
-
-class _Figures:
-    """Collects per-follower metrics from telemetry while the formation is on."""
-
-    def __init__(self, loop: ControlLoop, names: Sequence[str]) -> None:
-        self.loop = loop
-        self.followers = {name: FollowerMetrics(name) for name in names[1:]}
-
-    def listener(self, name: str):
-        metrics = self.followers.get(name)
-
-        def listen(frame: Frame, _t_s: float) -> None:
-            snap = self.loop.snapshot
-            if (
-                metrics is None
-                or not isinstance(frame, Telemetry)
-                or snap is None
-                or snap.formation is FormationMode.OFF
-                or snap.broken is not None
-            ):
-                return
-            metrics.add_telemetry(frame, snap.formation)
-
-        return listen
+    calibration: dict[str, RobotCalibration] = field(default_factory=dict)
+    """Per robot: ranger corrections (``emir-console calibrate``), used by the
+    controllers and the figures alike."""
 
 
 def _loop_figures(snap: LoopSnapshot | None, steps: int) -> dict[str, Any]:
@@ -119,6 +97,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
     next_step_s = 0.0
     period_s = 1.0 / options.rate_hz
     formation_name = str(options.formation)
+    last_snap: LoopSnapshot | None = None
     while world.now_s < duration_s + SETTLE_S - 1e-9:
         if world.now_s >= next_step_s - 1e-9:
             if world.now_s < duration_s - 1e-9:  # the virtual clock sums 0.01 s steps
@@ -128,15 +107,30 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
                 snap = None
             steps += 1
             next_step_s += period_s
+            if snap is not None:
+                last_snap = snap
+            else:
+                # The settling second after the script: the figures still take the
+                # robots' packets (as a replay of the log does), so truth goes on too.
+                snap = last_snap
             if snap is not None and snap.formation is not FormationMode.OFF and not snap.broken:
                 for i, name in enumerate(options.robots[1:], start=1):
                     truth = world.formation_error(name, options.robots[i - 1], formation_name)
                     pair = (1, 2) if options.formation is FormationMode.BEHIND else (3, 4)
                     true_cm = world.true_distances_cm(name)
                     visible = any(true_cm[j] <= LOST_CM for j in pair)
-                    figures.followers[name].add_truth(truth.gap_cm, truth.bearing_deg, visible)
+                    figures.add_truth(
+                        name, truth.gap_cm, truth.bearing_deg, visible, truth.heading_error_deg
+                    )
                     if recorder is not None:
-                        recorder.truth(world.now_s, name, truth.gap_cm, truth.bearing_deg, visible)
+                        recorder.truth(
+                            world.now_s,
+                            name,
+                            truth.gap_cm,
+                            truth.bearing_deg,
+                            visible,
+                            truth.heading_error_deg,
+                        )
         world.step(PHYSICS_STEP_S)
         for link in links:
             link.pump()
@@ -155,7 +149,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
         "duration_s": round(duration_s, 3),
         "seed": options.seed,
         "vary": world.config.vary_seed,
-        "followers": {name: m.summary() for name, m in figures.followers.items()},
+        "followers": figures.summary(),
         "collisions": world.collisions,
         "leader_path_m": round(leader_path_m, 3),
         "guard_steps": dict(loop.guard_steps),
@@ -195,7 +189,7 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
         "formation": str(options.formation),
         "robots": list(options.ports),
         "duration_s": round(duration_s, 3),
-        "followers": {name: m.summary() for name, m in figures.followers.items()},
+        "followers": figures.summary(),
         "broken": None if snap is None else snap.broken,
         "loop": _loop_figures(snap, steps),
         "log": None if options.log is None else str(options.log),
@@ -215,14 +209,14 @@ def _assemble(options: RunOptions, links, joystick, clock, source: str):
             start_armed=True,  # the script is the operator's explicit action
             guard=options.guard,
             governor=options.governor,
+            calibration=options.calibration,
         ),
         clock=clock,
         controller_configs=options.controller_configs,
     )
-    figures = _Figures(loop, [link.name for link in links])
+    figures = loop.figures  # fed by the loop itself, exactly as in the console
     recorder = _recorder(options, source)
     for link in links:
-        link.add_listener(figures.listener(link.name))
         if recorder is not None:
             link.add_listener(recorder.frame_listener(link.name))
     if recorder is not None:
@@ -242,6 +236,10 @@ def _recorder(options: RunOptions, source: str) -> Recorder | None:
         "turn_limit_pct": options.mapping.turn_limit_pct,
         "seed": options.seed,
     }
+    if options.calibration:
+        config["calibration"] = {
+            name: c.as_dict() for name, c in options.calibration.items() if not c.identity
+        }
     vary = options.world.get("vary_seed")
     if not options.ports and vary is not None:  # nominal logs stay as they were
         config["vary"] = vary

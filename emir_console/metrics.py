@@ -1,26 +1,69 @@
-"""Formation figures from a run: gap and bearing errors, time in formation, losses.
+"""Formation figures measured from the rangers: gap, plate angle, time in formation, losses.
 
-Pure. Fed per follower with its telemetry (what the robots reported) and,
-on the simulator, with ground truth; the same code summarises a live run,
-a headless run and a replayed log.
+Pure. The same :class:`RunFigures` summarises a live run (the control loop
+feeds it every status packet), a headless run and a replayed log, so the three
+give the same figures for the same packets. On the simulator it is also fed
+ground truth, and reports both side by side.
+
+What the rangers can and cannot measure (docs/log-format.md has the
+definitions):
+
+* **gap** — the mean of the formation pair's two readings (bb/cc behind,
+  dd/ee beside): the distance from the follower's face to the leader's plate
+  along the follower's axis.
+* **plate angle** — ``asin((s2 − s1) / L)``: how far the leader's plate is
+  turned relative to the follower's face. On a straight course it is the
+  relative heading error; on a curve the follower trails its leader round the
+  arc and the plate is turned by design (≈ 30° on the tightest curve behind),
+  so it is not an error.
+* **bearing** to the centre of the leader's plate — *not measurable*: two
+  parallel rays on a flat plate give the plate's line but not where along it
+  the plate's centre is. The figures say so rather than print a number; the
+  simulator's truth has it.
+
+The readings are filtered before any figure is taken: a ranger's value is the
+median of its last three in-range readings, and a sample is valid only when
+both rangers of the pair are in range, have enough recent readings, and the
+newest reading is within a gate of the ranger's 5-reading median (a Sharp
+spike is not averaged in; it is counted as rejected).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
+import statistics
+from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+from emir_console.calibration import RobotCalibration
 from emir_console.formation import REFERENCE_GAP_CM, FormationMode, SensorPairs
 from emir_console.protocol import IR_MAX_CM, IR_MIN_CM, Telemetry
 
 IN_FORMATION_GAP_CM = 3.0
 """A follower is "in formation" while its gap is within this of the reference…"""
 IN_FORMATION_BEARING_DEG = 10.0
-"""…and its bearing within this."""
+"""…and (truth only: the rangers cannot see it) its bearing within this."""
 LOST_CM = 65.0
 """A reading beyond this (the thesis's rule) does not see the leader."""
 LOSS_MIN_SAMPLES = 2
 """A loss must last this many status packets in a row (one noise spike is not a loss)."""
+FILTER_WINDOW = 5
+"""Readings per ranger the spike gate looks back over."""
+MEDIAN_OF = 3
+"""A ranger's value is the median of its last this many in-range readings."""
+MIN_IN_WINDOW = 3
+"""In-range readings a ranger needs in its window for a valid sample."""
+SPIKE_GATE_CM = 3.0
+"""A reading further than this (plus SPIKE_GATE_REL of the median) from its ranger's
+5-reading median is a spike."""
+SPIKE_GATE_REL = 0.10
+BEARING_NOT_MEASURED = (
+    "not measurable from the rangers: two parallel rays on a flat plate give its"
+    " line, not where its centre is (the simulator's truth has it)"
+)
 
 
 @dataclass
@@ -54,13 +97,68 @@ DEFAULT_PAIRS = SensorPairs()
 def pair_measurement(
     t: Telemetry, mode: FormationMode, pairs: SensorPairs = DEFAULT_PAIRS
 ) -> tuple[float, float] | None:
-    """(gap_cm, bearing_deg) from the formation's ranger pair, or None if out of range."""
+    """(gap_cm, plate_angle_deg) from one packet's pair, unfiltered; None if out of range."""
     i1, i2 = pairs.pair(mode)
-    s1, s2 = t.distances_cm[i1], t.distances_cm[i2]
+    return _gap_and_angle(t.distances_cm[i1], t.distances_cm[i2], pairs.spacing_cm)
+
+
+def _gap_and_angle(s1: float, s2: float, spacing_cm: float) -> tuple[float, float] | None:
     if not (IR_MIN_CM <= s1 <= IR_MAX_CM and IR_MIN_CM <= s2 <= IR_MAX_CM):
         return None
-    ratio = max(-1.0, min(1.0, (s2 - s1) / pairs.spacing_cm))
+    ratio = max(-1.0, min(1.0, (s2 - s1) / spacing_cm))
     return ((s1 + s2) / 2.0, math.degrees(math.asin(ratio)))
+
+
+@dataclass(frozen=True)
+class PairSample:
+    """One status packet's measurement, filtered; the figures average only valid ones."""
+
+    gap_cm: float | None
+    plate_angle_deg: float | None
+    valid: bool
+    why: str = ""
+    """Why not valid: ``out of range``, ``settling`` or ``spike``."""
+
+
+class _RangerWindow:
+    def __init__(self) -> None:
+        self.readings: deque[float | None] = deque(maxlen=FILTER_WINDOW)
+
+    def add(self, reading_cm: float) -> tuple[float | None, str]:
+        """(filtered value, '' or why it is not trustworthy)."""
+        in_range = IR_MIN_CM <= reading_cm <= IR_MAX_CM
+        self.readings.append(reading_cm if in_range else None)
+        if not in_range:
+            return None, "out of range"
+        recent = [r for r in self.readings if r is not None]
+        if len(recent) < MIN_IN_WINDOW:
+            return None, "settling"
+        median5 = statistics.median(recent)
+        if abs(reading_cm - median5) > SPIKE_GATE_CM + SPIKE_GATE_REL * median5:
+            return None, "spike"
+        return statistics.median(recent[-MEDIAN_OF:]), ""
+
+
+class PairFilter:
+    """Filters one follower's formation pair, packet by packet."""
+
+    def __init__(self, spacing_cm: float) -> None:
+        self.spacing_cm = spacing_cm
+        self._windows = (_RangerWindow(), _RangerWindow())
+
+    def reset(self) -> None:
+        self._windows = (_RangerWindow(), _RangerWindow())
+
+    def add(self, s1: float, s2: float) -> PairSample:
+        (v1, why1), (v2, why2) = self._windows[0].add(s1), self._windows[1].add(s2)
+        if v1 is None or v2 is None:
+            # The worst reason names the sample: a spike beats settling beats out of range.
+            reasons = {why1, why2}
+            why = next(w for w in ("spike", "settling", "out of range") if w in reasons)
+            return PairSample(None, None, False, why)
+        measured = _gap_and_angle(v1, v2, self.spacing_cm)
+        assert measured is not None  # both values are medians of in-range readings
+        return PairSample(measured[0], measured[1], True)
 
 
 @dataclass
@@ -71,20 +169,32 @@ class FollowerMetrics:
     reference_gap_cm: float = REFERENCE_GAP_CM
     pairs: SensorPairs = field(default_factory=SensorPairs)
     gap: ErrorStats = field(default_factory=ErrorStats)
-    bearing: ErrorStats = field(default_factory=ErrorStats)
+    plate_angle: ErrorStats = field(default_factory=ErrorStats)
     samples: int = 0
+    valid: int = 0
+    rejected: dict[str, int] = field(
+        default_factory=lambda: {"spike": 0, "settling": 0, "out of range": 0}
+    )
     in_formation: int = 0
     loss_events: int = 0
+    latest: PairSample | None = None
     _loss_run: int = 0
+    _mode: FormationMode = FormationMode.OFF
+    _filter: PairFilter | None = None
     truth_gap: ErrorStats = field(default_factory=ErrorStats)
     truth_bearing: ErrorStats = field(default_factory=ErrorStats)
+    truth_plate_angle: ErrorStats = field(default_factory=ErrorStats)
     truth_samples: int = 0
     truth_in_formation: int = 0
     truth_loss_events: int = 0
     _truth_lost: bool = False
 
-    def add_telemetry(self, t: Telemetry, mode: FormationMode) -> None:
-        """One status packet received while the formation ``mode`` was on."""
+    def add_telemetry(self, t: Telemetry, mode: FormationMode) -> PairSample:
+        """One status packet (calibrated, if the robot is) received while ``mode`` was on."""
+        if mode is not self._mode or self._filter is None:
+            # A new formation uses another pair: its filter starts afresh.
+            self._mode = mode
+            self._filter = PairFilter(self.pairs.spacing_cm)
         self.samples += 1
         i1, i2 = self.pairs.pair(mode)
         s1, s2 = t.distances_cm[i1], t.distances_cm[i2]
@@ -94,23 +204,37 @@ class FollowerMetrics:
         self._loss_run = self._loss_run + 1 if losing else 0
         if self._loss_run == LOSS_MIN_SAMPLES:
             self.loss_events += 1
-        measured = pair_measurement(t, mode, self.pairs)
-        if measured is None:
-            return
-        gap_cm, bearing_deg = measured
-        self.gap.add(gap_cm - self.reference_gap_cm)
-        self.bearing.add(bearing_deg)
-        if (
-            abs(gap_cm - self.reference_gap_cm) <= IN_FORMATION_GAP_CM
-            and abs(bearing_deg) <= IN_FORMATION_BEARING_DEG
-        ):
+        sample = self._filter.add(s1, s2)
+        self.latest = sample
+        if not sample.valid:
+            self.rejected[sample.why] += 1
+            return sample
+        assert sample.gap_cm is not None and sample.plate_angle_deg is not None
+        self.valid += 1
+        self.gap.add(sample.gap_cm - self.reference_gap_cm)
+        self.plate_angle.add(sample.plate_angle_deg)
+        if abs(sample.gap_cm - self.reference_gap_cm) <= IN_FORMATION_GAP_CM:
             self.in_formation += 1
+        return sample
 
-    def add_truth(self, gap_cm: float, bearing_deg: float, visible: bool) -> None:
+    def formation_off(self) -> None:
+        """The formation was switched off or broke: the next packet starts a new filter."""
+        self._filter = None
+        self._loss_run = 0
+
+    def add_truth(
+        self,
+        gap_cm: float,
+        bearing_deg: float,
+        visible: bool,
+        heading_error_deg: float | None = None,
+    ) -> None:
         """Ground truth at one control step (simulator only)."""
         self.truth_samples += 1
         self.truth_gap.add(gap_cm - self.reference_gap_cm)
         self.truth_bearing.add(bearing_deg)
+        if heading_error_deg is not None:
+            self.truth_plate_angle.add(heading_error_deg)
         if (
             abs(gap_cm - self.reference_gap_cm) <= IN_FORMATION_GAP_CM
             and abs(bearing_deg) <= IN_FORMATION_BEARING_DEG
@@ -124,19 +248,109 @@ class FollowerMetrics:
     def summary(self) -> dict[str, object]:
         out: dict[str, object] = {
             "gap_error_cm": self.gap.as_dict(),
-            "bearing_error_deg": self.bearing.as_dict(),
-            "in_formation_pct": _pct(self.in_formation, self.samples),
+            "plate_angle_deg": self.plate_angle.as_dict(),
+            "bearing_error_deg": None,
+            "not_measured": {"bearing_error_deg": BEARING_NOT_MEASURED},
+            "in_formation_pct": _pct(self.in_formation, self.valid),
             "loss_events": self.loss_events,
             "status_packets": self.samples,
+            "valid_pct": _pct(self.valid, self.samples),
+            "rejected": dict(self.rejected),
         }
         if self.truth_samples:
             out["truth"] = {
                 "gap_error_cm": self.truth_gap.as_dict(),
                 "bearing_error_deg": self.truth_bearing.as_dict(),
+                "plate_angle_deg": self.truth_plate_angle.as_dict(),
                 "in_formation_pct": _pct(self.truth_in_formation, self.truth_samples),
                 "loss_events": self.truth_loss_events,
             }
         return out
+
+
+class RunFigures:
+    """Every follower's figures, fed status packets as they arrive.
+
+    ``calibration`` corrects the packets first, exactly as the control loop
+    corrects what its controllers see. ``lock`` guards every call when packets
+    come from reader threads while a UI reads the figures (the control loop
+    passes a ``threading.Lock``; this module stays free of threads).
+    """
+
+    def __init__(
+        self,
+        robots: Sequence[str],
+        calibration: Mapping[str, RobotCalibration] | None = None,
+        pairs: SensorPairs | None = None,
+        lock: contextlib.AbstractContextManager[object] | None = None,
+    ) -> None:
+        self.robots = list(robots)
+        self.calibration = dict(calibration or {})
+        pairs = pairs or SensorPairs()
+        self.followers = {name: FollowerMetrics(name, pairs=pairs) for name in self.robots[1:]}
+        self._lock = lock if lock is not None else contextlib.nullcontext()
+
+    def add_status(
+        self, robot: str, t: Telemetry, formation: FormationMode, broken: bool = False
+    ) -> PairSample | None:
+        """A status packet from ``robot`` (as sent) while ``formation`` was on, or not."""
+        metrics = self.followers.get(robot)
+        if metrics is None:
+            return None
+        with self._lock:
+            if formation is FormationMode.OFF or broken:
+                metrics.formation_off()
+                return None
+            calibration = self.calibration.get(robot)
+            if calibration is not None and not calibration.identity:
+                t = _corrected(t, calibration)
+            return metrics.add_telemetry(t, formation)
+
+    def add_truth(
+        self,
+        robot: str,
+        gap_cm: float,
+        bearing_deg: float,
+        visible: bool,
+        heading_error_deg: float | None = None,
+    ) -> None:
+        metrics = self.followers.get(robot)
+        if metrics is not None:
+            with self._lock:
+                metrics.add_truth(gap_cm, bearing_deg, visible, heading_error_deg)
+
+    def view(self, robot: str) -> MeasuredView | None:
+        """The follower's latest sample and running figures, for a panel."""
+        metrics = self.followers.get(robot)
+        if metrics is None:
+            return None
+        with self._lock:
+            return MeasuredView(
+                latest=metrics.latest,
+                gap_rms_cm=metrics.gap.rms,
+                in_formation_pct=_pct(metrics.in_formation, metrics.valid),
+                valid_pct=_pct(metrics.valid, metrics.samples),
+                loss_events=metrics.loss_events,
+            )
+
+    def summary(self) -> dict[str, dict[str, object]]:
+        with self._lock:
+            return {name: m.summary() for name, m in self.followers.items()}
+
+
+@dataclass(frozen=True)
+class MeasuredView:
+    """A follower's measured figures so far, as a panel shows them."""
+
+    latest: PairSample | None
+    gap_rms_cm: float | None
+    in_formation_pct: float | None
+    valid_pct: float | None
+    loss_events: int
+
+
+def _corrected(t: Telemetry, calibration: RobotCalibration) -> Telemetry:
+    return dataclasses.replace(t, distances_cm=calibration.apply(t.distances_cm))
 
 
 def _pct(part: int, whole: int) -> float | None:

@@ -339,8 +339,9 @@ class CommandPacket:
 class Telemetry:
     """A decoded status packet: one snapshot of the robot's state."""
 
-    distances_cm: tuple[int, int, int, int, int, int]
-    """The six IR rangers aa..ff, whole centimetres."""
+    distances_cm: tuple[float, float, float, float, float, float]
+    """The six IR rangers aa..ff: whole centimetres as the robot sends them; the
+    control loop's calibrated copy carries fractions (:mod:`emir_console.calibration`)."""
     battery_v: float
     speed_pct: int
     rotation_pct: int

@@ -28,6 +28,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from emir_console.calibration import CalibrationError, RobotCalibration, calibration_from_table
 from emir_console.control import LoopSnapshot
 from emir_console.formation import ControlTerms
 from emir_console.protocol import Frame, Telemetry
@@ -61,7 +62,7 @@ def telemetry_record(robot: str, t_s: float, t: Telemetry) -> dict[str, Any]:
 def terms_record(terms: ControlTerms) -> dict[str, Any]:
     return {
         "gap_cm": terms.gap_cm,
-        "bearing_deg": terms.bearing_deg,
+        "relative_heading_deg": terms.relative_heading_deg,
         "state": str(terms.state),
         "reason": terms.reason,
         "distance": dataclasses.asdict(terms.distance),
@@ -154,19 +155,26 @@ class Recorder:
         self._write(_finite(step_record(snapshot)), flush=True)
 
     def truth(
-        self, t_s: float, robot: str, gap_cm: float, bearing_deg: float, visible: bool
+        self,
+        t_s: float,
+        robot: str,
+        gap_cm: float,
+        bearing_deg: float,
+        visible: bool,
+        heading_error_deg: float | None = None,
     ) -> None:
-        self._write(
-            {
-                "type": "truth",
-                "t": round(t_s, 4),
-                "robot": robot,
-                # Unrounded: replay must give the live run's figures to the last digit.
-                "gap_cm": gap_cm,
-                "bearing_deg": bearing_deg,
-                "visible": visible,
-            }
-        )
+        record: dict[str, Any] = {
+            "type": "truth",
+            "t": round(t_s, 4),
+            "robot": robot,
+            # Unrounded: replay must give the live run's figures to the last digit.
+            "gap_cm": gap_cm,
+            "bearing_deg": bearing_deg,
+            "visible": visible,
+        }
+        if heading_error_deg is not None:
+            record["heading_error_deg"] = heading_error_deg
+        self._write(record)
 
     def close(self, reason: str = "end of run") -> None:
         self._write({"type": "end", "t": self._last_t, "reason": reason}, flush=True)
@@ -231,3 +239,17 @@ def read_log(path: str | Path) -> Iterator[dict[str, Any]]:
         if not isinstance(record, dict) or "type" not in record:
             raise LogError(f"{path!s}:{number}: a record needs a 'type'")
         yield record
+
+
+def header_calibration(header: dict[str, Any], path: str | Path) -> dict[str, RobotCalibration]:
+    """The ranger calibration a logged run used (its header's config), validated."""
+    tables = (header.get("config") or {}).get("calibration") or {}
+    if not isinstance(tables, dict):
+        raise LogError(f"{path}:1: the header's calibration must be a table per robot")
+    try:
+        return {
+            str(robot): calibration_from_table(table, f"{path}:1: calibration.{robot}")
+            for robot, table in tables.items()
+        }
+    except CalibrationError as exc:
+        raise LogError(str(exc)) from None

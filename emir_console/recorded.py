@@ -18,8 +18,9 @@ from typing import Any
 from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
 from emir_console.joystick import JoystickReading
 from emir_console.link_types import LinkState, LinkStats
+from emir_console.metrics import MeasuredView, RunFigures
 from emir_console.protocol import PacketError, Telemetry, decode_packet
-from emir_console.record import LogError, read_log
+from emir_console.record import LogError, header_calibration, read_log
 from emir_console.snapshot import Event, LoopSnapshot, RobotView, battery_band
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
@@ -38,7 +39,7 @@ def _terms(record: dict[str, Any]) -> ControlTerms:
         state = ControlState.STOPPED
     return ControlTerms(
         record.get("gap_cm"),
-        record.get("bearing_deg"),
+        record.get("relative_heading_deg", record.get("bearing_deg")),  # older logs
         pid(record.get("distance")),
         pid(record.get("angle")),
         state,
@@ -57,6 +58,11 @@ class RecordedRun:
     steps: list[dict[str, Any]] = field(default_factory=list)
     telemetry: dict[str, tuple[list[float], list[Telemetry]]] = field(default_factory=dict)
     events: list[Event] = field(default_factory=list)
+    measured: list[dict[str, MeasuredView | None]] = field(default_factory=list)
+    """Per step, each follower's measured figures as the live console showed them:
+    the log's packets fed to the same :class:`~emir_console.metrics.RunFigures`."""
+    figures: RunFigures | None = None
+    """Those figures over the whole log."""
 
     @classmethod
     def load(cls, path: str | Path) -> RecordedRun:
@@ -71,11 +77,24 @@ class RecordedRun:
             raise LogError(f"{path}:1: the header names no robots")
         run = cls(path, robots, str(header.get("source", "")))
         run.telemetry = {name: ([], []) for name in robots}
+        figures = run.figures = RunFigures(robots, header_calibration(header, path))
+        formation, broken = FormationMode.OFF, False
         for number, record in enumerate(records, start=2):
             kind, t = record["type"], record.get("t")
             if kind == "step" and isinstance(t, int | float):
                 run.step_times.append(float(t))
                 run.steps.append(record)
+                try:
+                    formation = FormationMode(record.get("formation", "off"))
+                except ValueError:
+                    formation = FormationMode.OFF
+                broken = bool(record.get("broken"))
+                run.measured.append(
+                    {
+                        name: figures.view(name) if formation is not FormationMode.OFF else None
+                        for name in robots[1:]
+                    }
+                )
             elif kind == "telemetry" and record.get("robot") in run.telemetry:
                 try:
                     frame = decode_packet(record["raw"], verify_checksum=False)
@@ -85,6 +104,8 @@ class RecordedRun:
                     times, frames = run.telemetry[record["robot"]]
                     times.append(float(t))
                     frames.append(frame)
+                if isinstance(frame, Telemetry):
+                    figures.add_status(record["robot"], frame, formation, broken)
             elif kind == "event" and isinstance(t, int | float):
                 run.events.append(
                     Event(
@@ -152,6 +173,7 @@ class RecordedRun:
                     battery=battery,
                     requested=_pair(step.get("requested", {}).get(name)),
                     guard=tuple(step.get("guard", {}).get(name, ())),
+                    measured=self.measured[index].get(name),
                 )
             )
         stick = step.get("joystick")

@@ -6,9 +6,9 @@ from pathlib import Path
 from typing import Any
 
 from emir_console.formation import FormationMode
-from emir_console.metrics import FollowerMetrics
+from emir_console.metrics import RunFigures
 from emir_console.protocol import PacketError, Telemetry, decode_packet
-from emir_console.record import LogError, read_log
+from emir_console.record import LogError, header_calibration, read_log
 
 
 def summarise_log(path: str | Path) -> dict[str, Any]:
@@ -18,7 +18,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
     if header is None or header.get("type") != "header":
         raise LogError(f"{str(path)!r}: no header line; not an emir-console log")
     robots = [str(r) for r in header.get("robots", [])]
-    followers = {name: FollowerMetrics(name) for name in robots[1:]}
+    figures = RunFigures(robots, header_calibration(header, path))
     formation = FormationMode.OFF
     broken = None
     steps = 0
@@ -41,25 +41,29 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
                 ) from None
             broken = record.get("broken")
         elif kind == "telemetry":
-            metrics = followers.get(record.get("robot"))
-            if metrics is None or formation is FormationMode.OFF or broken:
+            robot = str(record.get("robot"))
+            if robot not in figures.followers:
                 continue
             try:
                 frame = decode_packet(record["raw"], verify_checksum=False)
             except (KeyError, PacketError) as exc:
                 raise LogError(f"{path}:{number}: unreadable telemetry: {exc}") from None
             if isinstance(frame, Telemetry):
-                metrics.add_telemetry(frame, formation)
+                figures.add_status(robot, frame, formation, bool(broken))
         elif kind == "truth":
-            metrics = followers.get(record.get("robot"))
-            if metrics is not None:
+            robot = str(record.get("robot"))
+            if robot in figures.followers:
                 try:
                     gap_cm, bearing_deg = float(record["gap_cm"]), float(record["bearing_deg"])
+                    heading = record.get("heading_error_deg")
+                    heading = None if heading is None else float(heading)
                 except (KeyError, TypeError, ValueError):
                     raise LogError(
                         f"{path}:{number}: a truth record needs numbers gap_cm and bearing_deg"
                     ) from None
-                metrics.add_truth(gap_cm, bearing_deg, bool(record.get("visible", True)))
+                figures.add_truth(
+                    robot, gap_cm, bearing_deg, bool(record.get("visible", True)), heading
+                )
         elif kind == "event":
             events += 1
         elif kind == "end":
@@ -73,5 +77,5 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         "steps": steps,
         "events": events,
         "complete": ended,
-        "followers": {name: m.summary() for name, m in followers.items()},
+        "followers": figures.summary(),
     }

@@ -122,20 +122,23 @@ class ReplayApp(EmirConsole, inherit_bindings=False):
         )
 
     def _plot_step(self, k: int, follower: str | None) -> None:
+        """Plot step ``k`` as the live console plotted it (the same RobotView figures)."""
         run = self.replay.run
-        terms = run.steps[k].get("terms", {}).get(follower) if follower else None
         t_s = run.step_times[k]
-        self.query_one("#gap-plot").add(t_s, None if not terms else terms.get("gap_cm"))
-        self.query_one("#bearing-plot").add(t_s, None if not terms else terms.get("bearing_deg"))
+        view = run.snapshot_at(t_s).robots[1] if follower else None
+        self.query_one("#gap-plot").add(t_s, None if view is None else view.measured_gap_cm)
+        self.query_one("#heading-plot").add(
+            t_s, None if view is None else view.relative_heading_deg
+        )
 
     def _refill_plots(self) -> None:
         """After a seek the plots show the 30 s before the new position."""
         run = self.replay.run
         t_now = self.replay.player.t_s
         gap_plot = self.query_one("#gap-plot")
-        bearing_plot = self.query_one("#bearing-plot")
+        heading_plot = self.query_one("#heading-plot")
         gap_plot.samples.clear()
-        bearing_plot.samples.clear()
+        heading_plot.samples.clear()
         follower = run.robots[1] if len(run.robots) > 1 else None
         index = run.step_index(t_now)
         for k in range(run.step_index(t_now - gap_plot.window_s), index):

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from emir_console.calibration import RobotCalibration
 from emir_console.config import default_config_path
 from emir_console.control import NEUTRAL_PCT, ControlLoop, LoopConfig, LoopSnapshot
 from emir_console.formation import FormationMode
@@ -54,6 +55,8 @@ class SessionOptions:
     sim_world: dict[str, object] = field(default_factory=dict)
     flip_rotation: tuple[str, ...] = ()
     """Robots whose firmware turns the other way: r is negated to and from them."""
+    calibration: dict[str, RobotCalibration] = field(default_factory=dict)
+    """Per robot: its rangers' corrections (the config file's [calibration.NAME])."""
 
 
 class DriveSources:
@@ -169,6 +172,7 @@ class Session:
                 formation=opts.formation,
                 mapping=opts.mapping,
                 flip_rotation=opts.flip_rotation,
+                calibration=opts.calibration,
             ),
             clock=self.clock,
             controller_configs=opts.controller_configs,
@@ -222,6 +226,12 @@ class Session:
                     "rate_hz": self.options.rate_hz,
                     "turn_gain": self.options.mapping.turn_gain,
                     "turn_limit_pct": self.options.mapping.turn_limit_pct,
+                    # A replay corrects the logged raw packets as the loop did.
+                    "calibration": {
+                        name: c.as_dict()
+                        for name, c in self.options.calibration.items()
+                        if not c.identity
+                    },
                 },
             )
             return path

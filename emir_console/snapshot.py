@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from emir_console.formation import ControlTerms, FormationMode
 from emir_console.link_types import LinkStats
+from emir_console.metrics import MeasuredView
 from emir_console.protocol import Telemetry
 
 if TYPE_CHECKING:  # joystick.py holds the phone reader's thread; a snapshot is plain data
@@ -64,6 +65,20 @@ class RobotView:
     """What the controller (or, for the leader, the governor) asked before the guard."""
     guard: tuple[str, ...] = ()
     """What the guard changed this step (empty: nothing)."""
+    measured: MeasuredView | None = None
+    """A follower's measured figures (filtered gap and plate angle, time in formation)
+    while the formation is on; None for the leader and with the formation off."""
+
+    @property
+    def measured_gap_cm(self) -> float | None:
+        """The rangers' filtered gap this step (None: no valid sample), as plotted."""
+        sample = None if self.measured is None else self.measured.latest
+        return None if sample is None or not sample.valid else sample.gap_cm
+
+    @property
+    def relative_heading_deg(self) -> float | None:
+        """The controller's relative heading this step (None: not tracking), as plotted."""
+        return None if self.terms is None else self.terms.relative_heading_deg
 
 
 @dataclass(frozen=True)

@@ -411,9 +411,9 @@ def _frozen_app(robots=("red", "blue")):
     async def run_before(pilot) -> None:
         app._events_seen = 10**9  # no toasts: their timing is not part of the look
         for snap in session.history:
-            follower = snap.robots[1].terms
-            app.query_one("#gap-plot").add(snap.t_s, follower.gap_cm if follower else None)
-            app.query_one("#bearing-plot").add(snap.t_s, follower.bearing_deg if follower else None)
+            follower = snap.robots[1]
+            app.query_one("#gap-plot").add(snap.t_s, follower.measured_gap_cm)
+            app.query_one("#heading-plot").add(snap.t_s, follower.relative_heading_deg)
         await pilot.pause(0.3)
 
     return app, run_before

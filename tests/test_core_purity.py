@@ -19,6 +19,7 @@ CORE = [
     "emir_console.controllers.estimation",
     "emir_console.controllers.odometry",
     "emir_console.metrics",
+    "emir_console.calibration",
     "emir_console.snapshot",
     "emir_console.link_types",
     "emir_console.robots",

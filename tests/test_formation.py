@@ -106,7 +106,7 @@ def test_thesis_angle_branch_when_distance_is_in_band():
     cmd = ThesisController().step(inputs(status(16, 18), y=40))
     alpha = math.degrees(math.asin(2 / 14))  # 8.21°
     u = 2 * alpha + 0.6 * alpha
-    assert cmd.terms.bearing_deg == pytest.approx(alpha)
+    assert cmd.terms.relative_heading_deg == pytest.approx(alpha)
     assert (cmd.speed_pct, cmd.rotation_pct) == (0, math.trunc(u / 2)) == (0, 10)
     # s2 > s1: leader turned counter-clockwise → positive r → follower turns left
     assert ThesisController().step(inputs(status(18, 16))).rotation_pct == -10
@@ -134,7 +134,7 @@ def test_thesis_angle_band_and_integrator_reset():
 )
 def test_thesis_65_cm_rule(s1, s2, alpha, side):
     cmd = ThesisController().step(inputs(status(s1, s2), y=50))
-    assert cmd.terms.bearing_deg == alpha
+    assert cmd.terms.relative_heading_deg == alpha
     # a reading ≥ 65 forbids the distance branch: rotate in place, u clamped to ±50 → r = ±25
     assert (cmd.speed_pct, cmd.rotation_pct) == (0, int(math.copysign(25, alpha)))
     assert cmd.terms.state is ControlState.LEADER_LOST
@@ -143,7 +143,7 @@ def test_thesis_65_cm_rule(s1, s2, alpha, side):
 
 def test_thesis_asin_argument_is_clamped_no_nan():
     cmd = ThesisController().step(inputs(status(10, 40)))
-    assert cmd.terms.bearing_deg == 90.0
+    assert cmd.terms.relative_heading_deg == 90.0
     assert not math.isnan(cmd.terms.angle.output)
     assert cmd.speed_pct == math.trunc(2 * 8 + 0.6 * 8)  # d = 25, distance branch
 
@@ -160,7 +160,8 @@ def test_thesis_bearing_when_readings_equal():
     assert ThesisController().bearing_deg(20, 20) == 0.0
     ctl = ThesisController(ThesisConfig(hold_bearing_when_equal=True))
     ctl.step(inputs(status(16, 18)))
-    assert ctl.step(inputs(status(17, 17))).terms.bearing_deg == pytest.approx(8.2, abs=0.1)
+    heading = ctl.step(inputs(status(17, 17))).terms.relative_heading_deg
+    assert heading == pytest.approx(8.2, abs=0.1)
 
 
 def test_thesis_beside_uses_the_right_side_pair():
@@ -198,7 +199,7 @@ def test_default_speed_answers_a_gap_step_with_the_right_sign():
 def test_default_rotation_follows_the_leader_heading(mode):
     left = run_pairs(DefaultController(), [(15, 19)] * 6, mode=mode, leader=(30, 0))[ACQUIRE:]
     right = run_pairs(DefaultController(), [(19, 15)] * 6, mode=mode, leader=(30, 0))[ACQUIRE:]
-    assert left[0].terms.bearing_deg > 10 and right[0].terms.bearing_deg < -10
+    assert left[0].terms.relative_heading_deg > 10 and right[0].terms.relative_heading_deg < -10
     assert all(c.rotation_pct > 0 for c in left) and all(c.rotation_pct < 0 for c in right)
 
 
@@ -214,8 +215,8 @@ def test_default_filters_noise_far_better_than_the_thesis():
     pairs = [tuple(int(v) for v in np.rint(17 + rng.normal(0, 1.0, 2))) for _ in range(100)]
     default = run_pairs(DefaultController(), pairs, leader=(40, 0))
     thesis = run_pairs(ThesisController(), pairs, leader=(40, 0))
-    d_bearing = np.std([c.terms.bearing_deg for c in default[10:]])
-    t_bearing = np.std([c.terms.bearing_deg for c in thesis[10:]])
+    d_bearing = np.std([c.terms.relative_heading_deg for c in default[10:]])
+    t_bearing = np.std([c.terms.relative_heading_deg for c in thesis[10:]])
     assert d_bearing < 0.35 * t_bearing
     assert np.std([c.terms.gap_cm for c in default[10:]]) < 0.5
     d_rot = np.std([c.rotation_pct for c in default[10:]])
@@ -415,8 +416,8 @@ def test_default_never_initialises_from_one_spiked_reading():
     estimate 45° off, and the follower held that wrong equilibrium for the whole run."""
     cmds = run_pairs(DefaultController(), [(33, 17)] + [(17, 17)] * 6, leader=(30, 0))
     assert cmds[0].terms.state is ControlState.LEADER_LOST  # not locked on the spike
-    locked = [c for c in cmds if c.terms.bearing_deg is not None]
-    assert locked and all(abs(c.terms.bearing_deg) < 3.0 for c in locked)
+    locked = [c for c in cmds if c.terms.relative_heading_deg is not None]
+    assert locked and all(abs(c.terms.relative_heading_deg) < 3.0 for c in locked)
     assert all(abs(c.terms.gap_cm - 17.0) < 3.0 for c in locked)
 
 

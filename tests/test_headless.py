@@ -73,14 +73,24 @@ def test_simulated_run_prints_one_json_line_of_figures(tmp_path: Path, capsys) -
     assert summary["duration_s"] == 3.0
     assert summary["vary"] is None  # nominal plants unless --vary
     blue = summary["followers"]["blue"]
-    for figure in ("gap_error_cm", "bearing_error_deg"):
+    for figure in ("gap_error_cm", "plate_angle_deg"):
         assert set(blue[figure]) == {"rms", "max"}
         assert 0 <= blue[figure]["rms"] <= blue[figure]["max"]
+    # The rangers cannot see the bearing to the plate's centre: said, not guessed.
+    assert blue["bearing_error_deg"] is None
+    assert "not measurable" in blue["not_measured"]["bearing_error_deg"]
     assert 0 <= blue["in_formation_pct"] <= 100
+    assert 90 <= blue["valid_pct"] <= 100
     assert blue["loss_events"] == 0
     assert blue["status_packets"] > 20
     truth = blue["truth"]
-    assert {"gap_error_cm", "bearing_error_deg", "in_formation_pct", "loss_events"} <= set(truth)
+    assert {
+        "gap_error_cm",
+        "bearing_error_deg",
+        "plate_angle_deg",
+        "in_formation_pct",
+        "loss_events",
+    } <= set(truth)
     assert truth["gap_error_cm"]["rms"] < 3.0  # the default controller holds the gap
     assert summary["collisions"] == 0
     assert summary["broken"] is None

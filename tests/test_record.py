@@ -86,7 +86,7 @@ def test_logged_steps_carry_commands_and_controller_terms(recorded: tuple[dict, 
     with_terms = [s for s in steps if "blue" in s["terms"]]
     assert with_terms
     terms = with_terms[-1]["terms"]["blue"]
-    assert {"gap_cm", "bearing_deg", "state", "distance", "angle"} <= set(terms)
+    assert {"gap_cm", "relative_heading_deg", "state", "distance", "angle"} <= set(terms)
     assert all(s["formation"] == "behind" and s["controller"] == "default" for s in steps)
 
 

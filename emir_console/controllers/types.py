@@ -108,7 +108,10 @@ class ControlTerms:
     """
 
     gap_cm: float | None
-    bearing_deg: float | None
+    relative_heading_deg: float | None
+    """The leader's heading relative to the follower's, + = turned counter-clockwise:
+    the default controller's estimate; the thesis controller's raw plate angle
+    (its alpha). On a curve it is large by design: it is not an error."""
     distance: PidTerms
     angle: PidTerms
     state: ControlState

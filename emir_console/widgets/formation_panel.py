@@ -1,4 +1,5 @@
-"""The formation at a glance: mode, controller, gap and bearing, PID terms, state, loop rate."""
+"""The formation at a glance: mode, controller, measured gap and plate angle, the
+estimate's relative heading, time in formation, PID terms, state, loop rate."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from emir_console.formation import (
     FormationMode,
     PidTerms,
 )
+from emir_console.metrics import MeasuredView
 from emir_console.snapshot import LoopSnapshot
 from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import clip as _clip
@@ -50,8 +52,11 @@ class FormationPanel(LinesWidget):
     def get_content_height(self, container, viewport, width: int) -> int:
         snap = self.snapshot
         followers = 1 if snap is None else max(1, len(snap.robots) - 1)
-        per = 2 if self.compact else 4
-        return 1 + per * followers
+        return 1 + self._per_follower * followers
+
+    @property
+    def _per_follower(self) -> int:
+        return 2 if self.compact else 5
 
     def build(self) -> Text:
         snap = self.snapshot
@@ -59,7 +64,7 @@ class FormationPanel(LinesWidget):
             return Text("starting…", style="dim")
         lines = [self._status_line(snap)]
         for view in snap.robots[1:]:
-            lines += self._follower_lines(view.name, view.terms)
+            lines += self._follower_lines(view.name, view.terms, view.measured)
         return _clip(Text("\n").join(lines))
 
     def _status_line(self, snap: LoopSnapshot) -> Text:
@@ -86,9 +91,11 @@ class FormationPanel(LinesWidget):
             ControlState.STOPPED: "bold",
         }.get(state, "")
 
-    def _follower_lines(self, name: str, terms: ControlTerms | None) -> list[Text]:
+    def _follower_lines(
+        self, name: str, terms: ControlTerms | None, measured: MeasuredView | None
+    ) -> list[Text]:
         head = robot_label(name)
-        per = 2 if self.compact else 4
+        per = self._per_follower
         if terms is None:
             head.append("  stopped", style="dim")
             return [head] + [Text("")] * (per - 1)
@@ -96,22 +103,49 @@ class FormationPanel(LinesWidget):
         head.append(str(terms.state), style=self._state_style(terms.state))
         if terms.reason and terms.state is not ControlState.TRACKING:
             head.append(f"  {terms.reason}", style="dim")
-        measures = Text.assemble(
-            ("gap ", "dim"),
-            number(terms.gap_cm, 5, 1),
-            " cm ",
-            ("bearing ", "dim"),
-            number(terms.bearing_deg, 5, 1),
-            "°",
-        )
+        measures = self._measures_line(terms, measured)
         if self.compact:
             return [head, measures]
         return [
             head,
             measures,
+            self._figures_line(measured),
             self._terms_line("dist ", terms.distance),
             self._terms_line("angle", terms.angle),
         ]
+
+    @staticmethod
+    def _measures_line(terms: ControlTerms, measured: MeasuredView | None) -> Text:
+        """The rangers' filtered gap and plate angle, and the estimate's relative heading."""
+        sample = None if measured is None else measured.latest
+        line = Text("gap ", style="dim")
+        if sample is not None and sample.valid:
+            line.append(number(sample.gap_cm, 4, 1))
+            line.append(" cm")
+            line.append(" plate ", style="dim")
+            line.append(_degrees(sample.plate_angle_deg))
+        else:
+            why = "no reading" if sample is None else sample.why
+            line.append(f" —  ({why})", style="dim italic")
+        line.append(" heading ", style="dim")
+        line.append(_degrees(terms.relative_heading_deg))
+        return line
+
+    @staticmethod
+    def _figures_line(measured: MeasuredView | None) -> Text:
+        """Time in formation, the gap's RMS error and losses so far, from the rangers."""
+        if measured is None or measured.in_formation_pct is None:
+            return Text("in formation —  (no valid reading yet)", style="dim")
+        rms = measured.gap_rms_cm
+        line = Text.assemble(
+            ("in formation ", "dim"),
+            (f"{measured.in_formation_pct:3.0f}%", "bold"),
+            ("  rms ", "dim"),
+            f"{rms:.1f} cm" if rms is not None else "—",
+        )
+        if measured.loss_events:
+            line.append(f"  lost {measured.loss_events}×", style="bold")
+        return line
 
     @staticmethod
     def _terms_line(label: str, t: PidTerms) -> Text:
@@ -121,3 +155,8 @@ class FormationPanel(LinesWidget):
             (" →", "dim"),
             (f"{t.output:+4.0f} %", "bold"),
         )
+
+
+def _degrees(value: float | None) -> str:
+    """Whole degrees with a sign: the rangers' noise is a few degrees."""
+    return "  —" if value is None else f"{value:+3.0f}°"

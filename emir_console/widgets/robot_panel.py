@@ -124,7 +124,7 @@ class RobotPanel(LinesWidget):
         cell = Text(SENSOR_NAMES[index], style=label_style)
         if Telemetry.in_range(distance_cm):
             cell.append(" " + bar(distance_cm / IR_MAX_CM, BAR_CELLS))
-            cell.append(f" {distance_cm:3d}")
+            cell.append(f" {distance_cm:3.0f}")
         else:
             word = ">80" if distance_cm > IR_MAX_CM else "<10"
             cell.append(" " + "·" * BAR_CELLS, style="dim")

@@ -1,0 +1,171 @@
+"""Measured figures: filtered, spike-proof, named for what they are; the same live,
+headless and in replay."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from emir_console.calibration import RangerCorrection, RobotCalibration
+from emir_console.formation import FormationMode
+from emir_console.headless import RunOptions, run_simulated
+from emir_console.joystick import parse_script
+from emir_console.metrics import FollowerMetrics, PairFilter, RunFigures
+from emir_console.protocol import Mode, Telemetry
+from emir_console.recorded import RecordedRun
+from emir_console.replay import summarise_log
+
+BEHIND = FormationMode.BEHIND
+
+
+def status(bb: float, cc: float, dd: float = 80, ee: float = 80) -> Telemetry:
+    return Telemetry(
+        distances_cm=(80, bb, cc, dd, ee, 80),
+        battery_v=12.3,
+        speed_pct=0,
+        rotation_pct=0,
+        left_pwm_pct=0,
+        right_pwm_pct=0,
+        mode=Mode.MOVE,
+        digital_inputs=0,
+        azimuth_deg=0.0,
+    )
+
+
+def test_noisy_readings_with_spikes_give_the_known_gap_and_plate_angle() -> None:
+    """Whole-cm readings of a plate 18 cm away, turned 8°, with Sharp noise and spikes."""
+    rng = np.random.default_rng(3)
+    true_gap, true_angle = 18.0, 8.0
+    half = 7.0 * math.sin(math.radians(true_angle))
+    metrics = FollowerMetrics("blue")
+    spikes = 0
+    for _ in range(500):
+        s1, s2 = (true_gap - half + rng.normal(0, 0.4), true_gap + half + rng.normal(0, 0.4))
+        if rng.random() < 0.03:  # a spike: anything the ADC can give
+            s1 = rng.uniform(10, 80)
+            spikes += 1
+        metrics.add_telemetry(status(round(s1), round(s2)), BEHIND)
+    summary = metrics.summary()
+    # RMS of (gap − 17) with a true gap error of 1 cm: about 1 cm, spikes not averaged in.
+    assert summary["gap_error_cm"]["rms"] == pytest.approx(1.0, abs=0.15)
+    assert summary["gap_error_cm"]["max"] < 3.0
+    assert summary["plate_angle_deg"]["rms"] == pytest.approx(true_angle, abs=1.0)
+    # The raw pair would put a spike's 90° into the figures; the filter keeps them out.
+    assert summary["plate_angle_deg"]["max"] < 20.0
+    assert summary["rejected"]["spike"] >= spikes * 0.5
+    assert summary["valid_pct"] > 90
+    assert summary["in_formation_pct"] == 100.0
+    assert summary["loss_events"] == 0
+
+
+def test_one_spike_is_rejected_and_counted_not_averaged() -> None:
+    f = PairFilter(14.0)
+    samples = [f.add(17, 17) for _ in range(5)]
+    assert [s.valid for s in samples] == [False, False, True, True, True]
+    assert {s.why for s in samples[:2]} == {"settling"}
+    spike = f.add(60, 17)
+    assert not spike.valid and spike.why == "spike"
+    after = f.add(17, 17)
+    assert after.valid and after.gap_cm == 17.0 and after.plate_angle_deg == 0.0
+
+
+def test_out_of_range_samples_are_counted_as_such() -> None:
+    metrics = FollowerMetrics("blue")
+    for _ in range(4):
+        metrics.add_telemetry(status(17, 17), BEHIND)
+    for _ in range(3):
+        metrics.add_telemetry(status(90, 90), BEHIND)
+    summary = metrics.summary()
+    assert summary["rejected"]["out of range"] == 3
+    assert summary["loss_events"] == 1
+    assert summary["status_packets"] == 7 and summary["valid_pct"] == pytest.approx(28.6)
+
+
+def test_the_bearing_is_said_to_be_unmeasurable_not_guessed() -> None:
+    metrics = FollowerMetrics("blue")
+    for _ in range(10):
+        metrics.add_telemetry(status(17, 19), BEHIND)
+    summary = metrics.summary()
+    assert summary["bearing_error_deg"] is None
+    assert "not measurable" in summary["not_measured"]["bearing_error_deg"]
+
+
+def test_beside_uses_the_right_pair_and_a_new_formation_starts_a_new_filter() -> None:
+    metrics = FollowerMetrics("blue")
+    for _ in range(5):
+        metrics.add_telemetry(status(17, 17), BEHIND)
+    first = metrics.add_telemetry(status(40, 40, 17, 17), FormationMode.BESIDE)
+    assert not first.valid and first.why == "settling"  # not the behind pair's history
+    for _ in range(3):
+        last = metrics.add_telemetry(status(40, 40, 16, 18), FormationMode.BESIDE)
+    assert last.valid and last.gap_cm == 17.0 and last.plate_angle_deg > 0
+
+
+def test_run_figures_apply_the_calibration_and_ignore_packets_while_off() -> None:
+    # bb reads 1.5 cm long, cc 1.0 cm short: calibrated, the plate is square at 17 cm.
+    calibration = {
+        "blue": RobotCalibration(
+            {"bb": RangerCorrection(1.0, -1.5), "cc": RangerCorrection(1.0, 1.0)}
+        )
+    }
+    figures = RunFigures(["red", "blue"], calibration)
+    raw = RunFigures(["red", "blue"])
+    for _ in range(10):
+        figures.add_status("blue", status(18.5, 16), BEHIND)
+        raw.add_status("blue", status(18.5, 16), BEHIND)
+        figures.add_status("red", status(17, 17), BEHIND)  # the leader has no figures
+    for _ in range(5):
+        figures.add_status("blue", status(40, 40), FormationMode.OFF)
+    calibrated, uncalibrated = figures.summary()["blue"], raw.summary()["blue"]
+    assert calibrated["status_packets"] == 10
+    assert calibrated["gap_error_cm"]["max"] == pytest.approx(0.0)
+    assert calibrated["plate_angle_deg"]["max"] == pytest.approx(0.0)
+    assert uncalibrated["plate_angle_deg"]["rms"] == pytest.approx(10.3, abs=0.1)
+    view = figures.view("blue")
+    assert view is not None and view.latest is not None and view.latest.gap_cm == 17.0
+    assert figures.view("red") is None
+
+
+def test_the_same_log_gives_the_same_figures_headless_and_in_replay(tmp_path: Path) -> None:
+    log = tmp_path / "run.jsonl"
+    calibration = {"blue": RobotCalibration({"bb": RangerCorrection(1.02, -0.6)})}
+    summary = run_simulated(
+        RunOptions(
+            script=parse_script("t,x,y\n0,0,40\n3,40,40\n6,0,0\n"),
+            log=log,
+            calibration=calibration,
+            world={"vary_seed": 4},
+        )
+    )
+    replayed = summarise_log(log)
+    assert replayed["config"]["calibration"] == {"blue": calibration["blue"].as_dict()}
+    assert replayed["followers"] == summary["followers"]
+    # The replay viewer computes its panels' figures with the same code, to the digit.
+    run = RecordedRun.load(log)
+    assert run.figures.summary()["blue"] == {
+        k: v for k, v in summary["followers"]["blue"].items() if k != "truth"
+    }
+    shown = [m["blue"] for m in run.measured if m["blue"] is not None]
+    assert shown and shown[-1].valid_pct is not None
+
+
+def test_a_log_without_the_calibration_would_give_other_figures(tmp_path: Path) -> None:
+    """The header's calibration is what makes replay match: without it, it differs."""
+    import json
+
+    log = tmp_path / "run.jsonl"
+    calibration = {"blue": RobotCalibration({"bb": RangerCorrection(1.0, -2.0)})}
+    run_simulated(
+        RunOptions(script=parse_script("t,x,y\n0,0,30\n4,0,0\n"), log=log, calibration=calibration)
+    )
+    lines = log.read_text().splitlines()
+    header = json.loads(lines[0])
+    del header["config"]["calibration"]
+    stripped = tmp_path / "stripped.jsonl"
+    stripped.write_text("\n".join([json.dumps(header), *lines[1:]]) + "\n")
+    with_cal = summarise_log(log)["followers"]["blue"]
+    without = summarise_log(stripped)["followers"]["blue"]
+    assert with_cal["plate_angle_deg"] != without["plate_angle_deg"]
