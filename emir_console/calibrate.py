@@ -258,6 +258,8 @@ def simulated_calibration(
     vary_seed: int | None = None,
     distances_cm: Sequence[float] = (REFERENCE_GAP_CM,),
 ) -> dict[str, RobotCalibration]:
-    """Calibrate simulated robots as an operator would before a run (``run --calibrate``)."""
+    """Calibrate simulated robots as an operator would before a run (``run --calibrate``):
+    at the reference gap, the offsets (measured: a second gap at 30 cm fits a scale
+    too but, on the validation benchmark, its noise at 30 cm cost more than it gained)."""
     plan = Plan(tuple(robots), formation, tuple(distances_cm))
     return calibrations(fit(plan, measure_simulated(plan, seed=seed, vary_seed=vary_seed)))

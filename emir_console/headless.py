@@ -120,7 +120,13 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
                     true_cm = world.true_distances_cm(name)
                     visible = any(true_cm[j] <= LOST_CM for j in pair)
                     figures.add_truth(
-                        name, truth.gap_cm, truth.bearing_deg, visible, truth.heading_error_deg
+                        name,
+                        truth.gap_cm,
+                        truth.bearing_deg,
+                        visible,
+                        truth.heading_error_deg,
+                        truth.pair_on_plate,
+                        truth.axis_gap_cm,
                     )
                     if recorder is not None:
                         recorder.truth(
@@ -130,6 +136,8 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
                             truth.bearing_deg,
                             visible,
                             truth.heading_error_deg,
+                            truth.pair_on_plate,
+                            truth.axis_gap_cm,
                         )
         world.step(PHYSICS_STEP_S)
         for link in links:

@@ -11,7 +11,7 @@ definitions):
 * **gap** — the mean of the formation pair's two readings (bb/cc behind,
   dd/ee beside): the distance from the follower's face to the leader's plate
   along the follower's axis.
-* **plate angle** — ``asin((s2 − s1) / L)``: how far the leader's plate is
+* **plate angle** — ``atan((s2 − s1) / L)``: how far the leader's plate is
   turned relative to the follower's face. On a straight course it is the
   relative heading error; on a curve the follower trails its leader round the
   arc and the plate is turned by design (≈ 30° on the tightest curve behind),
@@ -45,7 +45,8 @@ from emir_console.protocol import IR_MAX_CM, IR_MIN_CM, Telemetry
 IN_FORMATION_GAP_CM = 3.0
 """A follower is "in formation" while its gap is within this of the reference…"""
 IN_FORMATION_BEARING_DEG = 10.0
-"""…and (truth only: the rangers cannot see it) its bearing within this."""
+"""…and, in logs from before truth recorded whether both rays were on the plate, its
+bearing within this."""
 LOST_CM = 65.0
 """A reading beyond this (the thesis's rule) does not see the leader."""
 LOSS_MIN_SAMPLES = 2
@@ -60,6 +61,13 @@ SPIKE_GATE_CM = 3.0
 """A reading further than this (plus SPIKE_GATE_REL of the median) from its ranger's
 5-reading median is a spike."""
 SPIKE_GATE_REL = 0.10
+MAX_PLATE_ANGLE_DEG = 35.0
+"""Two readings further apart than L·tan(this) cannot both be on the leader's plate:
+one ray has passed its edge (a formation at 17 cm never turns the plate this far)."""
+UNTRUSTED = ("spike", "settling")
+"""Samples that say nothing about the formation: left out of the gap and plate angle,
+and holding the last measured state for time in formation. The other invalid ones
+(``out of range``, ``off the plate``) say the follower is out of place."""
 BEARING_NOT_MEASURED = (
     "not measurable from the rangers: two parallel rays on a flat plate give its"
     " line, not where its centre is (the simulator's truth has it)"
@@ -105,8 +113,8 @@ def pair_measurement(
 def _gap_and_angle(s1: float, s2: float, spacing_cm: float) -> tuple[float, float] | None:
     if not (IR_MIN_CM <= s1 <= IR_MAX_CM and IR_MIN_CM <= s2 <= IR_MAX_CM):
         return None
-    ratio = max(-1.0, min(1.0, (s2 - s1) / spacing_cm))
-    return ((s1 + s2) / 2.0, math.degrees(math.asin(ratio)))
+    # Two parallel rays L apart meet a plate turned by θ at ranges differing by L·tan θ.
+    return ((s1 + s2) / 2.0, math.degrees(math.atan2(s2 - s1, spacing_cm)))
 
 
 @dataclass(frozen=True)
@@ -117,7 +125,7 @@ class PairSample:
     plate_angle_deg: float | None
     valid: bool
     why: str = ""
-    """Why not valid: ``out of range``, ``settling`` or ``spike``."""
+    """Why not valid: ``spike``, ``settling``, ``off the plate`` or ``out of range``."""
 
 
 class _RangerWindow:
@@ -129,6 +137,10 @@ class _RangerWindow:
         in_range = IR_MIN_CM <= reading_cm <= IR_MAX_CM
         self.readings.append(reading_cm if in_range else None)
         if not in_range:
+            # One reading out of range between in-range ones is a spike as well: the
+            # ranger is out of range once it has stayed there two readings.
+            if len(self.readings) >= 2 and self.readings[-2] is not None:
+                return None, "spike"
             return None, "out of range"
         recent = [r for r in self.readings if r is not None]
         if len(recent) < MIN_IN_WINDOW:
@@ -156,6 +168,8 @@ class PairFilter:
             reasons = {why1, why2}
             why = next(w for w in ("spike", "settling", "out of range") if w in reasons)
             return PairSample(None, None, False, why)
+        if abs(v2 - v1) > self.spacing_cm * math.tan(math.radians(MAX_PLATE_ANGLE_DEG)):
+            return PairSample(None, None, False, "off the plate")
         measured = _gap_and_angle(v1, v2, self.spacing_cm)
         assert measured is not None  # both values are medians of in-range readings
         return PairSample(measured[0], measured[1], True)
@@ -172,8 +186,12 @@ class FollowerMetrics:
     plate_angle: ErrorStats = field(default_factory=ErrorStats)
     samples: int = 0
     valid: int = 0
+    placed: int = 0
+    """Packets since the first that placed the follower (the denominator of time in
+    formation)."""
+    _in_place: bool | None = None
     rejected: dict[str, int] = field(
-        default_factory=lambda: {"spike": 0, "settling": 0, "out of range": 0}
+        default_factory=lambda: {"spike": 0, "settling": 0, "off the plate": 0, "out of range": 0}
     )
     in_formation: int = 0
     loss_events: int = 0
@@ -184,6 +202,7 @@ class FollowerMetrics:
     truth_gap: ErrorStats = field(default_factory=ErrorStats)
     truth_bearing: ErrorStats = field(default_factory=ErrorStats)
     truth_plate_angle: ErrorStats = field(default_factory=ErrorStats)
+    truth_axis_gap: ErrorStats = field(default_factory=ErrorStats)
     truth_samples: int = 0
     truth_in_formation: int = 0
     truth_loss_events: int = 0
@@ -195,6 +214,7 @@ class FollowerMetrics:
             # A new formation uses another pair: its filter starts afresh.
             self._mode = mode
             self._filter = PairFilter(self.pairs.spacing_cm)
+            self._in_place = None
         self.samples += 1
         i1, i2 = self.pairs.pair(mode)
         s1, s2 = t.distances_cm[i1], t.distances_cm[i2]
@@ -206,6 +226,17 @@ class FollowerMetrics:
             self.loss_events += 1
         sample = self._filter.add(s1, s2)
         self.latest = sample
+        if sample.why not in UNTRUSTED:
+            # This packet says where the follower is.
+            self._in_place = sample.valid and (
+                abs(sample.gap_cm - self.reference_gap_cm) <= IN_FORMATION_GAP_CM
+            )
+        if self._in_place is not None:
+            # Time in formation counts every packet once the first has placed the
+            # follower; one that cannot be trusted keeps the state last measured (its
+            # status is late by the same latency on the way in as on the way out).
+            self.placed += 1
+            self.in_formation += self._in_place
         if not sample.valid:
             self.rejected[sample.why] += 1
             return sample
@@ -213,14 +244,13 @@ class FollowerMetrics:
         self.valid += 1
         self.gap.add(sample.gap_cm - self.reference_gap_cm)
         self.plate_angle.add(sample.plate_angle_deg)
-        if abs(sample.gap_cm - self.reference_gap_cm) <= IN_FORMATION_GAP_CM:
-            self.in_formation += 1
         return sample
 
     def formation_off(self) -> None:
         """The formation was switched off or broke: the next packet starts a new filter."""
         self._filter = None
         self._loss_run = 0
+        self._in_place = None
 
     def add_truth(
         self,
@@ -228,17 +258,31 @@ class FollowerMetrics:
         bearing_deg: float,
         visible: bool,
         heading_error_deg: float | None = None,
+        pair_on_plate: bool | None = None,
+        axis_gap_cm: float | None = None,
     ) -> None:
-        """Ground truth at one control step (simulator only)."""
+        """Ground truth at one control step (simulator only).
+
+        In formation, as the rangers define it: the gap along the follower's centre
+        line (``axis_gap_cm``) within ±3 cm and both beams of the pair on the leader's
+        plate. A truth record without them (an older log) falls back to the gap to
+        the plate's centre and the bearing within ±10°.
+        """
         self.truth_samples += 1
         self.truth_gap.add(gap_cm - self.reference_gap_cm)
         self.truth_bearing.add(bearing_deg)
-        if heading_error_deg is not None:
+        if heading_error_deg is not None and pair_on_plate is not False:
+            # The plate angle is what both rays see: truth's counterpart is taken
+            # where both are on the plate, as the measured one is.
             self.truth_plate_angle.add(heading_error_deg)
-        if (
-            abs(gap_cm - self.reference_gap_cm) <= IN_FORMATION_GAP_CM
-            and abs(bearing_deg) <= IN_FORMATION_BEARING_DEG
-        ):
+        if axis_gap_cm is not None and pair_on_plate is not False:
+            self.truth_axis_gap.add(axis_gap_cm - self.reference_gap_cm)
+        placed = (
+            abs(bearing_deg) <= IN_FORMATION_BEARING_DEG if pair_on_plate is None else pair_on_plate
+        )
+        # The gap the rangers measure, where truth has it (older logs: the centre's).
+        gap_for_formation = gap_cm if axis_gap_cm is None else axis_gap_cm
+        if abs(gap_for_formation - self.reference_gap_cm) <= IN_FORMATION_GAP_CM and placed:
             self.truth_in_formation += 1
         lost = not visible
         if lost and not self._truth_lost:
@@ -251,7 +295,7 @@ class FollowerMetrics:
             "plate_angle_deg": self.plate_angle.as_dict(),
             "bearing_error_deg": None,
             "not_measured": {"bearing_error_deg": BEARING_NOT_MEASURED},
-            "in_formation_pct": _pct(self.in_formation, self.valid),
+            "in_formation_pct": _pct(self.in_formation, self.placed),
             "loss_events": self.loss_events,
             "status_packets": self.samples,
             "valid_pct": _pct(self.valid, self.samples),
@@ -262,6 +306,7 @@ class FollowerMetrics:
                 "gap_error_cm": self.truth_gap.as_dict(),
                 "bearing_error_deg": self.truth_bearing.as_dict(),
                 "plate_angle_deg": self.truth_plate_angle.as_dict(),
+                "axis_gap_error_cm": self.truth_axis_gap.as_dict(),
                 "in_formation_pct": _pct(self.truth_in_formation, self.truth_samples),
                 "loss_events": self.truth_loss_events,
             }
@@ -313,11 +358,15 @@ class RunFigures:
         bearing_deg: float,
         visible: bool,
         heading_error_deg: float | None = None,
+        pair_on_plate: bool | None = None,
+        axis_gap_cm: float | None = None,
     ) -> None:
         metrics = self.followers.get(robot)
         if metrics is not None:
             with self._lock:
-                metrics.add_truth(gap_cm, bearing_deg, visible, heading_error_deg)
+                metrics.add_truth(
+                    gap_cm, bearing_deg, visible, heading_error_deg, pair_on_plate, axis_gap_cm
+                )
 
     def view(self, robot: str) -> MeasuredView | None:
         """The follower's latest sample and running figures, for a panel."""
@@ -328,7 +377,7 @@ class RunFigures:
             return MeasuredView(
                 latest=metrics.latest,
                 gap_rms_cm=metrics.gap.rms,
-                in_formation_pct=_pct(metrics.in_formation, metrics.valid),
+                in_formation_pct=_pct(metrics.in_formation, metrics.placed),
                 valid_pct=_pct(metrics.valid, metrics.samples),
                 loss_events=metrics.loss_events,
             )

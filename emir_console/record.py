@@ -162,6 +162,8 @@ class Recorder:
         bearing_deg: float,
         visible: bool,
         heading_error_deg: float | None = None,
+        pair_on_plate: bool | None = None,
+        axis_gap_cm: float | None = None,
     ) -> None:
         record: dict[str, Any] = {
             "type": "truth",
@@ -174,6 +176,10 @@ class Recorder:
         }
         if heading_error_deg is not None:
             record["heading_error_deg"] = heading_error_deg
+        if pair_on_plate is not None:
+            record["on_plate"] = pair_on_plate
+        if axis_gap_cm is not None:
+            record["axis_gap_cm"] = axis_gap_cm
         self._write(record)
 
     def close(self, reason: str = "end of run") -> None:

@@ -57,12 +57,21 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
                     gap_cm, bearing_deg = float(record["gap_cm"]), float(record["bearing_deg"])
                     heading = record.get("heading_error_deg")
                     heading = None if heading is None else float(heading)
+                    axis = record.get("axis_gap_cm")
+                    axis = None if axis is None else float(axis)
                 except (KeyError, TypeError, ValueError):
                     raise LogError(
                         f"{path}:{number}: a truth record needs numbers gap_cm and bearing_deg"
                     ) from None
+                on_plate = record.get("on_plate")
                 figures.add_truth(
-                    robot, gap_cm, bearing_deg, bool(record.get("visible", True)), heading
+                    robot,
+                    gap_cm,
+                    bearing_deg,
+                    bool(record.get("visible", True)),
+                    heading,
+                    None if on_plate is None else bool(on_plate),
+                    axis,
                 )
         elif kind == "event":
             events += 1

@@ -77,11 +77,42 @@ def test_out_of_range_samples_are_counted_as_such() -> None:
     for _ in range(4):
         metrics.add_telemetry(status(17, 17), BEHIND)
     for _ in range(3):
-        metrics.add_telemetry(status(90, 90), BEHIND)
+        metrics.add_telemetry(status(255, 255), BEHIND)
     summary = metrics.summary()
-    assert summary["rejected"]["out of range"] == 3
+    # The first reading out of range could be a spike; from the second it is a loss.
+    assert summary["rejected"]["spike"] == 1 and summary["rejected"]["out of range"] == 2
     assert summary["loss_events"] == 1
     assert summary["status_packets"] == 7 and summary["valid_pct"] == pytest.approx(28.6)
+    # In formation for the two valid packets and the spike (it holds the last state),
+    # out of it for the two lost ones: 3 of the 5 packets since the first valid one.
+    assert summary["in_formation_pct"] == 60.0
+
+
+def test_a_ray_past_the_plates_edge_is_not_read_as_a_turned_plate() -> None:
+    f = PairFilter(14.0)
+    for _ in range(4):
+        f.add(17, 17)
+    # cc has passed the leader's edge and sees its side 12 cm further: no plate turned
+    # 40° is ever held at 17 cm, so the sample says "off the plate".
+    for _ in range(3):
+        sample = f.add(17, 29)
+    assert not sample.valid and sample.why == "off the plate"
+    for _ in range(3):
+        sample = f.add(17, 22)  # 19.7°: a turned plate
+    assert sample.valid and sample.plate_angle_deg == pytest.approx(19.65, abs=0.01)
+
+
+def test_time_in_formation_lags_the_truth_symmetrically() -> None:
+    """Untrusted packets hold the last measured state: a late excursion out of
+    formation costs as long in the figures as in truth."""
+    metrics = FollowerMetrics("blue")
+    pattern = [17] * 20 + [24] * 10 + [17] * 20
+    for gap in pattern:
+        metrics.add_telemetry(status(gap, gap), BEHIND)
+    summary = metrics.summary()
+    # 2 settling packets at the start; then 48 packets, 10 of them out of formation
+    # (the jump to 24 is a "spike" first, holding "in", and the return likewise).
+    assert summary["in_formation_pct"] == pytest.approx(100 * 38 / 48, abs=0.1)
 
 
 def test_the_bearing_is_said_to_be_unmeasurable_not_guessed() -> None:
@@ -123,7 +154,8 @@ def test_run_figures_apply_the_calibration_and_ignore_packets_while_off() -> Non
     assert calibrated["status_packets"] == 10
     assert calibrated["gap_error_cm"]["max"] == pytest.approx(0.0)
     assert calibrated["plate_angle_deg"]["max"] == pytest.approx(0.0)
-    assert uncalibrated["plate_angle_deg"]["rms"] == pytest.approx(10.3, abs=0.1)
+    # atan(2.5 / 14): two parallel rays meet a turned plate L·tan θ apart.
+    assert uncalibrated["plate_angle_deg"]["rms"] == pytest.approx(10.12, abs=0.01)
     view = figures.view("blue")
     assert view is not None and view.latest is not None and view.latest.gap_cm == 17.0
     assert figures.view("red") is None

@@ -171,3 +171,38 @@ def test_step_splits_into_small_substeps() -> None:
         fine.step(0.01)
     assert coarse.now_s == pytest.approx(0.9)
     assert coarse.pose("red").x_m == pytest.approx(fine.pose("red").x_m, abs=1e-9)
+
+
+def test_truth_says_whether_both_beams_are_on_the_leaders_plate() -> None:
+    """The rangers' definition of "placed": both beams of the pair reach the plate."""
+    from emir_console.sim.world import World as _World
+
+    for formation, pair in (("behind", (1, 2)), ("beside", (3, 4))):
+        centred = _World(robots=("red", "blue"), formation=formation)
+        truth = centred.formation_error("blue", "red", formation)
+        assert truth.pair_on_plate and truth.axis_gap_cm == pytest.approx(17.0)
+        # 10 cm to one side, one beam passes the plate's edge and sees something else.
+        offset = _World(robots=("red", "blue"), formation=formation, start_lateral_error_cm=10)
+        truth = offset.formation_error("blue", "red", formation)
+        assert not truth.pair_on_plate
+        seen = offset.true_distances_cm("blue")
+        assert max(seen[i] for i in pair) > 17 + 10
+    # The leader turned 20° about its plate's centre, 3 cm to the left: the pair's mean
+    # is the gap on the follower's centre line, which differs from the gap to the
+    # plate's centre by lateral × tan(20°).
+    import math
+
+    from emir_console.sim.model import Pose
+
+    turned = _World(robots=("red", "blue"))
+    half = turned.params("red").length_m / 2
+    theta = math.radians(20.0)
+    rear_x, rear_y = -half, 0.03
+    turned.set_pose(
+        "red", Pose(rear_x + half * math.cos(theta), rear_y + half * math.sin(theta), theta)
+    )
+    truth = turned.formation_error("blue", "red", "behind")
+    assert truth.pair_on_plate and truth.lateral_cm == pytest.approx(3.0)
+    bb, cc = (turned.true_distances_cm("blue")[i] for i in (1, 2))
+    assert (bb + cc) / 2 == pytest.approx(truth.axis_gap_cm, abs=0.5)
+    assert truth.axis_gap_cm - truth.gap_cm == pytest.approx(3.0 * math.tan(theta), abs=0.01)

@@ -122,12 +122,23 @@ class FormationTruth:
 
     heading_error_deg: leader heading minus follower heading, + = leader turned
     counter-clockwise.
+
+    pair_on_plate: both beams of the formation's ranger pair (bb/cc behind, dd/ee
+    beside) reach the leader's rear plate (behind) or left side (beside), in front
+    of the rangers: each beam's centre line meets it within its edges widened by the
+    beam's half-width there (the Sharp reads the nearest thing in its beam).
     """
 
     gap_cm: float
     bearing_deg: float
     lateral_cm: float
     heading_error_deg: float
+    pair_on_plate: bool = True
+    axis_gap_cm: float | None = None
+    """The gap along the middle of the formation pair (the follower's centre line),
+    from its face to the leader's plate line: what the two rangers' mean measures.
+    Differs from ``gap_cm`` by lateral × tan(heading error) when the follower sits to
+    one side of a turned leader."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -492,22 +503,60 @@ class World:
         f, lead = self._robot(follower), self._robot(leader)
         fp, lp = f.pose, lead.pose
         heading_error = math.degrees(wrap_angle_rad(lp.heading_rad - fp.heading_rad))
+        sensors = {spec.name: spec for spec in f.params.sensor_layout.sensors}
+        theta = math.radians(heading_error)
+        spread = math.tan(math.radians(f.params.sharp.cone_half_angle_deg))
         if formation == "behind":
             qx, qy = fp.to_local(*lp.to_world(-lead.params.length_m / 2, 0.0))
             ahead = qx - f.params.length_m / 2
+            # The plate: (qx − s·sin θ, qy + s·cos θ), |s| ≤ half the leader's width.
+            on_plate = all(
+                _ray_meets_plate(
+                    sensors[n].y_m - qy, lead.params.width_m / 2, theta, qx - sensors[n].x_m, spread
+                )
+                for n in ("bb", "cc")
+            )
             return FormationTruth(
                 gap_cm=ahead * 100,
                 bearing_deg=math.degrees(math.atan2(qy, ahead)),
                 lateral_cm=qy * 100,
                 heading_error_deg=heading_error,
+                pair_on_plate=on_plate,
+                axis_gap_cm=(ahead + qy * math.tan(theta)) * 100,
             )
         if formation == "beside":
             qx, qy = fp.to_local(*lp.to_world(0.0, lead.params.width_m / 2))
             right = -qy - f.params.width_m / 2
+            # The side: (qx + s·cos θ, qy + s·sin θ), |s| ≤ half the leader's length.
+            on_plate = all(
+                _ray_meets_plate(
+                    sensors[n].x_m - qx,
+                    lead.params.length_m / 2,
+                    theta,
+                    sensors[n].y_m - qy,
+                    spread,
+                )
+                for n in ("dd", "ee")
+            )
             return FormationTruth(
                 gap_cm=right * 100,
                 bearing_deg=math.degrees(math.atan2(qx, right)),
                 lateral_cm=qx * 100,
                 heading_error_deg=heading_error,
+                pair_on_plate=on_plate,
+                axis_gap_cm=(right + qx * math.tan(theta)) * 100,
             )
         raise ValueError(f"formation must be behind or beside, got {formation!r}")
+
+
+def _ray_meets_plate(
+    across_m: float, half_m: float, theta_rad: float, ahead_m: float, spread: float
+) -> bool:
+    """A beam whose centre line passes ``across_m`` from a plate's centre (measured
+    across the beam), ``ahead_m`` > 0 in front of the sensor, reaches the plate
+    (turned by ``theta_rad``, ``half_m`` either side of its centre); ``spread`` is the
+    tangent of the beam's half-angle."""
+    cos_t = math.cos(theta_rad)
+    if ahead_m <= 0 or abs(cos_t) < 1e-6:
+        return False
+    return abs(across_m / cos_t) <= half_m + ahead_m * spread
