@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from emir_console.calibrate import simulated_calibration
 from emir_console.formation import FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import JoystickReading, LeaderMapping, ScriptRow, load_script
@@ -136,7 +137,7 @@ def world_options(draw: Draw, mode: str) -> dict[str, Any]:
         "start_lateral_error_cm": draw.start_lateral_error_cm,
         "start_heading_error_deg": draw.start_heading_error_deg,
     }
-    if mode == "world":
+    if mode in ("world", "calibrated"):
         world["vary_seed"] = draw.vary_seed
     return world
 
@@ -166,14 +167,18 @@ def reproduce(draw: Draw, controller: str, guard: bool, mode: str, sweep_seed: i
         # "=" so that a negative gap parses as a value
         "--start-offset=" + ",".join(f"{x:g}" for x in offset),
     ]
-    if mode == "world":
+    if mode in ("world", "calibrated"):
         parts.append(f"--vary {draw.vary_seed}")
+    if mode == "calibrated":
+        parts.append("--calibrate")
     if not guard:
         parts.append("--no-guard")
     rerun = f"python benchmarks/robustness.py --seed {sweep_seed} --rerun {draw.index}"
     rerun += f" --controller {controller}" + ("" if guard else " --no-guard")
     if mode == "nominal":
         rerun += " --nominal-plants"
+    if mode == "calibrated":
+        rerun += " --calibrated"
     return f"{' '.join(parts)}\n{rerun}"
 
 
@@ -190,6 +195,13 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
     mapping = LeaderMapping(turn_limit_pct=draw.turn_limit_pct)
     world = world_options(draw, mode)
     started = time.perf_counter()
+    calibration = (
+        simulated_calibration(
+            ROBOTS, FormationMode(draw.formation), seed=draw.seed, vary_seed=draw.vary_seed
+        )
+        if mode == "calibrated"
+        else {}
+    )
     options = RunOptions(
         script=script,
         robots=ROBOTS,
@@ -199,13 +211,16 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
         seed=draw.seed,
         world=dict(world),
         guard=guard,
+        calibration=calibration,
     )
     summary = run_simulated(options)
     wall_s = time.perf_counter() - started
     sim = World(WorldConfig(robots=ROBOTS, formation=draw.formation, seed=draw.seed, **world))
     plant = sim.params(ROBOTS[0])
     plants = (
-        {name: describe_variation(sim.params(name)) for name in ROBOTS} if mode == "world" else None
+        {name: describe_variation(sim.params(name)) for name in ROBOTS}
+        if mode in ("world", "calibrated")
+        else None
     )
     asked = asked_path_m(script, mapping, plant.full_speed_mps)
     follower = summary["followers"][ROBOTS[1]]
@@ -214,7 +229,8 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
     bearing = truth.get("bearing_error_deg") or {}
     return {
         **dataclasses.asdict(draw),
-        "vary_applied": mode == "world",
+        "vary_applied": mode in ("world", "calibrated"),
+        "calibrated": mode == "calibrated",
         "controller": controller,
         "guard": guard,
         "collisions": summary["collisions"],
@@ -548,8 +564,23 @@ def git_state() -> str:
     return head + (" (with uncommitted changes under emir_console/)" if dirty else "")
 
 
-def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[list[str], list[str]]:
+def marks(mode: str) -> tuple[str, str]:
+    """The report section's markers: the calibrated sweep has its own section."""
+    if mode == "calibrated":
+        return "<!-- robustness-calibrated:start -->", "<!-- robustness-calibrated:end -->"
+    return MARK_START, MARK_END
+
+
+def report(
+    records: Sequence[dict[str, Any]], meta: dict[str, Any], mode: str = "world"
+) -> tuple[list[str], list[str]]:
     """(terminal lines, markdown lines) of the whole sweep."""
+    start, end = marks(mode)
+    title = (
+        "## Robustness (Monte Carlo), rangers calibrated first"
+        if mode == "calibrated"
+        else "## Robustness (Monte Carlo)"
+    )
     shipped = select(records, *VARIANTS[0])
     checks = sorted(targets(shipped), key=lambda c: c[0])  # failures first
     failed = sum(1 for ok, _ in checks if not ok)
@@ -572,8 +603,8 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         *worst_lines(shipped),
     ]
     md = [
-        MARK_START,
-        "## Robustness (Monte Carlo)",
+        start,
+        title,
         "",
         f"Generated {meta['date']} on commit {meta['commit']} by `benchmarks/robustness.py`:"
         f" {meta['draws']} draws × {len(VARIANTS)} controller variants = {len(records)} runs"
@@ -626,18 +657,20 @@ def report(records: Sequence[dict[str, Any]], meta: dict[str, Any]) -> tuple[lis
         "",
         *worst_lines(shipped),
         "",
-        MARK_END,
+        end,
     ]
     return term, md
 
 
 def write_section(path: Path, section: Sequence[str]) -> None:
-    """Replace the marked robustness section of the report, or append it."""
+    """Replace the marked robustness section of the report (its first line is the start
+    marker, its last the end marker), or append it."""
     text = path.read_text(encoding="utf-8") if path.exists() else ""
     block = "\n".join(section)
-    start, end = text.find(MARK_START), text.find(MARK_END)
+    mark_start, mark_end = section[0], section[-1]
+    start, end = text.find(mark_start), text.find(mark_end)
     if start >= 0 and end > start:
-        text = text[:start] + block + text[end + len(MARK_END) :]
+        text = text[:start] + block + text[end + len(mark_end) :]
     else:
         text = text.rstrip("\n") + ("\n\n" if text else "") + block + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -663,11 +696,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--nominal-plants", action="store_true", help="no plant variation (to compare)"
     )
+    parser.add_argument(
+        "--calibrated",
+        action="store_true",
+        help="varied plants whose rangers are calibrated first, as a lab would"
+        " (emir-console calibrate; run --calibrate)",
+    )
     parser.add_argument("--rerun", type=int, metavar="INDEX", help="run one draw, print summary")
     parser.add_argument("--controller", default="default", help="with --rerun (default)")
     parser.add_argument("--no-guard", action="store_true", help="with --rerun: guard off")
     args = parser.parse_args(argv)
-    mode = "nominal" if args.nominal_plants else "world"
+    mode = "nominal" if args.nominal_plants else "calibrated" if args.calibrated else "world"
 
     if args.rerun is not None:
         draw = make_draw(args.seed, args.rerun)
@@ -692,6 +731,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         command += f" --runs {args.runs}"
     if args.nominal_plants:
         command += " --nominal-plants"
+    if args.calibrated:
+        command += " --calibrated"
     if args.seed:
         command += f" --seed {args.seed}"
     meta = {
@@ -705,9 +746,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "variation": {
             "world": "WorldConfig(vary_seed=…)",
             "nominal": "not applied: --nominal-plants, every plant nominal",
+            "calibrated": "WorldConfig(vary_seed=…), each follower's formation pair"
+            " calibrated at 17 cm before the run (--calibrated)",
         }[mode],
     }
-    term, md = report(records, meta)
+    term, md = report(records, meta, mode)
     print("\n".join(term))
     log(f"{len(records)} runs in {elapsed:.1f} s")
     if args.json:

@@ -39,6 +39,8 @@ CONTACT_M = 0.003
 """Bodies closer than this are in contact."""
 RELEASE_M = 0.01
 """A contact ends once the bodies are this far apart (hysteresis)."""
+FACE_TOLERANCE_M = 0.005
+"""A ranger's hit within this of a face (or of its ends) is on that face."""
 
 Wall = tuple[float, float, float, float]
 """A wall segment (x1, y1, x2, y2) in metres."""
@@ -123,10 +125,9 @@ class FormationTruth:
     heading_error_deg: leader heading minus follower heading, + = leader turned
     counter-clockwise.
 
-    pair_on_plate: both beams of the formation's ranger pair (bb/cc behind, dd/ee
-    beside) reach the leader's rear plate (behind) or left side (beside), in front
-    of the rangers: each beam's centre line meets it within its edges widened by the
-    beam's half-width there (the Sharp reads the nearest thing in its beam).
+    pair_on_plate: both rangers of the formation's pair (bb/cc behind, dd/ee beside)
+    read the leader's rear plate (behind) or left side (beside): the nearest thing in
+    each beam is on that face, not on the leader's other faces, nor elsewhere.
     """
 
     gap_cm: float
@@ -498,24 +499,29 @@ class World:
 
     # ----------------------------------------------------------------- truth
 
+    @staticmethod
+    def _sees_face(ray: RayView, pose: Pose, params: RobotParams, face: str) -> bool:
+        """The ranger's nearest hit is on the leader's rear plate or left side (its
+        corners included), not on another face, another body or nothing."""
+        if not math.isfinite(ray.length_m):
+            return False
+        x, y = pose.to_local(*ray.end_xy)
+        half_l, half_w = params.length_m / 2, params.width_m / 2
+        if face == "rear":
+            return abs(x + half_l) <= FACE_TOLERANCE_M and abs(y) <= half_w + FACE_TOLERANCE_M
+        return abs(y - half_w) <= FACE_TOLERANCE_M and abs(x) <= half_l + FACE_TOLERANCE_M
+
     def formation_error(self, follower: str, leader: str, formation: str) -> FormationTruth:
         """True errors of ``follower`` holding ``formation`` on ``leader`` (see FormationTruth)."""
         f, lead = self._robot(follower), self._robot(leader)
         fp, lp = f.pose, lead.pose
         heading_error = math.degrees(wrap_angle_rad(lp.heading_rad - fp.heading_rad))
-        sensors = {spec.name: spec for spec in f.params.sensor_layout.sensors}
         theta = math.radians(heading_error)
-        spread = math.tan(math.radians(f.params.sharp.cone_half_angle_deg))
+        seen = {ray.sensor: ray for ray in self.rays(follower)}
         if formation == "behind":
             qx, qy = fp.to_local(*lp.to_world(-lead.params.length_m / 2, 0.0))
             ahead = qx - f.params.length_m / 2
-            # The plate: (qx − s·sin θ, qy + s·cos θ), |s| ≤ half the leader's width.
-            on_plate = all(
-                _ray_meets_plate(
-                    sensors[n].y_m - qy, lead.params.width_m / 2, theta, qx - sensors[n].x_m, spread
-                )
-                for n in ("bb", "cc")
-            )
+            on_plate = all(self._sees_face(seen[n], lp, lead.params, "rear") for n in ("bb", "cc"))
             return FormationTruth(
                 gap_cm=ahead * 100,
                 bearing_deg=math.degrees(math.atan2(qy, ahead)),
@@ -527,17 +533,7 @@ class World:
         if formation == "beside":
             qx, qy = fp.to_local(*lp.to_world(0.0, lead.params.width_m / 2))
             right = -qy - f.params.width_m / 2
-            # The side: (qx + s·cos θ, qy + s·sin θ), |s| ≤ half the leader's length.
-            on_plate = all(
-                _ray_meets_plate(
-                    sensors[n].x_m - qx,
-                    lead.params.length_m / 2,
-                    theta,
-                    sensors[n].y_m - qy,
-                    spread,
-                )
-                for n in ("dd", "ee")
-            )
+            on_plate = all(self._sees_face(seen[n], lp, lead.params, "left") for n in ("dd", "ee"))
             return FormationTruth(
                 gap_cm=right * 100,
                 bearing_deg=math.degrees(math.atan2(qx, right)),
@@ -547,16 +543,3 @@ class World:
                 axis_gap_cm=(right + qx * math.tan(theta)) * 100,
             )
         raise ValueError(f"formation must be behind or beside, got {formation!r}")
-
-
-def _ray_meets_plate(
-    across_m: float, half_m: float, theta_rad: float, ahead_m: float, spread: float
-) -> bool:
-    """A beam whose centre line passes ``across_m`` from a plate's centre (measured
-    across the beam), ``ahead_m`` > 0 in front of the sensor, reaches the plate
-    (turned by ``theta_rad``, ``half_m`` either side of its centre); ``spread`` is the
-    tangent of the beam's half-angle."""
-    cos_t = math.cos(theta_rad)
-    if ahead_m <= 0 or abs(cos_t) < 1e-6:
-        return False
-    return abs(across_m / cos_t) <= half_m + ahead_m * spread
