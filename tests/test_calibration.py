@@ -27,6 +27,7 @@ from emir_console.link import RobotLink, VirtualLink
 from emir_console.sim.server import serve_in_background
 from emir_console.sim.variation import vary_params
 from emir_console.sim.world import World
+from tests.conftest import wait_for
 
 
 def sharp_readings(true_cm: float, gain: float, offset_cm: float, n: int = 60, seed: int = 1):
@@ -208,8 +209,11 @@ def test_calibrate_without_an_operator_says_so(monkeypatch) -> None:
 
         with pytest.raises(CalibrationError, match="no operator"):
             measure_real(Plan(("red", "blue")), links, no_operator)
-        # The robots were sent stop before anything else.
-        assert all(server.world.commands_received(n) >= 1 for n in ("red", "blue"))
+        # The robots were sent stop before anything else (the server counts it once
+        # its thread has read it).
+        assert wait_for(
+            lambda: all(server.world.commands_received(n) >= 1 for n in ("red", "blue"))
+        )
     finally:
         for link in links:
             link.close()

@@ -31,7 +31,8 @@ def settle(gov: Governor, command, mode=BEHIND, followers=BLUE, steps=30):
 
 def test_the_smallest_behind_radius_comes_from_the_geometry() -> None:
     """formation-envelope.md: 0.49 m with no margin, ~0.72 m clear of fold-back (12 cm,
-    2 cm from the edges), ~1.06 m at 14 cm; this project's default asks 13 cm."""
+    2 cm from the edges), ~1.06 m at 14 cm; this project's default asks 14 cm (a cm
+    clear of the guard's slow zone, which starts below 13)."""
     cfg = GovernorConfig()
     no_margin = dataclasses.replace(cfg, behind_min_ray_cm=0.0, behind_edge_margin_cm=0.0)
     at_12 = dataclasses.replace(cfg, behind_min_ray_cm=12.0)
@@ -39,7 +40,9 @@ def test_the_smallest_behind_radius_comes_from_the_geometry() -> None:
     assert behind_min_radius_cm(no_margin) == pytest.approx(49, abs=2)
     assert behind_min_radius_cm(at_12) == pytest.approx(74, abs=4)
     assert behind_min_radius_cm(at_14) == pytest.approx(110, abs=6)
-    assert behind_min_radius_cm(at_12) < behind_min_radius_cm(cfg) < behind_min_radius_cm(at_14)
+    at_13 = dataclasses.replace(cfg, behind_min_ray_cm=13.0)
+    assert behind_min_radius_cm(at_12) < behind_min_radius_cm(at_13) < behind_min_radius_cm(cfg)
+    assert behind_min_radius_cm(cfg) == behind_min_radius_cm(at_14)
     # a narrower plate keeps the rays on it only on a gentler turn
     narrow = dataclasses.replace(cfg, robot_width_cm=21.0)
     assert behind_min_radius_cm(narrow) > behind_min_radius_cm(cfg)
@@ -48,7 +51,7 @@ def test_the_smallest_behind_radius_comes_from_the_geometry() -> None:
 def test_behind_the_turn_is_held_to_the_curvature_limit() -> None:
     cfg = GovernorConfig()
     limit = behind_max_rotation_pct(40, cfg)
-    assert 4.0 < limit < 6.0  # R ≥ ~0.9 m at v 40 %
+    assert 3.0 < limit < 4.5  # R ≥ ~1.1 m at v 40 %
     result = settle(Governor(cfg), (40, 10))
     assert result.speed_pct == 40 and result.rotation_pct == math.trunc(limit)
     assert "turn" in result.kinds and "R ≥" in result.message

@@ -6,7 +6,7 @@ Pure: no I/O, no clock. The envelope is derived from the configured geometry
 * **Behind**, a follower holds a steady turn only while both of its forward
   rays stay on the leader's rear plate, clear of its edges and of the
   Sharp's fold-back: that sets a smallest turning radius
-  (:func:`behind_min_radius_cm`, about 0.9 m by default), i.e. a curvature
+  (:func:`behind_min_radius_cm`, about 1.1 m by default), i.e. a curvature
   limit ``|ω| ≤ |v| / R_min``. Standing still that allows no spin at all, so
   a spin behind is refused with a message.
 * **Beside**, each follower rides a concentric circle ``k · (width + gap)``
@@ -54,8 +54,11 @@ class GovernorConfig:
     """Between the two rays of a formation pair."""
     wheel_speed_mps_at_100: float = WHEEL_SPEED_MPS_AT_100
     track_m: float = TRACK_M
-    behind_min_ray_cm: float = 13.0
-    """Behind, in a steady turn the nearer ray must read at least this (fold-back below 12)."""
+    behind_min_ray_cm: float = 14.0
+    """Behind, in a steady turn the nearer ray must read at least this: a centimetre
+    clear of the guard's slow zone (below 13 cm; fold-back latched at 12). At 13 the
+    inner ray of a follower on the tightest allowed curve read 12 cm, the guard
+    stopped it and it fell behind (robustness sweep: 853 guard steps, against 413)."""
     behind_edge_margin_cm: float = 2.0
     """…and both rays must hit the plate this far inside its edges."""
     leader_speed_max_pct: float = 80.0
