@@ -43,6 +43,28 @@ def test_slows_in_proportion_to_the_closing_speed() -> None:
     assert "closing" in fast.actions[0]
 
 
+def test_a_reading_that_jumps_nearer_than_robots_can_close_is_no_closing_speed() -> None:
+    """40 → 17 cm in 0.2 s is 115 cm/s: faster than two robots at full speed close on
+    each other. It is a spike (or something swept into the beam); the follower is not
+    braked for it — the zones still judge how near the reading is."""
+    jump = feed(Guard(), [{"bb": 40, "cc": 17}, {"bb": 17, "cc": 16}])[-1]
+    assert jump.speed_pct == 50 and not jump.active
+    both = feed(Guard(), [{"bb": 45, "cc": 45}, {"bb": 17, "cc": 17}])[-1]
+    assert both.speed_pct == 50
+    near = feed(Guard(), [{"bb": 40, "cc": 40}, {"bb": 12, "cc": 12}])[-1]
+    assert near.speed_pct < 50  # 12 cm is in the slow zone, however it got there
+
+
+def test_a_second_rangers_one_cm_flicker_does_not_confirm_a_spike_closing() -> None:
+    """bb spikes 6 cm nearer while cc flickers by its last whole centimetre: the leader
+    is not closing in, and the follower is not braked (it fell 3-5 cm behind for it)."""
+    spike = feed(Guard(), [{"bb": 19, "cc": 18}, {"bb": 13, "cc": 17}])[-1]
+    assert spike.speed_pct == 50
+    # cc closing by 2 cm in the same step is a second opinion: then it slows
+    real = feed(Guard(), [{"bb": 19, "cc": 19}, {"bb": 15, "cc": 17}])[-1]
+    assert real.speed_pct < 50 and "closing" in real.actions[0]
+
+
 def test_one_spiked_reading_does_not_stop_the_follower() -> None:
     """As Nav2's min_points: a near reading counts once a second ranger or sample agrees."""
     results = feed(Guard(), [{"bb": 17, "cc": 17}, {"bb": 9, "cc": 17}, {"bb": 17, "cc": 17}])

@@ -87,6 +87,10 @@ class GuardConfig:
     """Closing faster than (distance − stop_cm) / this: speed scaled by the time left."""
     closing_noise_cm_s: float = 4.0
     """Two whole-cm readings a sample apart: closing speeds below this are noise."""
+    max_closing_cm_s: float = 80.0
+    """Faster than two robots can close on each other (2 × 30 cm/s + 10 %, and
+    margin): a reading that shrinks faster than this jumped (a spike, or something
+    swept into the beam) — no closing speed; the zones still judge how near it is."""
     max_recede_cm_s: float = 35.0
     """Faster than any robot drives away (30 cm/s + 10 %): a near reading that grows
     faster than this since it was near is fold-back, not an object receding."""
@@ -253,7 +257,9 @@ class Guard:
         for other in group:
             if other != index:
                 closing = self._closing_cm_s(self._rangers[other])
-                if closing is not None and closing > 0:
+                # A second ranger's whole-cm flicker is no confirmation: it must close
+                # by more than the noise allowance again (2 cm in a 5 Hz step).
+                if closing is not None and closing > self.config.closing_noise_cm_s:
                     return True
         return False
 
@@ -267,6 +273,8 @@ class Guard:
             return None
         if a > self.config.slow_cm + 10 and b > self.config.slow_cm + 10:
             return None  # far away: the Sharp's noise there is no closing speed
+        if (a - b) / dt > self.config.max_closing_cm_s:
+            return None  # a jump, not a closing speed
         return (a - b) / dt - self.config.closing_noise_cm_s
 
     # ------------------------------------------------------------- step
