@@ -50,6 +50,7 @@ from robustness import (
     course_script,
     course_turn_limit,
     percentile,
+    write_section,
 )
 
 from emir_console.calibrate import simulated_calibration
@@ -271,17 +272,6 @@ def report(records: Sequence[dict[str, Any]], wall_s: float) -> tuple[list[str],
         MARK_END,
     ]
     return term, md
-
-
-def write_section(path: Path, section: Sequence[str]) -> None:
-    text = path.read_text(encoding="utf-8") if path.exists() else ""
-    block = "\n".join(section)
-    start, end = text.find(MARK_START), text.find(MARK_END)
-    if start >= 0 and end > start:
-        text = text[:start] + block + text[end + len(MARK_END) :]
-    else:
-        text = text.rstrip("\n") + ("\n\n" if text else "") + block + "\n"
-    path.write_text(text, encoding="utf-8")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -100,8 +100,9 @@ class RobotCalibration:
         return RobotCalibration({**self.corrections, **newer.corrections})
 
     def as_dict(self) -> dict[str, dict[str, float]]:
+        """Exactly the values in use (a log's header must let replay correct as live did)."""
         return {
-            name: {"scale": round(c.scale, 4), "offset_cm": round(c.offset_cm, 3)}
+            name: {"scale": c.scale, "offset_cm": c.offset_cm}
             for name, c in sorted(self.corrections.items())
         }
 
@@ -223,7 +224,7 @@ def fit_ranger(stages: Sequence[RangerReadings]) -> RangerFit:
         spreads.append(spread)
     if len(means) == 1:
         ((true_cm, mean),) = means
-        correction = RangerCorrection(1.0, true_cm - mean)
+        correction = RangerCorrection(1.0, round(true_cm - mean, 3))
     else:
         (t1, m1), (t2, m2) = means[0], means[-1]
         if abs(t2 - t1) < SECOND_DISTANCE_MIN_CM:
@@ -236,8 +237,10 @@ def fit_ranger(stages: Sequence[RangerReadings]) -> RangerFit:
                 f"{ranger} read {m1:.1f} cm at both {t1:g} and {t2:g} cm: the target"
                 " did not move in front of it"
             )
-        scale = (t2 - t1) / (m2 - m1)
-        correction = RangerCorrection(scale, t1 - scale * m1)
+        scale = round((t2 - t1) / (m2 - m1), 4)
+        # A ten-thousandth of scale, a hundredth of a millimetre of offset: finer than
+        # any Sharp can tell, and the same numbers in the config, the log and the loop.
+        correction = RangerCorrection(scale, round(t1 - scale * m1, 3))
     _check_fit(ranger, correction, means)
     return RangerFit(
         ranger, correction, tuple(means), used_total, dropped_total, max(spreads, default=0.0)

@@ -21,7 +21,7 @@ from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot
 from emir_console.formation import FormationMode
 from emir_console.joystick import LeaderMapping, ScriptedJoystick, ScriptRow
 from emir_console.link import RobotLink, VirtualLink
-from emir_console.metrics import LOST_CM
+from emir_console.metrics import LOST_CM, TruthSample
 from emir_console.record import Recorder
 
 PHYSICS_STEP_S = 0.01
@@ -119,26 +119,17 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
                     pair = (1, 2) if options.formation is FormationMode.BEHIND else (3, 4)
                     true_cm = world.true_distances_cm(name)
                     visible = any(true_cm[j] <= LOST_CM for j in pair)
-                    figures.add_truth(
-                        name,
-                        truth.gap_cm,
-                        truth.bearing_deg,
-                        visible,
-                        truth.heading_error_deg,
-                        truth.pair_on_plate,
-                        truth.axis_gap_cm,
+                    sample = TruthSample(
+                        gap_cm=truth.gap_cm,
+                        bearing_deg=truth.bearing_deg,
+                        visible=visible,
+                        heading_error_deg=truth.heading_error_deg,
+                        pair_on_plate=truth.pair_on_plate,
+                        axis_gap_cm=truth.axis_gap_cm,
                     )
+                    figures.add_truth(name, sample)
                     if recorder is not None:
-                        recorder.truth(
-                            world.now_s,
-                            name,
-                            truth.gap_cm,
-                            truth.bearing_deg,
-                            visible,
-                            truth.heading_error_deg,
-                            truth.pair_on_plate,
-                            truth.axis_gap_cm,
-                        )
+                        recorder.truth(world.now_s, name, sample)
         world.step(PHYSICS_STEP_S)
         for link in links:
             link.pump()

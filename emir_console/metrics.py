@@ -118,6 +118,42 @@ def _gap_and_angle(s1: float, s2: float, spacing_cm: float) -> tuple[float, floa
 
 
 @dataclass(frozen=True)
+class TruthSample:
+    """Ground truth of one follower at one control step (the simulator's; logged as a
+    ``truth`` record, docs/log-format.md)."""
+
+    gap_cm: float
+    """To the centre of the leader's plate."""
+    bearing_deg: float
+    """Of that centre."""
+    visible: bool
+    """A ranger of the pair truly sees the leader within 65 cm."""
+    heading_error_deg: float | None = None
+    """The leader's heading relative to the follower's: the true plate angle."""
+    pair_on_plate: bool | None = None
+    """Both beams of the pair read the leader's plate."""
+    axis_gap_cm: float | None = None
+    """The gap on the follower's centre line: what the pair's mean measures."""
+
+    def record(self) -> dict[str, object]:
+        """The fields of a ``truth`` log record (the optional ones when known)."""
+        out: dict[str, object] = {
+            # Unrounded: replay must give the live run's figures to the last digit.
+            "gap_cm": self.gap_cm,
+            "bearing_deg": self.bearing_deg,
+            "visible": self.visible,
+        }
+        for key, value in (
+            ("heading_error_deg", self.heading_error_deg),
+            ("on_plate", self.pair_on_plate),
+            ("axis_gap_cm", self.axis_gap_cm),
+        ):
+            if value is not None:
+                out[key] = value
+        return out
+
+
+@dataclass(frozen=True)
 class PairSample:
     """One status packet's measurement, filtered; the figures average only valid ones."""
 
@@ -252,15 +288,7 @@ class FollowerMetrics:
         self._loss_run = 0
         self._in_place = None
 
-    def add_truth(
-        self,
-        gap_cm: float,
-        bearing_deg: float,
-        visible: bool,
-        heading_error_deg: float | None = None,
-        pair_on_plate: bool | None = None,
-        axis_gap_cm: float | None = None,
-    ) -> None:
+    def add_truth(self, truth: TruthSample) -> None:
         """Ground truth at one control step (simulator only).
 
         In formation, as the rangers define it: the gap along the follower's centre
@@ -268,6 +296,9 @@ class FollowerMetrics:
         plate. A truth record without them (an older log) falls back to the gap to
         the plate's centre and the bearing within ±10°.
         """
+        gap_cm, bearing_deg, visible = truth.gap_cm, truth.bearing_deg, truth.visible
+        heading_error_deg, axis_gap_cm = truth.heading_error_deg, truth.axis_gap_cm
+        pair_on_plate = truth.pair_on_plate
         self.truth_samples += 1
         self.truth_gap.add(gap_cm - self.reference_gap_cm)
         self.truth_bearing.add(bearing_deg)
@@ -351,22 +382,11 @@ class RunFigures:
                 t = _corrected(t, calibration)
             return metrics.add_telemetry(t, formation)
 
-    def add_truth(
-        self,
-        robot: str,
-        gap_cm: float,
-        bearing_deg: float,
-        visible: bool,
-        heading_error_deg: float | None = None,
-        pair_on_plate: bool | None = None,
-        axis_gap_cm: float | None = None,
-    ) -> None:
+    def add_truth(self, robot: str, truth: TruthSample) -> None:
         metrics = self.followers.get(robot)
         if metrics is not None:
             with self._lock:
-                metrics.add_truth(
-                    gap_cm, bearing_deg, visible, heading_error_deg, pair_on_plate, axis_gap_cm
-                )
+                metrics.add_truth(truth)
 
     def view(self, robot: str) -> MeasuredView | None:
         """The follower's latest sample and running figures, for a panel."""

@@ -31,6 +31,7 @@ from typing import IO, Any
 from emir_console.calibration import CalibrationError, RobotCalibration, calibration_from_table
 from emir_console.control import LoopSnapshot
 from emir_console.formation import ControlTerms
+from emir_console.metrics import TruthSample
 from emir_console.protocol import Frame, Telemetry
 
 SCHEMA = "emir-console-log/1"
@@ -154,33 +155,8 @@ class Recorder:
                 self._events_seen = event.seq
         self._write(_finite(step_record(snapshot)), flush=True)
 
-    def truth(
-        self,
-        t_s: float,
-        robot: str,
-        gap_cm: float,
-        bearing_deg: float,
-        visible: bool,
-        heading_error_deg: float | None = None,
-        pair_on_plate: bool | None = None,
-        axis_gap_cm: float | None = None,
-    ) -> None:
-        record: dict[str, Any] = {
-            "type": "truth",
-            "t": round(t_s, 4),
-            "robot": robot,
-            # Unrounded: replay must give the live run's figures to the last digit.
-            "gap_cm": gap_cm,
-            "bearing_deg": bearing_deg,
-            "visible": visible,
-        }
-        if heading_error_deg is not None:
-            record["heading_error_deg"] = heading_error_deg
-        if pair_on_plate is not None:
-            record["on_plate"] = pair_on_plate
-        if axis_gap_cm is not None:
-            record["axis_gap_cm"] = axis_gap_cm
-        self._write(record)
+    def truth(self, t_s: float, robot: str, truth: TruthSample) -> None:
+        self._write({"type": "truth", "t": round(t_s, 4), "robot": robot, **truth.record()})
 
     def close(self, reason: str = "end of run") -> None:
         self._write({"type": "end", "t": self._last_t, "reason": reason}, flush=True)

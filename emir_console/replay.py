@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from emir_console.formation import FormationMode
-from emir_console.metrics import RunFigures
+from emir_console.metrics import RunFigures, TruthSample
 from emir_console.protocol import PacketError, Telemetry, decode_packet
 from emir_console.record import LogError, header_calibration, read_log
 
@@ -54,25 +54,12 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
             robot = str(record.get("robot"))
             if robot in figures.followers:
                 try:
-                    gap_cm, bearing_deg = float(record["gap_cm"]), float(record["bearing_deg"])
-                    heading = record.get("heading_error_deg")
-                    heading = None if heading is None else float(heading)
-                    axis = record.get("axis_gap_cm")
-                    axis = None if axis is None else float(axis)
+                    truth = _truth(record)
                 except (KeyError, TypeError, ValueError):
                     raise LogError(
                         f"{path}:{number}: a truth record needs numbers gap_cm and bearing_deg"
                     ) from None
-                on_plate = record.get("on_plate")
-                figures.add_truth(
-                    robot,
-                    gap_cm,
-                    bearing_deg,
-                    bool(record.get("visible", True)),
-                    heading,
-                    None if on_plate is None else bool(on_plate),
-                    axis,
-                )
+                figures.add_truth(robot, truth)
         elif kind == "event":
             events += 1
         elif kind == "end":
@@ -88,3 +75,21 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         "complete": ended,
         "followers": figures.summary(),
     }
+
+
+def _truth(record: dict[str, Any]) -> TruthSample:
+    """A logged ``truth`` record (older logs lack the last three fields)."""
+
+    def optional(key: str) -> float | None:
+        value = record.get(key)
+        return None if value is None else float(value)
+
+    on_plate = record.get("on_plate")
+    return TruthSample(
+        gap_cm=float(record["gap_cm"]),
+        bearing_deg=float(record["bearing_deg"]),
+        visible=bool(record.get("visible", True)),
+        heading_error_deg=optional("heading_error_deg"),
+        pair_on_plate=None if on_plate is None else bool(on_plate),
+        axis_gap_cm=optional("axis_gap_cm"),
+    )

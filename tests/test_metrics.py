@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from emir_console.calibrate import simulated_calibration
 from emir_console.calibration import RangerCorrection, RobotCalibration
 from emir_console.formation import FormationMode
 from emir_console.headless import RunOptions, run_simulated
@@ -163,7 +164,10 @@ def test_run_figures_apply_the_calibration_and_ignore_packets_while_off() -> Non
 
 def test_the_same_log_gives_the_same_figures_headless_and_in_replay(tmp_path: Path) -> None:
     log = tmp_path / "run.jsonl"
-    calibration = {"blue": RobotCalibration({"bb": RangerCorrection(1.02, -0.6)})}
+    # A fitted calibration, as run --calibrate makes: its numbers must reach the log
+    # exactly (a header that rounded them made replay differ in the third decimal).
+    calibration = simulated_calibration(("red", "blue"), BEHIND, vary_seed=4)
+    assert calibration["blue"].correction("bb").offset_cm != 0.0
     summary = run_simulated(
         RunOptions(
             script=parse_script("t,x,y\n0,0,40\n3,40,40\n6,0,0\n"),

@@ -17,6 +17,7 @@ from emir_console.formation import FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import ScriptedJoystick, parse_script
 from emir_console.link import VirtualLink
+from emir_console.metrics import TruthSample
 from emir_console.protocol import decode_packet
 from emir_console.record import SCHEMA, LogError, Recorder, read_log
 from emir_console.replay import summarise_log
@@ -201,7 +202,7 @@ def test_recorder_is_safe_from_several_threads(tmp_path: Path) -> None:
 
     def writer(k: int) -> None:
         for i in range(200):
-            recorder.truth(float(i), f"robot{k}", 17.0 + i, 0.5, True)
+            recorder.truth(float(i), f"robot{k}", TruthSample(17.0 + i, 0.5, True))
 
     threads = [threading.Thread(target=writer, args=(k,)) for k in range(4)]
     for thread in threads:
