@@ -325,7 +325,9 @@ is the mean).
   straight to the right (+ = ahead). It is *not* the relative heading of
   the two robots: a follower parallel to the leader but 3 cm off its track
   has a bearing error of 10° at a 17 cm gap.
-* **In formation**: |gap error| ≤ 3 cm and |bearing| ≤ 10°.
+* **In formation**: the gap on the follower's centre line within ±3 cm and both
+  beams of the formation pair on the leader's plate (the rangers' own definition,
+  docs/log-format.md; before 2026-12-15: |gap error| ≤ 3 cm and |bearing| ≤ 10°).
 * **Loss event**: a transition into "neither ranger of the formation's pair
   sees the leader" (both true pair distances > 65 cm).
 * **Collisions**: robot–robot contact events.
