@@ -9,12 +9,14 @@ clock. No UI: the replay viewer (replay_view.py) and reports build on it.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from emir_console.calibration import RobotCalibration
 from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
 from emir_console.joystick import JoystickReading
 from emir_console.link_types import LinkState, LinkStats
@@ -63,6 +65,9 @@ class RecordedRun:
     the log's packets fed to the same :class:`~emir_console.metrics.RunFigures`."""
     figures: RunFigures | None = None
     """Those figures over the whole log."""
+    calibration: dict[str, RobotCalibration] = field(default_factory=dict)
+    """The ranger corrections the run used (its header's): the panels show corrected
+    readings, as the live console did."""
 
     @classmethod
     def load(cls, path: str | Path) -> RecordedRun:
@@ -77,7 +82,8 @@ class RecordedRun:
             raise LogError(f"{path}:1: the header names no robots")
         run = cls(path, robots, str(header.get("source", "")))
         run.telemetry = {name: ([], []) for name in robots}
-        figures = run.figures = RunFigures(robots, header_calibration(header, path))
+        run.calibration = header_calibration(header, path)
+        figures = run.figures = RunFigures(robots, run.calibration)
         formation, broken = FormationMode.OFF, False
         for number, record in enumerate(records, start=2):
             kind, t = record["type"], record.get("t")
@@ -140,6 +146,11 @@ class RecordedRun:
             times, frames = self.telemetry[name]
             j = bisect.bisect_right(times, now) - 1
             latest = frames[j] if j >= 0 else None
+            calibration = self.calibration.get(name)
+            if latest is not None and calibration is not None and not calibration.identity:
+                latest = dataclasses.replace(
+                    latest, distances_cm=calibration.apply(latest.distances_cm)
+                )
             age = now - times[j] if j >= 0 else None
             recent = bisect.bisect_right(times, now) - bisect.bisect_right(times, now - 2.0)
             command = step.get("commands", {}).get(name)

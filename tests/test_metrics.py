@@ -3,6 +3,7 @@ headless and in replay."""
 
 from __future__ import annotations
 
+import bisect
 import math
 from pathlib import Path
 
@@ -186,6 +187,12 @@ def test_the_same_log_gives_the_same_figures_headless_and_in_replay(tmp_path: Pa
     }
     shown = [m["blue"] for m in run.measured if m["blue"] is not None]
     assert shown and shown[-1].valid_pct is not None
+    # Its panels show the readings corrected, as the live console's did.
+    snap = run.snapshot_at(run.end_s)
+    times, frames = run.telemetry["blue"]
+    raw = frames[bisect.bisect_right(times, snap.t_s) - 1].distances_cm
+    assert snap.robots[1].telemetry.distances_cm == calibration["blue"].apply(raw)
+    assert snap.robots[1].telemetry.distances_cm != raw
 
 
 def test_a_log_without_the_calibration_would_give_other_figures(tmp_path: Path) -> None:
