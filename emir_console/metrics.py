@@ -194,9 +194,6 @@ class PairFilter:
         self.spacing_cm = spacing_cm
         self._windows = (_RangerWindow(), _RangerWindow())
 
-    def reset(self) -> None:
-        self._windows = (_RangerWindow(), _RangerWindow())
-
     def add(self, s1: float, s2: float) -> PairSample:
         (v1, why1), (v2, why2) = self._windows[0].add(s1), self._windows[1].add(s2)
         if v1 is None or v2 is None:
