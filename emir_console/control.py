@@ -480,6 +480,7 @@ class ControlLoop:
                 requested=requested[i],
                 guard=guard_actions[i],
                 measured=self.figures.view(link.name) if formation_on else None,
+                calibrated=not self.config.calibration.get(link.name, RobotCalibration()).identity,
             )
             for i, link in enumerate(self.links)
         )

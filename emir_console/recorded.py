@@ -185,6 +185,7 @@ class RecordedRun:
                     requested=_pair(step.get("requested", {}).get(name)),
                     guard=tuple(step.get("guard", {}).get(name, ())),
                     measured=self.measured[index].get(name),
+                    calibrated=calibration is not None and not calibration.identity,
                 )
             )
         stick = step.get("joystick")

@@ -65,6 +65,8 @@ class RobotView:
     """What the controller (or, for the leader, the governor) asked before the guard."""
     guard: tuple[str, ...] = ()
     """What the guard changed this step (empty: nothing)."""
+    calibrated: bool = False
+    """Its readings here are corrected by its ranger calibration (the panel says so)."""
     measured: MeasuredView | None = None
     """A follower's measured figures (filtered gap and plate angle, time in formation)
     while the formation is on; None for the leader and with the formation off."""

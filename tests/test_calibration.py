@@ -130,6 +130,7 @@ def test_the_loop_gives_its_controllers_calibrated_readings() -> None:
             snap = loop.step(world.now_s)
             raw = links[1].latest()[0].distances_cm
             seen = snap.robots[1].telemetry.distances_cm
+            assert snap.robots[1].calibrated == bool(calibration)
             shifts.append((raw[1] - seen[1], raw[2] - seen[2]))
         return loop, shifts
 

@@ -193,6 +193,7 @@ def test_the_same_log_gives_the_same_figures_headless_and_in_replay(tmp_path: Pa
     raw = frames[bisect.bisect_right(times, snap.t_s) - 1].distances_cm
     assert snap.robots[1].telemetry.distances_cm == calibration["blue"].apply(raw)
     assert snap.robots[1].telemetry.distances_cm != raw
+    assert snap.robots[1].calibrated and not snap.robots[0].calibrated
 
 
 def test_a_log_without_the_calibration_would_give_other_figures(tmp_path: Path) -> None:

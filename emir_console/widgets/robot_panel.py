@@ -57,7 +57,7 @@ class RobotPanel(LinesWidget):
         )
         self.set_class(lost, "-lost")
         self.set_class(not lost and (view.battery != "ok" or bool(view.guard)), "-warning")
-        title = f"{self.robot} · {view.role}"
+        title = f"{self.robot} · {view.role}" + (" · calibrated" if view.calibrated else "")
         if self.border_title != title:
             self.border_title = title
         subtitle = self._link_word(view)
