@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -246,3 +247,31 @@ def test_fit_names_the_robot_and_the_ranger() -> None:
     assert stages[0]["blue"]["bb"].readings_cm
     with pytest.raises(CalibrationError, match="blue: dd gave 0 usable readings"):
         fit(plan, beside_view)
+
+
+def test_run_calibrate_measures_simulated_robots_first(tmp_path: Path, capsys) -> None:
+    """run --calibrate: the log's header carries the fitted tables, the figures use them."""
+    script = tmp_path / "course.csv"
+    script.write_text("t,x,y\n0,0,30\n3,0,0\n", encoding="utf-8")
+    log = tmp_path / "run.jsonl"
+    argv = ["run", "--headless", "--script", str(script), "--vary", "33", "--log", str(log)]
+    assert cli.main([*argv, "--calibrate"]) == 0
+    calibrated = json.loads(capsys.readouterr().out)
+    header = json.loads(log.read_text(encoding="utf-8").splitlines()[0])
+    assert set(header["config"]["calibration"]["blue"]) == {"bb", "cc"}
+    assert cli.main(argv) == 0
+    plain = json.loads(capsys.readouterr().out)
+    # This plant's pair reads 1.4 cm apart at the same plate: calibrated, the plate
+    # angle the figures see is smaller.
+    blue_cal, blue_plain = calibrated["followers"]["blue"], plain["followers"]["blue"]
+    assert blue_cal["plate_angle_deg"]["rms"] < blue_plain["plate_angle_deg"]["rms"]
+
+
+def test_run_calibrate_is_refused_for_real_robots(tmp_path: Path, capsys) -> None:
+    script = tmp_path / "course.csv"
+    script.write_text("t,x,y\n0,0,30\n3,0,0\n", encoding="utf-8")
+    argv = ["run", "--headless", "--script", str(script), "--port", "red=loop://"]
+    assert cli.main([*argv, "--calibrate"]) == 2
+    err = capsys.readouterr().err
+    assert "--calibrate measures simulated robots" in err
+    assert "emir-console calibrate --port" in err
