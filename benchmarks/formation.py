@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import math
+import re
 import statistics
 import sys
 import time
@@ -419,18 +420,16 @@ def write_report(
     return failed
 
 
-KEPT_MARKS = (("<!-- robustness:start -->", "<!-- robustness:end -->"),)
-"""Sections other scripts write into the report (benchmarks/robustness.py); kept as they are."""
+KEPT_SECTION = re.compile(r"<!-- ([\w-]+):start -->.*?<!-- \1:end -->", re.DOTALL)
+"""The sections other benchmarks write into the report (robustness, measurement, …)."""
 
 
 def _kept_sections(path: Path) -> list[str]:
-    """The marked sections of the current report, to carry over when it is rewritten."""
+    """Every marked section of the current report, to carry over when it is rewritten."""
     text = path.read_text(encoding="utf-8") if path.exists() else ""
     kept: list[str] = []
-    for start_mark, end_mark in KEPT_MARKS:
-        start, end = text.find(start_mark), text.find(end_mark)
-        if start >= 0 and end > start:
-            kept += [text[start : end + len(end_mark)], ""]
+    for match in KEPT_SECTION.finditer(text):
+        kept += [match.group(0), ""]
     return kept
 
 
