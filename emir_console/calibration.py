@@ -23,12 +23,13 @@ plate turned 12° that is not, and steers to it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from emir_console.protocol import IR_MAX_CM, IR_MIN_CM
+from emir_console.protocol import IR_MAX_CM, IR_MIN_CM, Telemetry
 
 RANGER_NAMES = ("aa", "bb", "cc", "dd", "ee", "ff")
 """The six rangers in status order (``Telemetry.distances_cm``)."""
@@ -90,6 +91,12 @@ class RobotCalibration:
     def identity(self) -> bool:
         return all(c.identity for c in self.corrections.values())
 
+    def correct(self, telemetry: Telemetry) -> Telemetry:
+        """A status packet with its six readings corrected (itself if nothing to correct)."""
+        if self.identity:
+            return telemetry
+        return dataclasses.replace(telemetry, distances_cm=self.apply(telemetry.distances_cm))
+
     def apply(self, distances_cm: Sequence[float]) -> tuple[float, ...]:
         """The six readings corrected."""
         pairs = zip(RANGER_NAMES, distances_cm, strict=True)
@@ -113,6 +120,13 @@ class RobotCalibration:
             scale, offset = values["scale"], values["offset_cm"]
             lines.append(f"{name} = {{ scale = {scale}, offset_cm = {offset} }}")
         return "\n".join(lines) + "\n"
+
+
+def calibrations_record(
+    calibrations: Mapping[str, RobotCalibration],
+) -> dict[str, dict[str, dict[str, float]]]:
+    """The calibrations a log header records (robots with no correction left out)."""
+    return {name: c.as_dict() for name, c in calibrations.items() if not c.identity}
 
 
 def calibration_from_table(table: object, where: str) -> RobotCalibration:

@@ -200,6 +200,10 @@ class ControlLoop:
         """Per kind of shaping (turn, spin, speed, …): steps in which the governor acted."""
         self.disarm_listeners: list[Callable[[], None]] = []
         """Called on every disarm (a latched keyboard set-point zeroes itself)."""
+        self._calibrated = frozenset(
+            name for name, c in self.config.calibration.items() if not c.identity
+        )
+        """Robots whose readings the loop corrects (their panels say so)."""
         self.figures = RunFigures(
             [link.name for link in self.links],
             self.config.calibration,
@@ -480,7 +484,7 @@ class ControlLoop:
                 requested=requested[i],
                 guard=guard_actions[i],
                 measured=self.figures.view(link.name) if formation_on else None,
-                calibrated=not self.config.calibration.get(link.name, RobotCalibration()).identity,
+                calibrated=link.name in self._calibrated,
             )
             for i, link in enumerate(self.links)
         )
@@ -575,8 +579,8 @@ class ControlLoop:
     def _oriented(self, index: int, t: Telemetry) -> Telemetry:
         """A robot's status as the controllers use it: calibrated, and turned back if flipped."""
         calibration = self.config.calibration.get(self.links[index].name)
-        if calibration is not None and not calibration.identity:
-            t = dataclasses.replace(t, distances_cm=calibration.apply(t.distances_cm))
+        if calibration is not None:
+            t = calibration.correct(t)
         if self.links[index].name in self.config.flip_rotation:
             # Everything that turns with the robot turns the other way in its reports.
             return dataclasses.replace(

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from emir_console.calibration import RobotCalibration
+from emir_console.calibration import RobotCalibration, calibrations_record
 from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot
-from emir_console.formation import FormationMode
+from emir_console.formation import FormationMode, SensorPairs
 from emir_console.joystick import LeaderMapping, ScriptedJoystick, ScriptRow
 from emir_console.link import RobotLink, VirtualLink
 from emir_console.metrics import LOST_CM, TruthSample
@@ -116,7 +116,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
             if snap is not None and snap.formation is not FormationMode.OFF and not snap.broken:
                 for i, name in enumerate(options.robots[1:], start=1):
                     truth = world.formation_error(name, options.robots[i - 1], formation_name)
-                    pair = (1, 2) if options.formation is FormationMode.BEHIND else (3, 4)
+                    pair = SensorPairs().pair(options.formation)
                     true_cm = world.true_distances_cm(name)
                     visible = any(true_cm[j] <= LOST_CM for j in pair)
                     sample = TruthSample(
@@ -236,9 +236,7 @@ def _recorder(options: RunOptions, source: str) -> Recorder | None:
         "seed": options.seed,
     }
     if options.calibration:
-        config["calibration"] = {
-            name: c.as_dict() for name, c in options.calibration.items() if not c.identity
-        }
+        config["calibration"] = calibrations_record(options.calibration)
     vary = options.world.get("vary_seed")
     if not options.ports and vary is not None:  # nominal logs stay as they were
         config["vary"] = vary

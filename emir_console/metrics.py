@@ -31,7 +31,6 @@ spike is not averaged in; it is counted as rejected).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 import statistics
 from collections import deque
@@ -375,8 +374,8 @@ class RunFigures:
                 metrics.formation_off()
                 return None
             calibration = self.calibration.get(robot)
-            if calibration is not None and not calibration.identity:
-                t = _corrected(t, calibration)
+            if calibration is not None:
+                t = calibration.correct(t)
             return metrics.add_telemetry(t, formation)
 
     def add_truth(self, robot: str, truth: TruthSample) -> None:
@@ -413,10 +412,6 @@ class MeasuredView:
     in_formation_pct: float | None
     valid_pct: float | None
     loss_events: int
-
-
-def _corrected(t: Telemetry, calibration: RobotCalibration) -> Telemetry:
-    return dataclasses.replace(t, distances_cm=calibration.apply(t.distances_cm))
 
 
 def _pct(part: int, whole: int) -> float | None:

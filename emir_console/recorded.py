@@ -9,7 +9,6 @@ clock. No UI: the replay viewer (replay_view.py) and reports build on it.
 from __future__ import annotations
 
 import bisect
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -147,10 +146,8 @@ class RecordedRun:
             j = bisect.bisect_right(times, now) - 1
             latest = frames[j] if j >= 0 else None
             calibration = self.calibration.get(name)
-            if latest is not None and calibration is not None and not calibration.identity:
-                latest = dataclasses.replace(
-                    latest, distances_cm=calibration.apply(latest.distances_cm)
-                )
+            if latest is not None and calibration is not None:
+                latest = calibration.correct(latest)
             age = now - times[j] if j >= 0 else None
             recent = bisect.bisect_right(times, now) - bisect.bisect_right(times, now - 2.0)
             command = step.get("commands", {}).get(name)

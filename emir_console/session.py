@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from emir_console.calibration import RobotCalibration
+from emir_console.calibration import RobotCalibration, calibrations_record
 from emir_console.config import default_config_path
 from emir_console.control import NEUTRAL_PCT, ControlLoop, LoopConfig, LoopSnapshot
 from emir_console.formation import FormationMode
@@ -227,11 +227,7 @@ class Session:
                     "turn_gain": self.options.mapping.turn_gain,
                     "turn_limit_pct": self.options.mapping.turn_limit_pct,
                     # A replay corrects the logged raw packets as the loop did.
-                    "calibration": {
-                        name: c.as_dict()
-                        for name, c in self.options.calibration.items()
-                        if not c.identity
-                    },
+                    "calibration": calibrations_record(self.options.calibration),
                 },
             )
             return path
