@@ -316,20 +316,30 @@ def test_flipped_robot_gets_negated_rotation_and_reports_are_turned_back() -> No
     assert (blue.rotation_pct, blue.azimuth_deg) == (-10, 350.0)
 
 
-def test_followers_can_ask_the_leader_for_a_gentler_turn(monkeypatch) -> None:
+def follower_asking(monkeypatch, **request):
+    """A thesis follower behind (no governor) whose every command also asks its leader
+    for ``request`` (``leader_turn_scale``, ``leader_speed_scale``: a value, or a
+    callable read at each step)."""
     from dataclasses import replace
 
-    # The governor's envelope would also shape this turn; this checks the easing alone.
-    clock, _endpoints, links, stick, loop = rig(
-        2, start_armed=True, controller="thesis", governor=False
-    )
+    rigged = rig(2, start_armed=True, controller="thesis", governor=False)
+    clock, _endpoints, links, _stick, loop = rigged
     loop.post(SetFormation(FormationMode.BEHIND))
     tick(clock, links, loop)
     controller = loop._controllers[0]
     real_step = controller.step
-    monkeypatch.setattr(
-        controller, "step", lambda inputs: replace(real_step(inputs), leader_turn_scale=0.5)
-    )
+
+    def step(inputs):
+        asked = {k: v() if callable(v) else v for k, v in request.items()}
+        return replace(real_step(inputs), **asked)
+
+    monkeypatch.setattr(controller, "step", step)
+    return rigged
+
+
+def test_followers_can_ask_the_leader_for_a_gentler_turn(monkeypatch) -> None:
+    # The governor's envelope would also shape this turn; this checks the easing alone.
+    clock, _endpoints, links, stick, loop = follower_asking(monkeypatch, leader_turn_scale=0.5)
     stick.x, stick.y = 20, -30  # backing up on a turn: r = 10
     tick(clock, links, loop)  # the follower's request applies from the next step
     snap = tick(clock, links, loop)
@@ -480,18 +490,9 @@ def test_a_stalled_machine_gets_no_burst_of_commands() -> None:
 
 
 def test_a_lagging_follower_slows_the_leader_and_a_lost_one_stops_it(monkeypatch) -> None:
-    from dataclasses import replace
-
-    clock, endpoints, links, stick, loop = rig(
-        2, start_armed=True, controller="thesis", governor=False
-    )
-    loop.post(SetFormation(FormationMode.BEHIND))
-    tick(clock, links, loop)
-    controller = loop._controllers[0]
-    real_step = controller.step
     scale = [0.5]
-    monkeypatch.setattr(
-        controller, "step", lambda inputs: replace(real_step(inputs), leader_speed_scale=scale[0])
+    clock, endpoints, links, stick, loop = follower_asking(
+        monkeypatch, leader_speed_scale=lambda: scale[0]
     )
     stick.y = 40
     tick(clock, links, loop)  # a follower's request applies from the next step

@@ -34,16 +34,21 @@ CORE = [
 FORBIDDEN = ["textual", "rich", "serial", "pygame", "socket", "selectors", "threading"]
 
 
-def test_core_modules_import_no_io_or_ui() -> None:
+def imported(modules: list[str], watched: list[str]) -> list[str]:
+    """Which of ``watched`` a fresh interpreter has loaded after importing ``modules``."""
     code = (
         "import importlib, json, sys\n"
-        f"for name in {CORE!r}: importlib.import_module(name)\n"
-        f"print(json.dumps([m for m in {FORBIDDEN!r} if m in sys.modules]))\n"
+        f"for name in {modules!r}: importlib.import_module(name)\n"
+        f"print(json.dumps([m for m in {watched!r} if m in sys.modules]))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout
-    assert json.loads(out) == []
+    return json.loads(out)
+
+
+def test_core_modules_import_no_io_or_ui() -> None:
+    assert imported(CORE, FORBIDDEN) == []
 
 
 ENGINE = [
@@ -60,12 +65,4 @@ UI = ["textual", "rich"]
 
 
 def test_engine_modules_import_no_ui() -> None:
-    code = (
-        "import importlib, json, sys\n"
-        f"for name in {ENGINE!r}: importlib.import_module(name)\n"
-        f"print(json.dumps([m for m in {UI!r} if m in sys.modules]))\n"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout
-    assert json.loads(out) == []
+    assert imported(ENGINE, UI) == []
