@@ -166,6 +166,24 @@ def test_the_followers_readings_guard_its_predecessor() -> None:
     assert fresh.successor_near(status(dd=9, ee=17), (3, 4)) is None
 
 
+def test_no_reversing_when_the_side_nears_at_the_tail() -> None:
+    """ee (right rear) at 8 cm and dd (right front) at 18: the tail converges on the
+    leader, and backing up closes it (the thesis controller beside, backing with its
+    tail angled into the leader, hit it; sharp_turn, draw 189 of the sweep)."""
+    guard = Guard()
+    results = feed(guard, [{"dd": 18, "ee": 9}, {"dd": 18, "ee": 8}], command=(-20, 0), pair=(3, 4))
+    assert results[-1].speed_pct == 0 and "no reversing: ee" in results[-1].actions[0]
+    # driving forward carries the tail away: allowed
+    forward = guard.step(0.4, status(dd=18, ee=8), True, (20, 0), (3, 4))
+    assert forward.speed_pct == 20
+    # parallel at the same gap: backing up does not close it
+    parallel = feed(Guard(), [{"dd": 10, "ee": 10}] * 2, command=(-20, 0), pair=(3, 4))
+    assert parallel[-1].speed_pct == -20
+    # one near reading of ee alone is a spike, not a tail
+    spike = feed(Guard(), [{"dd": 18, "ee": 30}, {"dd": 18, "ee": 8}], command=(-20, 0))
+    assert spike[-1].speed_pct == -20
+
+
 def test_no_forward_when_the_side_nears_at_the_nose() -> None:
     """Beside, dd (right front) at 9 cm and ee (right rear) at 15: the nose converges on
     the leader's flank, and driving on closes it (seen with the thesis controller)."""

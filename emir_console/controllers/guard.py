@@ -324,6 +324,7 @@ class Guard:
                 if new != speed:
                     speed = new
                     actions.append(why.replace("stop:", "no reversing:"))
+            speed = self._tail_in(speed, actions)
 
         if rotation != 0:
             # A turn about the axle swings the body's ends sideways: the nose toward
@@ -387,6 +388,28 @@ class Guard:
         actions.append(
             f"no forward: {RANGER_NAMES[front_i]} reads {front.last_cm} cm, nearer than "
             f"{RANGER_NAMES[rear_i]}"
+        )
+        return 0
+
+    def _tail_in(self, speed: int, actions: list[str]) -> int:
+        """The mirror of :meth:`_nose_in`: a side that nears at the tail (ee near and
+        nearer than dd) closes as the robot backs up. No reversing then."""
+        cfg = self.config
+        front_i, rear_i = cfg.side_pair
+        front, rear = self._rangers[front_i], self._rangers[rear_i]
+        if front.last_cm is None or rear.last_cm is None:
+            return speed
+        d_front = self._near_value(front.last_cm)
+        d_rear = self._near_value(rear.last_cm)
+        if d_rear is None or d_rear > cfg.side_stop_cm:
+            return speed
+        if not self._confirmed(rear_i, cfg.right, cfg.side_stop_cm) and not rear.latched:
+            return speed
+        if d_front is not None and d_front - d_rear < cfg.converge_cm:
+            return speed  # parallel (or the nose nearer): backing up does not close it
+        actions.append(
+            f"no reversing: {RANGER_NAMES[rear_i]} reads {rear.last_cm} cm, nearer than "
+            f"{RANGER_NAMES[front_i]}"
         )
         return 0
 
