@@ -429,6 +429,26 @@ def test_default_turns_toward_the_one_ray_that_sees_the_leader_before_it_locks()
     assert left_only[-1].rotation_pct > 0 and right_only[-1].rotation_pct < 0
 
 
+def test_default_holds_still_while_it_acquires_after_a_search_and_drops_the_placed_prior():
+    """One ray, then both: the search stops turning the moment both rays see the plate, so
+    the readings that start the estimate are of one pose; and the follower, turned by the
+    search, no longer sits as it was placed, so the "placed parallel" prior is not used:
+    the estimate starts from the tilt the rays read (−8°), not pulled toward 0°."""
+    ctl = DefaultController()
+    searching = run_pairs(ctl, [(17, 255)] * 3)
+    assert searching[-1].rotation_pct > 0
+    tilted = (19, 17)  # s2 − s1 = −2 cm over 14 cm: −8.1°
+    acquiring = run_pairs(ctl, [tilted] * 2, t0=0.6)
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in acquiring)
+    assert all("holding still" in c.terms.reason for c in acquiring)
+    locked = run_pairs(ctl, [tilted] * 2, t0=1.0)
+    assert locked[-1].terms.state is not ControlState.LEADER_LOST
+    assert locked[-1].terms.relative_heading_deg < -6.0
+    # Placed (no search first), the same tilt is split with the "placed parallel" prior.
+    placed = run_pairs(DefaultController(), [tilted] * 5)
+    assert placed[-1].terms.relative_heading_deg > locked[-1].terms.relative_heading_deg + 1.0
+
+
 # ------------------------------------------------------------ losing and finding the leader
 
 

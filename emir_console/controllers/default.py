@@ -194,6 +194,9 @@ class DefaultController:
         self._ever_locked = False
         """Locked on since the formation started (the first lock may assume the robots
         were placed in formation; a re-acquisition may not)."""
+        self._moved = False
+        """The follower was commanded to move before its first lock (a search turned it):
+        it is no longer as it was placed, so "placed parallel" no longer holds."""
         self._recent_pairs: list[tuple[int, int]] = []
         """The last consecutive valid pairs, for a consistent initialisation."""
         self._both_seen_s: float | None = None
@@ -313,7 +316,11 @@ class DefaultController:
             elif self._consistent_start() and (
                 self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps
             ):
-                first = not self._ever_locked and inputs.mode is FormationMode.BEHIND
+                first = (
+                    not self._ever_locked
+                    and not self._moved
+                    and inputs.mode is FormationMode.BEHIND
+                )
                 aligned = cfg.start_aligned_sigma_deg if first else None
                 s1, s2 = self._start_pair()
                 flt.initialize(s1, s2, aligned)
@@ -416,8 +423,14 @@ class DefaultController:
                 self._lost_since_s = now_s
             self._search_sign = self._one_ray_side
         searching = now_s - self._lost_since_s < cfg.search_time_s and self._search_sign != 0.0
+        acquiring = self._valid_pairs > 0
         rotation = round(self._search_sign * cfg.search_rotation_pct) if searching else 0
-        if self._search_sign != 0.0 and not searching:
+        if acquiring:
+            # Both rays see it: hold still, so the readings that start the estimate
+            # are of one pose (turning, the pair's tilt sweeps through them).
+            rotation = 0
+            reason += "; holding still"
+        elif self._search_sign != 0.0 and not searching:
             reason += "; search timed out"
         elif searching:
             reason += "; searching " + ("left" if rotation > 0 else "right")
@@ -536,5 +549,7 @@ class DefaultController:
 
     def _emit(self, command: FollowerCommand, now_s: float) -> FollowerCommand:
         self._own.command((command.speed_pct, command.rotation_pct), now_s)
+        if command.speed_pct or command.rotation_pct:
+            self._moved = True
         self._turn.scale = command.leader_turn_scale
         return command
