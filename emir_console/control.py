@@ -553,7 +553,8 @@ class ControlLoop:
 
         Behind, a predecessor backing up (or spinning, which swings its rear
         corners) moves into the robot behind it; beside, a left turn swings its
-        nose into the follower on its left, where it has no rangers of its own.
+        nose into the follower on its left, where it has no rangers of its own,
+        and driving on runs into a follower whose nose is angled across its path.
         """
         if self._formation is FormationMode.OFF or index + 1 >= len(self.links):
             return result
@@ -569,12 +570,28 @@ class ControlLoop:
                 speed = 0
             if rotation and abs(speed) <= swing:
                 rotation = 0
-        elif rotation > 0:
-            rotation = 0
+        else:
+            if rotation > 0:
+                rotation = 0
+            if speed > 0 and self._nose_across(telemetry[index + 1], pair):
+                speed = 0
         if (speed, rotation) == (result.speed_pct, result.rotation_pct):
             return result
         action = f"nothing toward {follower}: its {why}"
         return GuardResult(speed, rotation, (*result.actions, action), result.holds_formation)
+
+    def _nose_across(self, follower: Telemetry | None, pair: tuple[int, int]) -> bool:
+        """Beside: the follower's front ranger of the pair reads the leader near, and
+        clearly nearer than its rear one. Its nose is angled in, across the leader's
+        path (the thesis controller turned followers there), and the leader driving on
+        runs into it: its front-left corner ranger, in fold-back there, cannot say so."""
+        if follower is None:
+            return False
+        cfg = self.config.guard_config
+        front, rear = (follower.distances_cm[i] for i in pair)
+        if not 0 < front <= cfg.fold_cm:
+            return False
+        return not 0 < rear <= cfg.range_max_cm or rear - front >= cfg.converge_cm
 
     def _oriented(self, index: int, t: Telemetry) -> Telemetry:
         """A robot's status as the controllers use it: calibrated, and turned back if flipped."""

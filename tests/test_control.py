@@ -362,6 +362,30 @@ def test_a_follower_reading_its_leader_too_near_vetoes_the_leaders_motion_toward
     assert any("guard on red" in e.message for e in snap.events)
 
 
+def test_beside_a_follower_with_its_nose_across_the_leaders_path_stops_the_leader() -> None:
+    """The follower's dd reads the leader at 9 cm and its ee at 20: its nose is angled in,
+    across the leader's path, and the leader driving on runs into it (the thesis
+    controller did so: its front-left ranger aa read fold-back, 9 -> 13 -> 29 cm, as
+    the corner closed). Parallel at the same nearness, the leader drives on."""
+
+    def leader_after(flank: tuple[int, int]):
+        clock, endpoints, links, stick, loop = rig(2, start_armed=True, governor=False)
+        endpoints[1].distances = (80, 80, 80, *flank, 80)
+        loop.post(SetFormation(FormationMode.BESIDE))
+        stick.x, stick.y = 0, 40
+        for _ in range(4):
+            snap = tick(clock, links, loop)
+        return snap.robots[0], endpoints[0].last()
+
+    across, sent = leader_after((9, 20))
+    assert across.requested is not None and across.requested[0] > 0
+    assert across.command is None and sent.name == "stop"  # not moving: stopped
+    assert any("nothing toward blue" in g for g in across.guard)
+    parallel, sent = leader_after((10, 10))
+    assert parallel.command is not None and parallel.command[0] > 0
+    assert sent.args()[0] > 0
+
+
 # ------------------------------------------------------------ failsafes, one by one
 
 
