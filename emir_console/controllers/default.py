@@ -194,9 +194,10 @@ class DefaultController:
         self._ever_locked = False
         """Locked on since the formation started (the first lock may assume the robots
         were placed in formation; a re-acquisition may not)."""
-        self._moved = False
-        """The follower was commanded to move before its first lock (a search turned it):
-        it is no longer as it was placed, so "placed parallel" no longer holds."""
+        self._turned = False
+        """The follower was commanded to turn before its first lock (a search): it is no
+        longer as it was placed, so "placed parallel" no longer holds. (Backing straight
+        off a near reading keeps its heading.)"""
         self._recent_pairs: list[tuple[int, int]] = []
         """The last consecutive valid pairs, for a consistent initialisation."""
         self._both_seen_s: float | None = None
@@ -318,7 +319,7 @@ class DefaultController:
             ):
                 first = (
                     not self._ever_locked
-                    and not self._moved
+                    and not self._turned
                     and inputs.mode is FormationMode.BEHIND
                 )
                 aligned = cfg.start_aligned_sigma_deg if first else None
@@ -549,7 +550,7 @@ class DefaultController:
 
     def _emit(self, command: FollowerCommand, now_s: float) -> FollowerCommand:
         self._own.command((command.speed_pct, command.rotation_pct), now_s)
-        if command.speed_pct or command.rotation_pct:
-            self._moved = True
+        if command.rotation_pct:
+            self._turned = True
         self._turn.scale = command.leader_turn_scale
         return command
