@@ -21,11 +21,14 @@ collision monitor: it sits last before the motors and trusts no estimate.
   ranger of the pair for at most ``single_ranger_max_s``.
 * **Turns** — no turn that swings a corner into what a side ranger sees
   near (``turn_hazards``); no forward while the side nears at the nose
-  (dd near and nearer than ee); near something only one ranger sees, no
+  (dd near and nearer than ee), no reversing while it nears at the tail
+  (ee near and nearer than dd); near something only one ranger sees, no
   forward surge above the speed the robot reports.
 * **The predecessor** — :meth:`Guard.successor_near` lets a follower's raw
   readings forbid its predecessor to move toward it (the loop applies it):
-  the leader has one rear ranger and none on its left.
+  the leader has one rear ranger and none on its left. Beside, a follower
+  whose nose is angled across the leader's path (its dd near, clearly
+  nearer than its ee) stops the leader driving on into it.
 
 Every activation is returned as a short sentence for the snapshot, the log
 and the screen.
