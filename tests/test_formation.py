@@ -421,6 +421,20 @@ def test_default_never_initialises_from_one_spiked_reading():
     assert all(abs(c.terms.gap_cm - 17.0) < 3.0 for c in locked)
 
 
+def test_default_locks_past_one_spike_among_its_first_readings():
+    """A spike in the middle of the first readings is left out rather than holding the
+    lock back until it leaves the window (three more steps with the leader held), and
+    the estimate starts from the agreeing pairs, not from the spike."""
+    spiked = [(18, 19), (18, 19), (13, 19), (18, 20)]
+    cmds = run_pairs(DefaultController(), spiked + [(18, 19)] * 2)
+    first = next(k for k, c in enumerate(cmds) if c.terms.state is not ControlState.LEADER_LOST)
+    assert first == 3  # the third agreeing pair, one step after the spike
+    assert abs(cmds[first].terms.gap_cm - 18.5) < 1.0
+    # Two disagreeing pairs among four are not "one spike": no lock yet.
+    noisy = run_pairs(DefaultController(), [(18, 19), (30, 19), (18, 19), (13, 25)])
+    assert all(c.terms.state is ControlState.LEADER_LOST for c in noisy)
+
+
 def test_default_turns_toward_the_one_ray_that_sees_the_leader_before_it_locks():
     """A start a few cm to the side: one ray on the plate, the other past its edge."""
     left_only = run_pairs(DefaultController(), [(17, 255)] * 3)

@@ -5,6 +5,7 @@ Pure: no I/O, no clock. Re-exported by :mod:`emir_console.formation`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -104,7 +105,10 @@ class DefaultConfig:
     init_readings: int = 3
     """The estimate starts only from this many consecutive valid pairs that agree…"""
     init_spread_cm: float = 3.0
-    """…within this, in both their mean and their difference (one spike never starts it)."""
+    """…within this, in both their mean and their difference (one spike never starts it)…"""
+    init_outliers: int = 1
+    """…and among the last ``init_readings`` + this many, this many may disagree: one
+    spike no longer holds a re-acquisition back for three steps, with the leader held."""
     escape_speed_pct: int = 12
     """Not locked on and nearer than 10 cm: back away (behind) or creep on (beside)…"""
     escape_rotation_pct: int = 8
@@ -306,7 +310,8 @@ class DefaultController:
             if both or self._both_seen_s is None:
                 self._both_seen_s = inputs.now_s
             if both:
-                self._recent_pairs = [*self._recent_pairs, readings][-cfg.init_readings :]  # type: ignore[list-item]
+                window = cfg.init_readings + cfg.init_outliers
+                self._recent_pairs = [*self._recent_pairs, readings][-window:]  # type: ignore[list-item]
             else:
                 self._recent_pairs = []
             one = [r is not None for r in readings]
@@ -362,19 +367,28 @@ class DefaultController:
         )
         return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
 
-    def _consistent_start(self) -> bool:
-        """Enough consecutive valid pairs, agreeing in mean and difference."""
+    def _agreeing(self) -> list[tuple[int, int]]:
+        """The largest set of the recent pairs (in their order) that agree within
+        ``init_spread_cm`` in both mean and difference; the newest wins a tie."""
         pairs = self._recent_pairs
-        if len(pairs) < self.config.init_readings:
-            return False
-        means = [(a + b) / 2 for a, b in pairs]
-        diffs = [b - a for a, b in pairs]
         limit = self.config.init_spread_cm
-        return max(means) - min(means) <= limit and max(diffs) - min(diffs) <= limit
+        for size in range(len(pairs), 0, -1):
+            for drop in itertools.combinations(range(len(pairs)), len(pairs) - size):
+                keep = [p for k, p in enumerate(pairs) if k not in drop]
+                means = [(a + b) / 2 for a, b in keep]
+                diffs = [b - a for a, b in keep]
+                if max(means) - min(means) <= limit and max(diffs) - min(diffs) <= limit:
+                    return keep
+        return []
+
+    def _consistent_start(self) -> bool:
+        """Enough valid pairs in a row that agree in mean and difference; of the last
+        ``init_readings + init_outliers``, that many may be a spike and are left out."""
+        return len(self._agreeing()) >= self.config.init_readings
 
     def _start_pair(self) -> tuple[float, float]:
-        """The median of the consistent pairs (each ray's own median)."""
-        pairs = self._recent_pairs
+        """The median of the agreeing pairs (each ray's own median)."""
+        pairs = self._agreeing()
         firsts = sorted(a for a, _ in pairs)
         seconds = sorted(b for _, b in pairs)
         mid = len(pairs) // 2
@@ -385,7 +399,7 @@ class DefaultController:
         assert flt is not None
         if not flt.initialized:
             if self._recent_pairs:
-                n = len(self._recent_pairs)
+                n = len(self._agreeing())
                 return f"acquiring the leader: {n} of {cfg.init_readings} consistent readings"
             return "leader not in view of both sensors"
         if self._last_seen_s is None or now_s - self._last_seen_s > cfg.lost_after_s:
