@@ -262,10 +262,18 @@ class EmirConsole(App[None]):
 
     def _fit_to_size(self, width: int, height: int) -> None:
         """Degrade gracefully on small terminals (80 × 24 over SSH)."""
-        many = len(self.session.robot_names) > 2
+        count = len(self.session.robot_names)
+        many = count > 2
+        rows = height - 2  # the drive line and the footer
+        # More robots than compact panels (three lines and a border) leave room for:
+        # one line each, and the formation panel one line per follower.
+        row = count > 3 and count * 5 > rows
         for panel in self.query(RobotPanel):
             panel.set_compact((height < 30 and many) or height < 20)
-        self.query_one(FormationPanel).set_compact((height < 28 and many) or height < 22)
+            panel.set_row(row)
+        formation = self.query_one(FormationPanel)
+        formation.set_compact((height < 28 and many) or height < 22 or count > 3)
+        formation.set_row(count > 3 and 1 + (count - 1) * 2 + 2 > rows // 2)
 
     # ---------------------------------------------------------------- redraw
 

@@ -398,6 +398,14 @@ def session_options(args: argparse.Namespace):
             else file_cfg.flip_rotation
         ),
     )
+    robots = list(ports) if ports else list(options.sim_robots)
+    if args.flip_rotation:
+        strangers = [n for n in options.flip_rotation if n not in robots]
+        if strangers:
+            raise ConfigError(
+                f"--flip-rotation {','.join(strangers)}: not a robot of this run"
+                f" ({', '.join(robots)}); name one of those"
+            )
     if args.log_dir:
         options.log_dir = Path(args.log_dir)
     return options, (args.theme or file_cfg.theme or remembered_theme())

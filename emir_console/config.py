@@ -17,7 +17,12 @@ from typing import Any
 
 from emir_console.calibration import CalibrationError, RobotCalibration, calibration_from_table
 from emir_console.formation import CONTROLLERS
-from emir_console.robots import LAB_ROBOTS, ROBOT_COLOURS  # noqa: F401 - re-exported
+from emir_console.robots import (  # noqa: F401 - re-exported
+    LAB_ROBOTS,
+    ROBOT_COLOURS,
+    ROBOT_NAME_RULE,
+    robot_name_problem,
+)
 
 
 class ConfigError(ValueError):
@@ -29,15 +34,12 @@ def default_config_path() -> Path:
     return Path(base) / "emir-console" / "config.toml"
 
 
-def parse_port_specs(
-    specs: Iterable[str], known: Iterable[str] = LAB_ROBOTS, *, source: str = "--port"
-) -> dict[str, str]:
+def parse_port_specs(specs: Iterable[str], *, source: str = "--port") -> dict[str, str]:
     """``NAME=URL`` pairs (leader first) to an ordered {name: url}.
 
     ``source`` says where the pairs came from, for the messages (``--port`` or
     the config file's ``[robots]`` table).
     """
-    known = list(known)
     ports: dict[str, str] = {}
     for spec in specs:
         name, sep, url = spec.partition("=")
@@ -47,10 +49,8 @@ def parse_port_specs(
                 f"{source} {spec!r}: expected NAME=URL, e.g. red=/dev/rfcomm0 or"
                 " blue=socket://127.0.0.1:7002"
             )
-        if name not in known:
-            raise ConfigError(
-                f"{source} {spec!r}: unknown robot {name!r}; known robots: {', '.join(known)}"
-            )
+        if (problem := robot_name_problem(name)) is not None:
+            raise ConfigError(f"{source} {spec!r}: {problem}")
         if name in ports:
             raise ConfigError(f"{source} {spec!r}: robot {name!r} is given twice")
         for other, other_url in ports.items():
@@ -63,15 +63,14 @@ def parse_port_specs(
     return ports
 
 
-def parse_robot_names(text: str, known: Iterable[str] = LAB_ROBOTS) -> list[str]:
-    """``red,blue`` to a list, validated (known names, none twice, at least one)."""
-    known = list(known)
+def parse_robot_names(text: str) -> list[str]:
+    """``red,blue`` to a list, validated (robot names, none twice, at least one)."""
     names = [n.strip().lower() for n in text.split(",") if n.strip()]
     if not names:
         raise ConfigError(f"robots {text!r}: give at least one name, e.g. red,blue")
     for name in names:
-        if name not in known:
-            raise ConfigError(f"unknown robot {name!r}; known robots: {', '.join(known)}")
+        if (problem := robot_name_problem(name)) is not None:
+            raise ConfigError(f"robots {text!r}: {problem}")
     seen: set[str] = set()
     for name in names:
         if name in seen:
@@ -230,11 +229,8 @@ def _calibration(path: Path, tables: object) -> dict[str, RobotCalibration]:
         raise ConfigError(f"{path}: [calibration.NAME] tables expected, e.g. [calibration.blue]")
     out: dict[str, RobotCalibration] = {}
     for robot, table in tables.items():
-        if robot not in LAB_ROBOTS:
-            raise ConfigError(
-                f"{path}: [calibration.{robot}] names no robot; known robots:"
-                f" {', '.join(LAB_ROBOTS)}"
-            )
+        if (problem := robot_name_problem(robot)) is not None:
+            raise ConfigError(f"{path}: [calibration.{robot}]: {problem}")
         try:
             out[robot] = calibration_from_table(table, f"{path}: [calibration.{robot}]")
         except CalibrationError as exc:

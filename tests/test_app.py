@@ -119,7 +119,8 @@ async def drive_the_leader(pilot, session: Session, *keys: str) -> dict[str, int
     loop = session.loop
     assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
     await pilot.press(*(keys or ("up", "up", "up")))
-    assert await until(pilot, lambda: firmware(session, "red").mode != 0)
+    leader = session.robot_names[0]
+    assert await until(pilot, lambda: firmware(session, leader).mode != 0)
     return stops_received(session)
 
 
@@ -595,3 +596,38 @@ def test_console_with_a_mistyped_port_fails_before_the_ui(capsys) -> None:
     assert status == 1
     assert "no such port '/dev/rfcomm-typo'" in err
     assert "ports here" in err or "rfcomm bind" in err
+
+
+@pytest.mark.parametrize("size", [(80, 24), (120, 40)])
+async def test_ten_robots_each_get_a_row_on_screen_and_quit_stops_them_all(tmp_path, size):
+    """A lab with ten robots: at 80 × 24 and at 120 × 40 every robot has a visible row
+    (one line each, in the screen), the formation panel a line per follower, and
+    quitting while the chain drives stops all ten."""
+    names = tuple(f"e{k}" for k in range(10))
+    session = live_session(tmp_path, sim_robots=names)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=size) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            await pilot.pause(0.3)
+            panels = list(app.query(RobotPanel))
+            assert [p.robot for p in panels] == list(names)
+            _width, height = size
+            for panel in panels:
+                region = panel.region
+                assert panel.row and region.height == 1, (panel.robot, region)
+                assert 0 <= region.y < height - 2 and region.x == 0, (panel.robot, region)
+                assert panel.robot in panel.render().plain
+            formation = app.query_one(FormationPanel)
+            assert formation.row  # one line per follower: nine fit beside the plots
+            shown = formation.render().plain
+            assert all(name in shown for name in names[1:])
+            before = await drive_the_leader(pilot, session, "b", "up", "up")
+            await pilot.press("q")
+        assert wait_for(
+            lambda: all(n > before[name] for name, n in stops_received(session).items())
+        ), (before, stops_received(session))
+        with session.server.lock:
+            assert all(firmware(session, n).mode == 0 for n in names)
+    finally:
+        session.shutdown()

@@ -94,7 +94,7 @@ def test_config_tables_load_and_bad_ones_name_the_value(tmp_path: Path) -> None:
         ("[calibration.blue]\nbb = { offset_cm = 9.0 }\n", "bb.offset_cm = 9.0 is beyond ±6"),
         ("[calibration.blue]\nzz = { offset_cm = 1.0 }\n", "zz: unknown ranger"),
         ("[calibration.blue]\nbb = { scale = 'x' }\n", "bb.scale = 'x' must be a number"),
-        ("[calibration.grey]\nbb = { scale = 1.0 }\n", "[calibration.grey] names no robot"),
+        ('[calibration."grey 2"]\nbb = { scale = 1.0 }\n', "[calibration.grey 2]: robot name"),
     ]:
         path.write_text(text)
         with pytest.raises(ConfigError, match=__import__("re").escape(needle)):

@@ -42,7 +42,7 @@ def test_port_specs_keep_the_leader_first() -> None:
 @pytest.mark.parametrize(
     ("specs", "needles"),
     [
-        (["pink=/dev/rfcomm0"], ["'pink'", "known robots: red, blue, yellow"]),
+        (["Pink!=/dev/rfcomm0"], ["'pink!'", "is not a lowercase letter, then up to 15"]),
         (
             ["red=/dev/rfcomm0", "red=/dev/rfcomm1"],
             ["'red=/dev/rfcomm1'", "robot 'red' is given twice"],
@@ -69,7 +69,7 @@ def test_unknown_robot_does_not_promise_a_config_fix_that_does_not_exist() -> No
     """Regression: the message said "add others under [robots] in the config file",
     but the config file's [robots] table rejects unknown names too."""
     with pytest.raises(ConfigError) as info:
-        parse_port_specs(["pink=/dev/rfcomm0"])
+        parse_port_specs(["pink robot=/dev/rfcomm0"])
     assert "add others" not in str(info.value)
 
 
@@ -80,10 +80,32 @@ def test_robot_names_are_normalised() -> None:
     assert parse_robot_names(" Red, blue ,yellow") == ["red", "blue", "yellow"]
 
 
+def test_any_robot_names_any_number() -> None:
+    """A lab with more robots than the three colours: any names, ten and more."""
+    names = [f"emir-{k:02d}" for k in range(12)]
+    assert parse_robot_names(",".join(names)) == names
+    ports = parse_port_specs([f"{n}=socket://127.0.0.1:{7000 + k}" for k, n in enumerate(names)])
+    assert list(ports) == names
+
+
+def test_robot_colours_come_from_the_name_alone() -> None:
+    """A colour name keeps its colour; any other name gets a palette colour that depends
+    on the name only (a watcher on another machine draws it the same)."""
+    from emir_console.robots import PALETTE, ROBOT_COLOURS, robot_colour
+
+    assert robot_colour("red") == ROBOT_COLOURS["red"]
+    others = [f"emir-{k:02d}" for k in range(10)]
+    assert all(robot_colour(n) in PALETTE for n in others)
+    assert [robot_colour(n) for n in others] == [robot_colour(n) for n in list(others)]
+    assert len({robot_colour(n) for n in others}) >= 6  # spread over the palette
+    assert not set(PALETTE) & set(ROBOT_COLOURS.values())
+
+
 @pytest.mark.parametrize(
     ("text", "needles"),
     [
-        ("red,pink", ["unknown robot 'pink'", "known robots: red, blue, yellow"]),
+        ("red,pink/2", ["robot name 'pink/2' is not", "'-' or '_'"]),
+        ("red," + "x" * 17, ["is not a lowercase letter, then up to 15"]),
         ("red,blue,red", ["robot 'red' is given twice", "'red,blue,red'"]),
         (" , ", ["give at least one name", "red,blue"]),
     ],
@@ -176,6 +198,17 @@ def _options(tmp_path: Path, text: str, *argv: str):
 
     path = write(tmp_path, text)
     return session_options(build_parser().parse_args(["--config", str(path), *argv]))
+
+
+def test_flip_rotation_on_the_command_line_must_name_a_robot_of_the_run(tmp_path: Path) -> None:
+    """Any name is a robot name now, so a typo would flip nothing, silently."""
+    options, _theme = _options(tmp_path, "", "--robots", "red,blue", "--flip-rotation", "blue")
+    assert options.flip_rotation == ("blue",)
+    with pytest.raises(ConfigError, match=r"--flip-rotation bleu: not a robot of this run"):
+        _options(tmp_path, "", "--robots", "red,blue", "--flip-rotation", "bleu")
+    # The file may name robots that are not on today's polygon.
+    options, _theme = _options(tmp_path, 'flip_rotation = ["yellow"]\n', "--robots", "red,blue")
+    assert options.flip_rotation == ("yellow",)
 
 
 def test_gains_from_the_file_reach_the_controllers(tmp_path: Path) -> None:
@@ -303,7 +336,7 @@ def test_values_that_used_to_slip_through(tmp_path: Path, text: str, needle: str
 @pytest.mark.parametrize(
     ("robots", "needles"),
     [
-        ('pink = "/dev/rfcomm0"', ["unknown robot 'pink'"]),
+        ('"pink robot" = "/dev/rfcomm0"', ["robot name 'pink robot' is not"]),
         ('red = "/dev/rfcomm0"\nblue = "/dev/rfcomm0"', ["already given to red"]),
         ('red = ""', ["expected NAME=URL"]),
     ],
@@ -356,9 +389,9 @@ def test_non_utf8_config_is_a_config_error(tmp_path: Path) -> None:
         load_config(path)
 
 
-def test_flip_rotation_names_known_robots(tmp_path: Path) -> None:
+def test_flip_rotation_names_robots(tmp_path: Path) -> None:
     assert load_config(write(tmp_path, 'flip_rotation = ["blue"]\n')).flip_rotation == ["blue"]
-    with pytest.raises(ConfigError, match="flip_rotation: unknown robot 'green'"):
-        load_config(write(tmp_path, 'flip_rotation = ["green"]\n'))
+    with pytest.raises(ConfigError, match="flip_rotation: robots 'green!': robot name 'green!'"):
+        load_config(write(tmp_path, 'flip_rotation = ["green!"]\n'))
     with pytest.raises(ConfigError, match="must be a list of robot names"):
         load_config(write(tmp_path, 'flip_rotation = "blue"\n'))

@@ -151,9 +151,9 @@ def test_log_and_replay_from_the_command_line(tmp_path: Path, capsys) -> None:
 @pytest.mark.parametrize(
     ("argv", "needle"),
     [
-        (["--robots", "red,pink"], "unknown robot 'pink'; known robots: red, blue, yellow"),
+        (["--robots", "red,pink.2"], "robot name 'pink.2' is not a lowercase letter"),
         (["--robots", "red,red"], "robot 'red' is given twice"),
-        (["--port", "pink=socket://127.0.0.1:1"], "unknown robot 'pink'"),
+        (["--port", "2pink=socket://127.0.0.1:1"], "robot name '2pink' is not"),
         (["--port", "red"], "--port 'red': expected NAME=URL"),
         (
             ["--port", "red=/dev/rfcomm0", "--port", "blue=/dev/rfcomm0"],

@@ -149,7 +149,7 @@ def parse(*argv: str) -> argparse.Namespace:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (("--robots", "red,pink"), "unknown robot 'pink'"),
+        (("--robots", "red,pi*nk"), "robot name 'pi*nk' is not"),
         (("--robots", "red,red"), "robot 'red' is named twice"),
         (("--host", "192.0.2.1"), "--allow-remote"),
         (("--rate", "0"), "--rate 0"),

@@ -6,10 +6,11 @@ so the console talks to simulated robots through the same link code as to
 real ones.
 """
 
+from emir_console.robots import ROBOT_COLOURS
 from emir_console.sim.firmware import Firmware
 from emir_console.sim.model import Pose, RobotParams
 from emir_console.sim.sensors import OUT_OF_RANGE_CM, SensorLayout, SensorSpec, SharpParams
-from emir_console.sim.world import ROBOT_COLOURS, FormationTruth, World, WorldConfig
+from emir_console.sim.world import FormationTruth, World, WorldConfig
 
 __all__ = [
     "OUT_OF_RANGE_CM",

@@ -14,10 +14,11 @@ import sys
 import threading
 from typing import TextIO
 
+from emir_console.robots import ROBOT_NAME_RULE, robot_name_problem
 from emir_console.sim.options import add_world_options, join_negative_values, world_options
 from emir_console.sim.server import SimServer, SimServerError, check_host
 from emir_console.sim.variation import describe_variation
-from emir_console.sim.world import FORMATIONS, ROBOT_COLOURS, World, WorldConfig
+from emir_console.sim.world import FORMATIONS, World, WorldConfig
 
 DEFAULT_BASE_PORT = 7001
 MAX_RATE_HZ = 100.0
@@ -34,7 +35,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--robots",
         default="red,blue",
         metavar="NAMES",
-        help=f"comma-separated robot names, leader first (known: {', '.join(ROBOT_COLOURS)};"
+        help="comma-separated robot names, leader first (any names: " + ROBOT_NAME_RULE + ";"
         " default red,blue)",
     )
     parser.add_argument(
@@ -83,10 +84,8 @@ def parse_robots(text: str) -> tuple[str, ...]:
     if not names:
         raise ValueError("--robots is empty; give names like --robots red,blue")
     for name in names:
-        if name not in ROBOT_COLOURS:
-            raise ValueError(
-                f"unknown robot {name!r} in --robots; known robots: {', '.join(ROBOT_COLOURS)}"
-            )
+        if (problem := robot_name_problem(name)) is not None:
+            raise ValueError(f"--robots {text!r}: {problem}")
     seen: set[str] = set()
     for name in names:
         if name in seen:

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emir_console.controllers.types import REFERENCE_GAP_CM
-from emir_console.robots import ROBOT_COLOURS
+from emir_console.robots import robot_colour
 from emir_console.sim.firmware import Firmware
 from emir_console.sim.model import (
     Pose,
@@ -271,8 +271,8 @@ class World:
         return tuple(r.name for r in self._robots)
 
     def colour(self, name: str) -> str:
-        """The robot's top-plate colour (grey for a name the table does not know)."""
-        return ROBOT_COLOURS.get(name, "#808080")
+        """The robot's top-plate colour (a palette colour for a name not a colour's)."""
+        return robot_colour(name)
 
     def _robot(self, name: str) -> _Robot:
         try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from rich.text import Text
 
-from emir_console.robots import ROBOT_COLOURS
+from emir_console.robots import robot_colour
 
 _EIGHTHS = " ▏▎▍▌▋▊▉"
 
@@ -16,10 +16,6 @@ def bar(fraction: float, width: int) -> str:
     full, part = divmod(eighths, 8)
     text = "█" * full + (_EIGHTHS[part] if part and full < width else "")
     return text.ljust(width)
-
-
-def robot_colour(name: str) -> str:
-    return ROBOT_COLOURS.get(name, "#a0a0a0")
 
 
 def robot_label(name: str) -> Text:

@@ -54,8 +54,18 @@ class FormationPanel(LinesWidget):
         followers = 1 if snap is None else max(1, len(snap.robots) - 1)
         return 1 + self._per_follower * followers
 
+    row = False
+    """One line per follower (many robots): see :meth:`set_row`."""
+
+    def set_row(self, row: bool) -> None:
+        if row != self.row:
+            self.row = row
+            self.redraw()
+
     @property
     def _per_follower(self) -> int:
+        if self.row:
+            return 1
         return 2 if self.compact else 5
 
     def build(self) -> Text:
@@ -104,6 +114,12 @@ class FormationPanel(LinesWidget):
         if terms.reason and terms.state is not ControlState.TRACKING:
             head.append(f"  {terms.reason}", style="dim")
         measures = self._measures_line(terms, measured)
+        if self.row:
+            row = robot_label(name)
+            row.append(" ")
+            row.append(str(terms.state), style=self._state_style(terms.state))
+            row.append(" ")
+            return [row + measures]
         if self.compact:
             return [head, measures]
         return [

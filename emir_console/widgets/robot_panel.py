@@ -20,7 +20,9 @@ class RobotPanel(LinesWidget):
     """A robot's panel, redrawn from each snapshot's :class:`RobotView`.
 
     Compact mode (``set_compact``, for small terminals with many robots)
-    keeps the link, battery, speeds and the formation pair on three lines.
+    keeps the link, battery, speeds and the formation pair on three lines;
+    row mode (``set_row``, for more robots than compact panels leave room
+    for) puts the robot on one borderless line.
     """
 
     DEFAULT_CSS = """
@@ -34,6 +36,9 @@ class RobotPanel(LinesWidget):
     }
     RobotPanel.-lost { border: round $error; }
     RobotPanel.-warning { border: round $warning; }
+    RobotPanel.-row { border: none; padding: 0 0; }
+    RobotPanel.-row.-lost { background: $error 25%; }
+    RobotPanel.-row.-warning { background: $warning 20%; }
     """
 
     def __init__(self, name: str, *, id: str | None = None) -> None:
@@ -44,6 +49,8 @@ class RobotPanel(LinesWidget):
         """The latest view; None until the first snapshot."""
         self.formation = FormationMode.OFF
         self.pairs = SensorPairs()
+        self.row = False
+        """One borderless line (many robots): see :meth:`set_row`."""
 
     def on_mount(self) -> None:
         self.border_title = self.robot
@@ -65,7 +72,16 @@ class RobotPanel(LinesWidget):
             self.border_subtitle = subtitle
         self.redraw()
 
+    def set_row(self, row: bool) -> None:
+        """One line per robot: name, link, battery, speeds, command, the pair, the guard."""
+        if row != self.row:
+            self.row = row
+            self.set_class(row, "-row")
+            self.redraw()
+
     def get_content_height(self, container, viewport, width: int) -> int:
+        if self.row:
+            return 1
         return 3 if self.compact else 6
 
     # ---------------------------------------------------------------- render
@@ -83,6 +99,8 @@ class RobotPanel(LinesWidget):
         view = self.view
         if view is None:
             return Text.assemble(robot_label(self.robot), "  waiting for the first snapshot…")
+        if self.row:
+            return _clip(self._row_line(view))
         lines = [self._link_line(view)]
         t = view.telemetry
         if t is None:
@@ -94,6 +112,32 @@ class RobotPanel(LinesWidget):
             lines += self._ir_lines(t)
             lines += [self._battery_line(view, t), self._mode_line(view, t)]
         return _clip(Text("\n").join(lines))
+
+    def _row_line(self, view: RobotView) -> Text:
+        """The robot on one line, most urgent first: its name and role, the link if it
+        is not well, the command, the formation pair, the battery, the reported speeds
+        (what a 40-column half of 80 × 24 cuts is the least needed)."""
+        role = "lead" if view.role == "leader" else view.role.replace("follower ", "f")
+        line = Text.assemble(robot_label(self.robot), (f" {role:<4}", "dim"))
+        word = self._link_word(view)
+        if word != "connected":
+            line.append(f" {word}", style=f"bold {self.colour('error', 'red')}")
+        t = view.telemetry
+        if t is None:
+            return line
+        cmd = "stop" if view.command is None else f"{view.command[0]:+d}/{view.command[1]:+d}"
+        line.append(f" {cmd + ('' if view.sent else ' (not sent)'):<7}", style="bold")
+        if view.guard:
+            line.append(f" GUARD {view.guard[0]}", style=f"bold {self.colour('warning', 'yellow')}")
+        for i in self._pair() or (1, 2):
+            d = t.distances_cm[i]
+            shown = f"{d:2d}" if Telemetry.in_range(d) else (">80" if d > IR_MAX_CM else "<10")
+            line.append(f" {SENSOR_NAMES[i]}", style="dim")
+            line.append(shown)
+        battery = f"bold {self.colour('warning', 'yellow')}" if view.battery != "ok" else ""
+        line.append(f" {t.battery_v:4.1f}V", style=battery)
+        line.append(f" v{t.speed_pct:+d} r{t.rotation_pct:+d}", style="dim")
+        return line
 
     def _link_line(self, view: RobotView) -> Text:
         s = view.link
