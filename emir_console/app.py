@@ -268,8 +268,9 @@ class EmirConsole(App[None]):
         # More robots than compact panels (three lines and a border) leave room for:
         # one line each, and the formation panel one line per follower.
         row = count > 3 and count * 5 > rows
+        full_fits = count * 8 <= rows  # six lines and a border each
         for panel in self.query(RobotPanel):
-            panel.set_compact((height < 30 and many) or height < 20)
+            panel.set_compact((height < 30 and many) or height < 20 or not full_fits)
             panel.set_row(row)
         formation = self.query_one(FormationPanel)
         formation.set_compact((height < 28 and many) or height < 22 or count > 3)

@@ -631,3 +631,20 @@ async def test_ten_robots_each_get_a_row_on_screen_and_quit_stops_them_all(tmp_p
             assert all(firmware(session, n).mode == 0 for n in names)
     finally:
         session.shutdown()
+
+
+async def test_five_robots_at_120_by_40_get_compact_panels_all_on_screen(tmp_path) -> None:
+    """Between the three-robot layout and the rows: full panels would need 40 rows,
+    compact ones (three lines and a border) fit, each inside the screen."""
+    names = ("a", "b", "c", "d", "e")
+    session = live_session(tmp_path, sim_robots=names)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(120, 40)) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            await pilot.pause(0.3)
+            panels = list(app.query(RobotPanel))
+            assert all(p.compact and not p.row for p in panels)
+            assert all(p.region.bottom <= 40 - 2 for p in panels), [p.region for p in panels]
+    finally:
+        session.shutdown()
