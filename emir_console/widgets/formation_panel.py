@@ -39,6 +39,8 @@ class FormationPanel(LinesWidget):
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self.snapshot: LoopSnapshot | None = None
+        self.row = False
+        """One line per follower (many robots): see :meth:`set_row`."""
 
     def show(self, snapshot: LoopSnapshot) -> None:
         self.snapshot = snapshot
@@ -54,10 +56,8 @@ class FormationPanel(LinesWidget):
         followers = 1 if snap is None else max(1, len(snap.robots) - 1)
         return 1 + self._per_follower * followers
 
-    row = False
-    """One line per follower (many robots): see :meth:`set_row`."""
-
     def set_row(self, row: bool) -> None:
+        """One line per follower: its name, state, gap, plate angle and heading."""
         if row != self.row:
             self.row = row
             self.redraw()
