@@ -319,7 +319,7 @@ class Guard:
                     speed = new
                     actions.append(why)
             speed = self._no_surge(speed, telemetry.speed_pct, cfg.front, actions)
-            speed = self._nose_in(speed, actions)
+            speed = self._side_closes(speed, actions)
         elif speed < 0:
             scale, why = self._limit(cfg.rear)
             if why is not None:
@@ -327,7 +327,7 @@ class Guard:
                 if new != speed:
                     speed = new
                     actions.append(why.replace("stop:", "no reversing:"))
-            speed = self._tail_in(speed, actions)
+            speed = self._side_closes(speed, actions)
 
         if rotation != 0:
             # A turn about the axle swings the body's ends sideways: the nose toward
@@ -372,47 +372,28 @@ class Guard:
                 holds = True
         return GuardResult(speed, rotation, tuple(actions), holds)
 
-    def _nose_in(self, speed: int, actions: list[str]) -> int:
-        """A side that nears at the nose (dd near and nearer than ee): driving forward
-        closes it, as a car drifting into a wall. No forward then; turning out stays."""
+    def _side_closes(self, speed: int, actions: list[str]) -> int:
+        """A side that nears at one end closes as that end leads (a car drifting into a
+        wall): dd near and nearer than ee, driving forward; ee near and nearer than dd,
+        backing up. No motion that way then; turning out, and the other way, stay."""
         cfg = self.config
-        front_i, rear_i = cfg.side_pair
-        front, rear = self._rangers[front_i], self._rangers[rear_i]
-        if front.last_cm is None or rear.last_cm is None:
+        ends = cfg.side_pair if speed > 0 else cfg.side_pair[::-1]  # (leading, trailing)
+        lead_i, trail_i = ends
+        lead, trail = self._rangers[lead_i], self._rangers[trail_i]
+        if lead.last_cm is None or trail.last_cm is None:
             return speed
-        d_front = self._near_value(front.last_cm)
-        d_rear = self._near_value(rear.last_cm)
-        if d_front is None or d_front > cfg.side_stop_cm:
+        d_lead = self._near_value(lead.last_cm)
+        d_trail = self._near_value(trail.last_cm)
+        if d_lead is None or d_lead > cfg.side_stop_cm:
             return speed
-        if not self._confirmed(front_i, cfg.right, cfg.side_stop_cm) and not front.latched:
+        if not self._confirmed(lead_i, cfg.right, cfg.side_stop_cm) and not lead.latched:
             return speed
-        if d_rear is not None and d_rear - d_front < cfg.converge_cm:
-            return speed  # parallel (or the tail nearer): driving on does not close it
+        if d_trail is not None and d_trail - d_lead < cfg.converge_cm:
+            return speed  # parallel (or the other end nearer): this way does not close it
+        verb = "no forward" if speed > 0 else "no reversing"
         actions.append(
-            f"no forward: {RANGER_NAMES[front_i]} reads {front.last_cm} cm, nearer than "
-            f"{RANGER_NAMES[rear_i]}"
-        )
-        return 0
-
-    def _tail_in(self, speed: int, actions: list[str]) -> int:
-        """The mirror of :meth:`_nose_in`: a side that nears at the tail (ee near and
-        nearer than dd) closes as the robot backs up. No reversing then."""
-        cfg = self.config
-        front_i, rear_i = cfg.side_pair
-        front, rear = self._rangers[front_i], self._rangers[rear_i]
-        if front.last_cm is None or rear.last_cm is None:
-            return speed
-        d_front = self._near_value(front.last_cm)
-        d_rear = self._near_value(rear.last_cm)
-        if d_rear is None or d_rear > cfg.side_stop_cm:
-            return speed
-        if not self._confirmed(rear_i, cfg.right, cfg.side_stop_cm) and not rear.latched:
-            return speed
-        if d_front is not None and d_front - d_rear < cfg.converge_cm:
-            return speed  # parallel (or the nose nearer): backing up does not close it
-        actions.append(
-            f"no reversing: {RANGER_NAMES[rear_i]} reads {rear.last_cm} cm, nearer than "
-            f"{RANGER_NAMES[front_i]}"
+            f"{verb}: {RANGER_NAMES[lead_i]} reads {lead.last_cm} cm, nearer than "
+            f"{RANGER_NAMES[trail_i]}"
         )
         return 0
 
