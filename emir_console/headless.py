@@ -97,6 +97,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
     next_step_s = 0.0
     period_s = 1.0 / options.rate_hz
     formation_name = str(options.formation)
+    pair = SensorPairs().pair(options.formation)
     last_snap: LoopSnapshot | None = None
     while world.now_s < duration_s + SETTLE_S - 1e-9:
         if world.now_s >= next_step_s - 1e-9:
@@ -116,7 +117,6 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
             if snap is not None and snap.formation is not FormationMode.OFF and not snap.broken:
                 for i, name in enumerate(options.robots[1:], start=1):
                     truth = world.formation_error(name, options.robots[i - 1], formation_name)
-                    pair = SensorPairs().pair(options.formation)
                     true_cm = world.true_distances_cm(name)
                     visible = any(true_cm[j] <= LOST_CM for j in pair)
                     sample = TruthSample(
