@@ -131,7 +131,7 @@ class RobotPanel(LinesWidget):
             line.append(f" GUARD {view.guard[0]}", style=f"bold {self.colour('warning', 'yellow')}")
         for i in self._pair() or (1, 2):
             d = t.distances_cm[i]
-            shown = f"{d:2d}" if Telemetry.in_range(d) else (">80" if d > IR_MAX_CM else "<10")
+            shown = f"{d:2.0f}" if Telemetry.in_range(d) else (">80" if d > IR_MAX_CM else "<10")
             line.append(f" {SENSOR_NAMES[i]}", style="dim")
             line.append(shown)
         battery = f"bold {self.colour('warning', 'yellow')}" if view.battery != "ok" else ""
