@@ -20,14 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-
-@dataclass(frozen=True, slots=True)
-class JoystickReading:
-    """One joystick sample: X (turn, + = left) and Y (speed, + = forward), −100…100."""
-
-    x: int
-    y: int
-    source: str
+from emir_console.snapshot import JoystickReading  # plain data, shared with snapshots
 
 
 class JoystickSource(Protocol):

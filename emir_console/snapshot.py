@@ -3,15 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from emir_console.formation import ControlTerms, FormationMode
 from emir_console.link_types import LinkStats
 from emir_console.metrics import MeasuredView
 from emir_console.protocol import Telemetry
-
-if TYPE_CHECKING:  # joystick.py holds the phone reader's thread; a snapshot is plain data
-    from emir_console.joystick import JoystickReading
 
 BATTERY_WARNING_V = 11.0
 """Below this a robot's battery is low: the loop warns, its panel turns yellow."""
@@ -30,6 +26,15 @@ def battery_band(battery_v: float) -> str:
     if battery_v < BATTERY_WARNING_V:
         return "warning"
     return "ok"
+
+
+@dataclass(frozen=True, slots=True)
+class JoystickReading:
+    """One joystick sample: X (turn, + = left) and Y (speed, + = forward), −100…100."""
+
+    x: int
+    y: int
+    source: str
 
 
 @dataclass(frozen=True)
