@@ -188,10 +188,27 @@ class _LinkBase:
         self._reconnects = 0
         self._bytes_tx = 0
         self._tx_dropped = 0
+        self._send_listeners: list[Callable[[bytes, float], None]] = []
 
     def add_listener(self, listener: Listener) -> None:
         """Call ``listener(frame, arrival_time)`` for every frame (from the reading thread)."""
         self._rx.listeners.append(listener)
+
+    def add_send_listener(self, listener: Callable[[bytes, float], None]) -> None:
+        """Call ``listener(packet, time)`` for every packet written (from the sender's thread).
+
+        It must return at once (the bus publisher only queues); an exception in it
+        is swallowed: a listener's bug must never stop a command.
+        """
+        self._send_listeners.append(listener)
+
+    def _sent(self, packet: bytes) -> None:
+        if not self._send_listeners:
+            return
+        now = self._clock()
+        for listener in self._send_listeners:
+            with contextlib.suppress(Exception):
+                listener(packet, now)
 
     def latest(self) -> tuple[Telemetry, float] | None:
         """The newest telemetry and its arrival time (on this link's clock)."""
@@ -318,7 +335,8 @@ class RobotLink(_LinkBase):
             self._bytes_tx += len(packet)
             if packet[:3] in MOTION_PREFIXES:
                 self._sent_motion = True
-            return True
+        self._sent(packet)
+        return True
 
     # ---------------------------------------------------------------- thread
 
@@ -437,6 +455,7 @@ class VirtualLink(_LinkBase):
             return False
         self._write(packet)
         self._bytes_tx += len(packet)
+        self._sent(packet)
         return True
 
     def pump(self) -> list[Frame]:
