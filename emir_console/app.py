@@ -38,6 +38,7 @@ from emir_console.session import Session
 from emir_console.theming import DEFAULT_THEME, load_themes, remember_theme
 from emir_console.widgets.drive_status import DriveStatus
 from emir_console.widgets.formation_panel import FormationPanel
+from emir_console.widgets.layout import fit_panels
 from emir_console.widgets.plot import TimePlot
 from emir_console.widgets.robot_panel import RobotPanel
 
@@ -262,19 +263,7 @@ class EmirConsole(App[None]):
 
     def _fit_to_size(self, width: int, height: int) -> None:
         """Degrade gracefully on small terminals (80 × 24 over SSH)."""
-        count = len(self.session.robot_names)
-        many = count > 2
-        rows = height - 2  # the drive line and the footer
-        # More robots than compact panels (three lines and a border) leave room for:
-        # one line each, and the formation panel one line per follower.
-        row = count > 3 and count * 5 > rows
-        full_fits = count * 8 <= rows  # six lines and a border each
-        for panel in self.query(RobotPanel):
-            panel.set_compact((height < 30 and many) or height < 20 or not full_fits)
-            panel.set_row(row)
-        formation = self.query_one(FormationPanel)
-        formation.set_compact((height < 28 and many) or height < 22 or count > 3)
-        formation.set_row(count > 3 and 1 + (count - 1) * 2 + 2 > rows // 2)
+        fit_panels(self, len(self.session.robot_names), height)
 
     # ---------------------------------------------------------------- redraw
 
