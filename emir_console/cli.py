@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from emir_console import __version__, protocol
+from emir_console.bus_payloads import BusError
 from emir_console.calibration import CalibrationError
 from emir_console.config import (
     ConfigError,
@@ -223,9 +224,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             guard=not args.no_guard,
             governor=not args.no_governor,
             calibration=calibration,
+            bus=bus_options(
+                args,
+                load_config(Path(args.config), required=True).bus if args.config else {},
+                driver=True,
+            ),
         )
         summary = run_real_time(options) if ports else run_simulated(options)
-    except (ScriptError, ConfigError, LogError, LinkError, CalibrationError) as exc:
+    except (ScriptError, ConfigError, LogError, LinkError, CalibrationError, BusError) as exc:
         return _fail(str(exc))
     print(json.dumps(summary), flush=True)
     return 0
@@ -408,6 +414,7 @@ def session_options(args: argparse.Namespace):
             )
     if args.log_dir:
         options.log_dir = Path(args.log_dir)
+    options.bus = bus_options(args, file_cfg.bus, driver=True)
     return options, (args.theme or file_cfg.theme or remembered_theme())
 
 
@@ -422,7 +429,7 @@ def cmd_console(args: argparse.Namespace) -> int:
     session = Session(options)
     try:
         session.start(run_loop=False)  # the app runs the loop in a thread worker
-    except LinkError as exc:
+    except (LinkError, BusError) as exc:
         return _fail(str(exc), 1)
     try:
         from emir_console.app import GamepadButton, make_app
@@ -434,6 +441,97 @@ def cmd_console(args: argparse.Namespace) -> int:
         session.shutdown()
     names = ", ".join(session.robot_names)
     print(f"emir-console: every robot ({names}) was sent stop.")
+    return 0
+
+
+# ---------------------------------------------------------------- bus
+
+
+def _add_bus_options(p: argparse.ArgumentParser, *, driver: bool) -> None:
+    from emir_console.bus_payloads import DEFAULT_ENDPOINT
+
+    if driver:
+        p.add_argument(
+            "--bus",
+            nargs="?",
+            const=DEFAULT_ENDPOINT,
+            metavar="ENDPOINT",
+            help=f"publish the fleet on the Zenoh bus, listening at ENDPOINT ({DEFAULT_ENDPOINT})",
+        )
+    else:
+        p.add_argument(
+            "--bus",
+            metavar="ENDPOINT",
+            help=f"the driving console's bus endpoint ({DEFAULT_ENDPOINT})",
+        )
+    p.add_argument(
+        "--bus-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="also join a Zenoh router or peer here (repeatable)",
+    )
+    p.add_argument("--fleet", metavar="NAME", help="the fleet's name on the bus (lab)")
+    p.add_argument(
+        "--bus-config", metavar="FILE", help="a Zenoh JSON5 config: user/password, ACL, TLS"
+    )
+    p.add_argument("--bus-user", metavar="USER", help="bus user name (password: EMIR_BUS_PASSWORD)")
+
+
+def bus_options(args: argparse.Namespace, table: dict, *, driver: bool):
+    """BusOptions from the command line over the config's [bus]; None: the bus is off.
+
+    The driver listens (at --bus, or the config's listen) and joins --bus-connect;
+    a watcher connects to --bus (the default endpoint) and to --bus-connect.
+    Raises ConfigError naming a bad value.
+    """
+    from emir_console.bus import BusOptions
+    from emir_console.bus_payloads import DEFAULT_ENDPOINT, DEFAULT_FLEET, BusError
+
+    asked = args.bus is not None or bool(args.bus_connect)
+    if driver and not asked and not table.get("enabled", False):
+        return None
+    connect = tuple(args.bus_connect or table.get("connect", []))
+    if driver:
+        listen = (args.bus,) if args.bus else tuple(table.get("listen", [DEFAULT_ENDPOINT]))
+    else:
+        listen = ()
+        first = args.bus or (table.get("listen") or [DEFAULT_ENDPOINT])[0]
+        connect = (first, *[c for c in connect if c != first])
+    config_file = args.bus_config or table.get("zenoh_config")
+    try:
+        return BusOptions(
+            listen=listen,
+            connect=connect,
+            fleet=args.fleet or table.get("fleet", DEFAULT_FLEET),
+            zenoh_config=Path(config_file) if config_file else None,
+            user=args.bus_user or table.get("user"),
+            password=table.get("password"),
+        )
+    except BusError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """The fleet from the bus, read-only: no links; Space is the fleet e-stop."""
+    from emir_console.bus import BusWatcher
+    from emir_console.bus_payloads import BusError
+
+    try:
+        file_cfg = load_config(
+            Path(args.config) if args.config else default_config_path(),
+            required=bool(args.config),
+        )
+        options = bus_options(args, file_cfg.bus, driver=False)
+        assert options is not None
+        watcher = BusWatcher(options).start()
+    except (ConfigError, BusError) as exc:
+        return _fail(str(exc))
+    try:
+        from emir_console.watch import make_watch_app
+
+        make_watch_app(watcher, theme=args.theme or file_cfg.theme or remembered_theme()).run()
+    finally:
+        watcher.close()
     return 0
 
 
@@ -464,6 +562,7 @@ def _add_console_options(p: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="a robot whose firmware turns right for positive rotation (repeatable)",
     )
+    _add_bus_options(p, driver=True)
 
 
 # ---------------------------------------------------------------- parser
@@ -566,8 +665,21 @@ def build_parser() -> argparse.ArgumentParser:
         " operator would (real robots use the config file's [calibration.NAME])",
     )
     p.add_argument("--config", metavar="FILE", help="config file for real robots' calibration")
+    _add_bus_options(p, driver=True)
     add_world_options(p)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser(
+        "watch",
+        help="watch a fleet from the bus, read-only (Space: fleet e-stop)",
+        description="The console's panels, formation panel and plots, drawn from the Zenoh"
+        " bus alone: watch opens no links and drives nothing. Space puts the fleet e-stop,"
+        " which every robot obeys. Start the driving console with --bus first.",
+    )
+    _add_bus_options(p, driver=False)
+    p.add_argument("--config", metavar="FILE", help=f"config file ({default_config_path()})")
+    p.add_argument("--theme", help="a Textual theme or one of the project's")
+    p.set_defaults(func=cmd_watch)
 
     p = sub.add_parser(
         "calibrate",

@@ -103,6 +103,9 @@ class FileConfig:
     gains: dict[str, dict[str, float]] = field(default_factory=dict)
     calibration: dict[str, RobotCalibration] = field(default_factory=dict)
     """Per robot: its rangers' corrections (``emir-console calibrate`` writes them)."""
+    bus: dict[str, Any] = field(default_factory=dict)
+    """The ``[bus]`` table, checked: enabled, listen, connect, fleet, zenoh_config, user,
+    password (docs/bus.md)."""
     path: Path | None = None
 
 
@@ -115,6 +118,17 @@ _TOP_KEYS = {
     "gains",
     "flip_rotation",
     "calibration",
+    "bus",
+}
+
+_BUS_KEYS: dict[str, type | tuple[type, ...]] = {
+    "enabled": bool,
+    "listen": (str, list),
+    "connect": (str, list),
+    "fleet": str,
+    "zenoh_config": str,
+    "user": str,
+    "password": str,
 }
 
 
@@ -221,7 +235,32 @@ def load_config(path: Path | None, *, required: bool = False) -> FileConfig:
                     )
     cfg.gains = gains
     cfg.calibration = _calibration(path, data.get("calibration", {}))
+    cfg.bus = _bus_table(path, data.get("bus", {}))
     return cfg
+
+
+def _bus_table(path: Path, table: object) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise ConfigError(f'{path}: [bus] must be a table, e.g. [bus] fleet = "lab"')
+    unknown = set(table) - set(_BUS_KEYS)
+    if unknown:
+        raise ConfigError(
+            f"{path}: [bus] unknown setting(s) {', '.join(sorted(unknown))}; known:"
+            f" {', '.join(_BUS_KEYS)}"
+        )
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if not isinstance(value, _BUS_KEYS[key]):
+            raise ConfigError(f"{path}: [bus] {key} = {value!r} has the wrong type")
+        if key in ("listen", "connect"):
+            value = [value] if isinstance(value, str) else value
+            if not all(isinstance(v, str) for v in value):
+                raise ConfigError(
+                    f"{path}: [bus] {key} = {value!r} must be endpoints in quotes,"
+                    ' e.g. ["tcp/127.0.0.1:7447"]'
+                )
+        out[key] = value
+    return out
 
 
 def _calibration(path: Path, tables: object) -> dict[str, RobotCalibration]:

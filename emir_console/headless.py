@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from emir_console.bus import BusOptions, BusPublisher
 from emir_console.calibration import RobotCalibration, calibrations_record
-from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot
+from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot, StopAll
 from emir_console.formation import FormationMode, SensorPairs
 from emir_console.joystick import LeaderMapping, ScriptedJoystick, ScriptRow
 from emir_console.link import RobotLink, VirtualLink
@@ -55,6 +57,9 @@ class RunOptions:
     calibration: dict[str, RobotCalibration] = field(default_factory=dict)
     """Per robot: ranger corrections (``emir-console calibrate``), used by the
     controllers and the figures alike."""
+    bus: BusOptions | None = None
+    """Publish the run on the Zenoh bus; a simulated run then goes in real time, so
+    that watchers see it live, and a fleet e-stop ends it with every robot stopped."""
 
 
 def _loop_figures(snap: LoopSnapshot | None, steps: int) -> dict[str, Any]:
@@ -85,9 +90,20 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
         )
         for name in options.robots
     ]
+    bus = _bus(options)
+    try:
+        return _run_simulated(options, world, links, clock, bus)
+    finally:
+        if bus is not None:
+            bus.close()
+
+
+def _run_simulated(options: RunOptions, world, links, clock, bus: _RunBus | None) -> dict:
     loop, figures, recorder = _assemble(
-        options, links, ScriptedJoystick(options.script), clock, "simulated"
+        options, links, ScriptedJoystick(options.script), clock, "simulated", bus
     )
+    wall_start_s = time.monotonic()
+    ended = "end of script"
 
     duration_s = options.duration_s or options.script[-1].t_s
     leader = options.robots[0]
@@ -100,6 +116,18 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
     pair = SensorPairs().pair(options.formation)
     last_snap: LoopSnapshot | None = None
     while world.now_s < duration_s + SETTLE_S - 1e-9:
+        if bus is not None:
+            # Live on the bus: no faster than real time, and an e-stop ends the run.
+            ahead_s = world.now_s - (time.monotonic() - wall_start_s)
+            if ahead_s > 0:
+                bus.estop.wait(ahead_s)
+            if bus.estop.is_set() and ended == "end of script":
+                ended = f"fleet e-stop from {bus.sender}"
+                loop.post(StopAll(ended + " on the bus"))
+                loop.stop_all_robots()
+                # One more step applies the stop (its event and its step reach the log),
+                # then the run settles one second with every robot stopped.
+                duration_s = min(duration_s, next_step_s + 2 * PHYSICS_STEP_S)
         if world.now_s >= next_step_s - 1e-9:
             if world.now_s < duration_s - 1e-9:  # the virtual clock sums 0.01 s steps
                 snap = loop.step_safely(world.now_s)
@@ -138,7 +166,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
         pose = new_pose
     loop.stop_all_robots()
     if recorder is not None:
-        recorder.close()
+        recorder.close(ended)
     snap = loop.snapshot
     return {
         "source": "simulated",
@@ -154,6 +182,7 @@ def run_simulated(options: RunOptions) -> dict[str, Any]:
         "guard_steps": dict(loop.guard_steps),
         "governor_steps": dict(loop.governor_steps),
         "broken": None if snap is None else snap.broken,
+        "ended": ended,
         "loop": _loop_figures(snap, steps),
         "log": None if options.log is None else str(options.log),
     }
@@ -167,21 +196,31 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
     try:
         for link in links:
             started.append(link.start())
+        bus = _bus(options)
         joystick = ScriptedJoystick(options.script, start_s=time.monotonic())
-        loop, figures, recorder = _assemble(options, links, joystick, time.monotonic, "serial")
+        loop, figures, recorder = _assemble(options, links, joystick, time.monotonic, "serial", bus)
         duration_s = options.duration_s or options.script[-1].t_s
+        ended = "end of script"
         loop.start()
         try:
-            time.sleep(duration_s)
+            if bus is None:
+                time.sleep(duration_s)
+            elif bus.estop.wait(duration_s):
+                ended = f"fleet e-stop from {bus.sender}"
+                loop.post(StopAll(ended + " on the bus"))
+                loop.stop_all_robots()
+                time.sleep(2.0 / options.rate_hz)  # the stop and its event reach the log
         finally:
             loop.stop()
             if recorder is not None:
-                recorder.close()
+                recorder.close(ended)
         snap = loop.snapshot
         steps = 0 if snap is None else snap.seq
     finally:
         for link in started:
             link.close()
+        if bus is not None:
+            bus.close()
     return {
         "source": "serial",
         "controller": options.controller,
@@ -190,12 +229,39 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
         "duration_s": round(duration_s, 3),
         "followers": figures.summary(),
         "broken": None if snap is None else snap.broken,
+        "ended": ended,
         "loop": _loop_figures(snap, steps),
         "log": None if options.log is None else str(options.log),
     }
 
 
-def _assemble(options: RunOptions, links, joystick, clock, source: str):
+class _RunBus:
+    """A headless run's publisher, and the e-stop that ends the run."""
+
+    def __init__(self, options: BusOptions, robots: list[str]) -> None:
+        self.estop = threading.Event()
+        self.sender = ""
+        self.publisher = BusPublisher(options, on_estop=self._estop, robots=tuple(robots))
+
+    def _estop(self, sender: str) -> None:
+        if not self.estop.is_set():
+            self.sender = sender
+            self.estop.set()
+
+    def close(self) -> None:
+        self.publisher.close()
+
+
+def _bus(options: RunOptions) -> _RunBus | None:
+    if options.bus is None:
+        return None
+    robots = list(options.ports) if options.ports else list(options.robots)
+    bus = _RunBus(options.bus, robots)
+    bus.publisher.start()
+    return bus
+
+
+def _assemble(options: RunOptions, links, joystick, clock, source: str, bus=None):
     """The loop, the figures and the recorder of a run, wired to its links."""
     loop = ControlLoop(
         links,
@@ -220,6 +286,11 @@ def _assemble(options: RunOptions, links, joystick, clock, source: str):
             link.add_listener(recorder.frame_listener(link.name))
     if recorder is not None:
         loop.add_listener(recorder.on_snapshot)
+    if bus is not None:
+        for link in links:
+            link.add_listener(bus.publisher.frame_listener(link.name))
+            link.add_send_listener(bus.publisher.send_listener(link.name))
+        loop.add_listener(bus.publisher.offer_snapshot)
     return loop, figures, recorder
 
 

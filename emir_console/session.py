@@ -17,9 +17,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from emir_console.bus import BusOptions, BusPublisher
 from emir_console.calibration import RobotCalibration, calibrations_record
 from emir_console.config import default_config_path
-from emir_console.control import NEUTRAL_PCT, ControlLoop, LoopConfig, LoopSnapshot
+from emir_console.control import NEUTRAL_PCT, ControlLoop, LoopConfig, LoopSnapshot, StopAll
 from emir_console.formation import FormationMode
 from emir_console.joystick import (
     JoystickReading,
@@ -57,6 +58,8 @@ class SessionOptions:
     """Robots whose firmware turns the other way: r is negated to and from them."""
     calibration: dict[str, RobotCalibration] = field(default_factory=dict)
     """Per robot: its rangers' corrections (the config file's [calibration.NAME])."""
+    bus: BusOptions | None = None
+    """Publish the fleet on the Zenoh bus (docs/bus.md); None: no bus (the default)."""
 
 
 class DriveSources:
@@ -110,6 +113,8 @@ class Session:
         self.loop: ControlLoop | None = None
         self.drive: DriveSources | None = None
         self.recorder: Recorder | None = None
+        self.bus: BusPublisher | None = None
+        """The fleet's publisher on the bus (None: the bus is off)."""
         self._recorder_lock = threading.Lock()
         self._shut = False
         self.app_runs_loop = False
@@ -148,9 +153,18 @@ class Session:
         else:
             assert opts.ports is not None
             urls = opts.ports
+        if opts.bus is not None:
+            # Before the links, so that the first packets are on the bus too. A bus
+            # that cannot listen (the port is taken) fails here, before any UI opens.
+            self.bus = BusPublisher(
+                opts.bus, on_estop=self._bus_estop, robots=tuple(self.robot_names)
+            ).start()
         for name in self.robot_names:
             link = RobotLink(urls[name], name=name, verify_checksum=opts.verify_checksum)
             link.add_listener(self._record_frame(name))
+            if self.bus is not None:
+                link.add_listener(self.bus.frame_listener(name))
+                link.add_send_listener(self.bus.send_listener(name))
             self.links.append(link)
             link.start()
         others: list[JoystickSource] = []
@@ -178,6 +192,8 @@ class Session:
             controller_configs=opts.controller_configs,
         )
         self.loop.add_listener(self._record_snapshot)
+        if self.bus is not None:
+            self.loop.add_listener(self.bus.offer_snapshot)
         # After any stop the keyboard's latched set-point is zeroed: driving
         # resumes only from a fresh key press (a gamepad must be centred).
         self.loop.disarm_listeners.append(self.keyboard.zero)
@@ -185,6 +201,14 @@ class Session:
             self.loop.start()
         else:
             self.app_runs_loop = True
+
+    def _bus_estop(self, sender: str) -> None:
+        """The fleet e-stop, put on the bus by ``sender``: as Space (from Zenoh's thread)."""
+        self.keyboard.zero()
+        loop = self.loop
+        if loop is not None:
+            loop.post(StopAll(f"fleet e-stop from {sender} on the bus"))
+            loop.stop_all_robots()
 
     def _gamepad_button(self, action: str) -> None:
         callback = self.on_gamepad_button
@@ -256,6 +280,9 @@ class Session:
                     closer.close()
         with contextlib.suppress(Exception):
             self.stop_recording()
+        if self.bus is not None:
+            with contextlib.suppress(Exception):
+                self.bus.close()
         # Closing a socket:// port sleeps 0.3 s inside pyserial: close them together.
         closers = [
             threading.Thread(target=_close_quietly, args=(link,), daemon=True)

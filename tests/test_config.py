@@ -275,7 +275,9 @@ def test_unknown_keys_are_listed_with_the_known_ones(tmp_path: Path) -> None:
         load_config(path)
     message = str(info.value)
     assert "unknown setting(s) rate, them" in message
-    known = "calibration, controller, flip_rotation, gains, rate_hz, robots, theme, turn_limit_pct"
+    known = (
+        "bus, calibration, controller, flip_rotation, gains, rate_hz, robots, theme, turn_limit_pct"
+    )
     assert f"known: {known}" in message
 
 

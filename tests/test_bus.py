@@ -1,0 +1,408 @@
+"""The fleet bus: its contract, its bounded queue, and real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from emir_console.bus import BusOptions, BusPublisher, BusWatcher, zenoh_config_record
+from emir_console.bus_payloads import (
+    DEFAULT_ENDPOINT,
+    SCHEMA,
+    BusError,
+    BusKeys,
+    decode_event,
+    decode_snapshot,
+    event_payload,
+    parse_console_key,
+    snapshot_payload,
+)
+from emir_console.control import ControlLoop, LoopConfig
+from emir_console.formation import FormationMode
+from emir_console.joystick import ScriptedJoystick, ScriptRow
+from emir_console.link import VirtualLink
+from emir_console.record import read_log
+from emir_console.snapshot import Event
+from tests.conftest import wait_for
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def simulated_loop(robots=("red", "blue"), formation=FormationMode.BEHIND):
+    """A real loop on virtual links to the simulator, and a function that runs it."""
+    from emir_console.sim.world import World, WorldConfig
+
+    world = World(WorldConfig(robots=robots, formation="behind", seed=3))
+    clock = lambda: world.now_s  # noqa: E731
+    links = [
+        VirtualLink(n, functools.partial(world.write, n), functools.partial(world.read, n), clock)
+        for n in robots
+    ]
+    loop = ControlLoop(
+        links,
+        ScriptedJoystick([ScriptRow(0.0, 0, 40), ScriptRow(60.0, 20, 40)]),
+        LoopConfig(formation=formation, start_armed=True),
+        clock=clock,
+    )
+
+    def run(seconds: float):
+        snap = None
+        for i in range(round(seconds / 0.01)):
+            if i % 20 == 0:
+                snap = loop.step_safely(world.now_s) or snap
+            world.step(0.01)
+            for link in links:
+                link.pump()
+        return snap
+
+    return loop, links, run
+
+
+# ---------------------------------------------------------------- the contract (pure)
+
+
+def test_keys_follow_the_contract() -> None:
+    keys = BusKeys("lab")
+    assert keys.telemetry("red") == "emir/lab/robots/red/telemetry"
+    assert keys.command("blue") == "emir/lab/robots/blue/command"
+    assert keys.formation == "emir/lab/formation"
+    assert keys.events == "emir/lab/events"
+    assert keys.console("x") == "emir/lab/consoles/x"
+    assert keys.estop == "emir/lab/estop"
+    assert keys.robot_of("emir/lab/robots/red/telemetry") == "red"
+    assert keys.robot_of("emir/other/robots/red/telemetry") is None
+
+
+@pytest.mark.parametrize("fleet", ["Lab", "", "lab/2", "a b", "x" * 40, "lab*"])
+def test_a_fleet_name_that_is_no_key_segment_is_refused_by_name(fleet: str) -> None:
+    with pytest.raises(BusError, match="fleet name") as info:
+        BusKeys(fleet)
+    assert repr(fleet) in str(info.value)
+
+
+def test_an_endpoint_that_is_not_zenoh_says_how_to_write_one() -> None:
+    with pytest.raises(BusError) as info:
+        BusOptions(listen=("127.0.0.1:7447",))
+    assert "'127.0.0.1:7447'" in str(info.value)
+    assert DEFAULT_ENDPOINT in str(info.value)
+
+
+def test_a_loop_snapshot_crosses_the_bus_unchanged() -> None:
+    _loop, _links, run = simulated_loop(("red", "blue", "yellow"))
+    snap = run(4.0)
+    assert snap is not None and snap.robots[1].terms is not None
+    assert snap.robots[1].telemetry is not None and snap.robots[1].measured is not None
+    payload = snapshot_payload(snap)
+    record = json.loads(payload)
+    assert record["schema"] == SCHEMA and record["formation"] == "behind"
+    assert record["robots"][1]["terms"]["state"] in ("tracking", "correcting")
+    back = decode_snapshot(payload)
+    assert back == snap
+    assert back.robots[1].telemetry.raw == snap.robots[1].telemetry.raw  # compare=False field
+
+
+def test_a_payload_of_another_contract_is_refused_naming_the_schema() -> None:
+    with pytest.raises(BusError, match="emir-console-bus/0"):
+        decode_snapshot(json.dumps({"schema": "emir-console-bus/0"}))
+    with pytest.raises(BusError, match="not JSON"):
+        decode_snapshot(b"\xff\x00")
+    with pytest.raises(BusError, match="contract"):
+        decode_snapshot(json.dumps({"schema": SCHEMA, "t_s": "soon"}))
+
+
+def test_events_and_console_tokens_round_trip() -> None:
+    event = Event(12.5, "warning", "guard: blue slowed", seq=4)
+    assert decode_event(event_payload(event, "host-1")) == event
+    info = parse_console_key("emir/lab/consoles/lab-pc-1234.drives")
+    assert info is not None and info.console_id == "lab-pc-1234" and info.drives
+    assert parse_console_key("emir/lab/consoles/nothing") is None
+
+
+def test_the_bus_stays_on_loopback_and_never_scouts() -> None:
+    publisher = BusPublisher(BusOptions())
+    assert publisher.options.listen == (DEFAULT_ENDPOINT,) == ("tcp/127.0.0.1:7447",)
+    record = zenoh_config_record(publisher.options)
+    assert record["mode"] == "peer"
+    assert record["scouting/multicast/enabled"] is False
+    assert record["scouting/gossip/enabled"] is False
+    assert record["listen/endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert BusWatcher(BusOptions()).options.connect == ("tcp/127.0.0.1:7447",)
+
+
+# ---------------------------------------------------------------- the queue
+
+
+def test_a_full_queue_drops_the_oldest_and_counts_it() -> None:
+    publisher = BusPublisher(BusOptions(queue_size=8))  # not started: nothing drains it
+    for i in range(13):
+        publisher.offer_command("red", float(i), b"#0100C0/")
+    assert publisher.stats.dropped == 5
+    times = [args[1] for _kind, args in publisher._queue]
+    assert times == [float(i) for i in range(5, 13)]
+
+
+def test_a_stalled_bus_never_blocks_the_loop() -> None:
+    endpoint = free_endpoint()
+    publisher = BusPublisher(BusOptions(listen=(endpoint,), queue_size=16)).start()
+    release = threading.Event()
+    publisher._put = lambda key, payload: release.wait(10)  # the network hangs
+    _loop, _links, run = simulated_loop()
+    snap = run(0.5)
+    offered = threading.Event()
+
+    def offer_many() -> None:
+        for _ in range(2000):
+            publisher.offer_snapshot(snap)
+        offered.set()
+
+    threading.Thread(target=offer_many, daemon=True).start()
+    try:
+        # Every offer returned while the one put in flight hung.
+        assert offered.wait(5.0)
+        assert publisher.stats.dropped >= 2000 - 16 - 1
+        assert len(publisher._queue) <= 16
+    finally:
+        release.set()
+        publisher.close()
+
+
+# ---------------------------------------------------------------- real sessions
+
+
+def test_the_watcher_sees_what_the_driver_publishes_and_its_estop_arrives() -> None:
+    endpoint = free_endpoint()
+    estops: list[str] = []
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,)), on_estop=estops.append, console="driver-1"
+    ).start()
+    watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="watcher-1").start()
+    try:
+        assert watcher.wait_connected(5.0) is None
+        telemetry: list[dict] = []
+        commands: list[dict] = []
+        watcher._session.declare_subscriber(
+            "emir/lab/robots/*/telemetry", lambda s: telemetry.append(json.loads(bytes(s.payload)))
+        )
+        watcher._session.declare_subscriber(
+            "emir/lab/robots/*/command", lambda s: commands.append(json.loads(bytes(s.payload)))
+        )
+        assert wait_for(lambda: watcher.state().driver is not None, 5.0)
+        assert watcher.state().driver.console_id == "driver-1"
+        loop, links, run = simulated_loop()
+        for link in links:
+            link.add_listener(publisher.frame_listener(link.name))
+            link.add_send_listener(publisher.send_listener(link.name))
+        loop.add_listener(publisher.offer_snapshot)
+
+        def seen() -> bool:
+            run(0.2)
+            state = watcher.state()
+            moved = any(c["name"] == "move" for c in commands)
+            return state.snapshot is not None and bool(telemetry) and moved
+
+        assert wait_for(seen, 10.0)
+        record = telemetry[-1]
+        for name in (
+            "t",
+            "robot",
+            "distances_cm",
+            "battery_v",
+            "speed_pct",
+            "rotation_pct",
+            "pwm_pct",
+            "mode",
+            "digital_inputs",
+            "azimuth_deg",
+            "path_cm",
+            "angle_deg",
+        ):
+            assert name in record, name  # fmt: skip
+        assert {c["name"] for c in commands} >= {"move"}
+        assert [r.name for r in watcher.state().snapshot.robots] == ["red", "blue"]
+        watcher.estop("test")
+        assert wait_for(lambda: estops == ["watcher-1"], 5.0)
+    finally:
+        watcher.close()
+        publisher.close()
+    assert publisher.stats.failed == 0
+
+
+def test_the_watcher_sees_the_driver_leave() -> None:
+    endpoint = free_endpoint()
+    publisher = BusPublisher(BusOptions(listen=(endpoint,)), console="driver-2").start()
+    watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="watcher-2").start()
+    try:
+        assert wait_for(lambda: watcher.state().driver is not None, 5.0)
+        publisher.close()
+        assert wait_for(lambda: watcher.state().driver is None, 5.0)
+        assert wait_for(lambda: not watcher.connected, 5.0)
+        assert "nothing answers" in watcher.why_not_connected()
+    finally:
+        watcher.close()
+
+
+def test_a_watcher_finds_the_driver_when_it_comes_back() -> None:
+    endpoint = free_endpoint()
+    watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="watcher-3").start()
+    try:
+        assert not watcher.connected
+        publisher = BusPublisher(BusOptions(listen=(endpoint,)), console="driver-3").start()
+        try:
+            assert wait_for(lambda: watcher.state().driver is not None, 15.0)
+        finally:
+            publisher.close()
+    finally:
+        watcher.close()
+
+
+def _acl_config(tmp_path: Path) -> Path:
+    """The lab-network example of docs/bus.md, with its password file in tmp_path."""
+    text = (ROOT / "docs" / "bus-acl.json5").read_text(encoding="utf-8")
+    users = tmp_path / "bus-users.txt"
+    users.write_text("driver:drive-secret\nobserver:watch-secret\n", encoding="utf-8")
+    path = tmp_path / "bus-acl.json5"
+    path.write_text(text.replace("/etc/emir-console/bus-users.txt", str(users)), "utf-8")
+    return path
+
+
+def test_a_wrong_password_means_no_connection_and_a_clear_message(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    config = _acl_config(tmp_path)
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,), zenoh_config=config, user="driver", password="drive-secret")
+    ).start()
+    try:
+        wrong = BusWatcher(
+            BusOptions(connect=(endpoint,), user="observer", password="guess")
+        ).start()
+        try:
+            message = wrong.wait_connected(2.0)
+        finally:
+            wrong.close()
+        assert message is not None and "refused" in message and "password" in message
+        right = BusWatcher(
+            BusOptions(connect=(endpoint,), user="observer", password="watch-secret")
+        ).start()
+        try:
+            assert right.wait_connected(5.0) is None
+        finally:
+            right.close()
+    finally:
+        publisher.close()
+
+
+def test_the_acl_lets_only_the_driver_publish_and_watchers_estop(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    estops: list[str] = []
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
+                   password="drive-secret"),
+        on_estop=estops.append,
+    ).start()  # fmt: skip
+    heard: list[str] = []
+    publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
+    os.environ["EMIR_BUS_PASSWORD"] = "watch-secret"  # the documented way to pass it
+    try:
+        watcher = BusWatcher(
+            BusOptions(connect=(endpoint,), user="observer"), console="observer-pc"
+        ).start()
+    finally:
+        del os.environ["EMIR_BUS_PASSWORD"]
+    try:
+        assert watcher.wait_connected(5.0) is None
+        session = watcher._session
+        session.put("emir/lab/robots/red/telemetry", b"{}")
+        session.put("emir/lab/robots/red/command", b"{}")
+        session.put("emir/lab/formation", b"{}")
+        watcher.estop()
+        assert wait_for(lambda: estops == ["observer-pc"], 5.0)
+        assert heard == ["emir/lab/estop"]  # the three puts before it were refused
+    finally:
+        watcher.close()
+        publisher.close()
+
+
+# ---------------------------------------------------------------- the console and run
+
+
+def test_a_fleet_estop_stops_the_console_s_robots() -> None:
+    from emir_console.session import Session, SessionOptions
+
+    endpoint = free_endpoint()
+    session = Session(
+        SessionOptions(
+            sim_robots=("red", "blue"), gamepad=False, bus=BusOptions(listen=(endpoint,))
+        )
+    ).start()
+    watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="projector").start()
+    try:
+        assert watcher.wait_connected(5.0) is None
+        loop = session.loop
+        assert loop is not None
+        assert wait_for(lambda: loop.snapshot is not None and loop.snapshot.armed, 5.0)
+        session.keyboard.step(dy=3)  # the operator drives at 30 %
+        world = session.server.world
+
+        def firmware_modes() -> list[int]:
+            with session.server.lock:
+                return [int(world.firmware(n).mode) for n in session.robot_names]
+
+        assert wait_for(lambda: firmware_modes()[0] != 0, 5.0)  # the leader really moves
+        watcher.estop()
+        assert wait_for(
+            lambda: any("fleet e-stop from projector" in e.message for e in loop.snapshot.events),
+            3.0,
+        )
+        assert loop.snapshot.leader_command == (0, 0)
+        assert session.keyboard.setpoint == (0, 0)
+        assert wait_for(lambda: firmware_modes() == [0, 0], 3.0)  # the robots stand still
+    finally:
+        watcher.close()
+        session.shutdown()
+
+
+def test_a_fleet_estop_ends_a_headless_run_with_every_robot_stopped(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    script = tmp_path / "long.csv"
+    script.write_text("t,x,y\n0,0,40\n120,0,40\n", encoding="utf-8")
+    log = tmp_path / "run.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "emir_console.cli", "run", "--headless", "--script", str(script),
+         "--bus", endpoint, "--log", str(log)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="lab-laptop").start()
+    try:
+        assert wait_for(lambda: watcher.state().snapshot is not None, 20.0), proc.stderr
+        assert watcher.state().driver is not None
+        watcher.estop()
+        out, err = proc.communicate(timeout=20)
+    finally:
+        watcher.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["ended"] == "fleet e-stop from lab-laptop"
+    assert summary["duration_s"] < 60
+    records = list(read_log(log))
+    assert any(
+        r["type"] == "event" and "fleet e-stop from lab-laptop" in r["message"] for r in records
+    )
+    last_step = [r for r in records if r["type"] == "step"][-1]
+    assert last_step["commands"] == {"red": None, "blue": None}  # None: stop was sent
+    assert records[-1] == {"type": "end", "t": records[-1]["t"], "reason": summary["ended"]}
