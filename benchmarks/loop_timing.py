@@ -17,13 +17,19 @@ Targets (issue 12): 10 robots at 5 Hz and 3 robots at 20 Hz, no missed
 steps, jitter p99 < 5 ms. Real time on a shared machine: run it on a quiet one
 and read the worst case, not only the median.
 
-Usage: python benchmarks/loop_timing.py [--seconds 30] [--case 10x5 --case 3x20]
+With ``--bus`` every case runs twice in the same invocation, without and with
+the fleet bus (a publisher on loopback, and a subscriber in another process
+counting what arrives), so that the bus's cost to the loop is a ratio
+measured minutes apart on the same machine. The bus must not slow the loop.
+
+Usage: python benchmarks/loop_timing.py [--seconds 30] [--case 10x5 --case 3x20] [--bus]
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import math
 import statistics
 import subprocess
@@ -74,9 +80,58 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[k]
 
 
-def run_case(robots: int, rate_hz: float, seconds: float, base_port: int) -> dict:
+SUBSCRIBER = """
+import json, sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("scouting/gossip/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+counts = {}
+def on(sample):
+    kind = str(sample.key_expr).split("/")[-1]
+    counts[kind] = counts.get(kind, 0) + 1
+sub = s.declare_subscriber("emir/**", on)
+print("ready", flush=True)
+sys.stdin.read()
+print(json.dumps(counts), flush=True)
+sub.undeclare()
+s.close()
+"""
+
+
+def subscriber(endpoint: str) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SUBSCRIBER, endpoint],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    return proc
+
+
+def run_case(
+    robots: int, rate_hz: float, seconds: float, base_port: int, bus: bool = False
+) -> dict:
     names = [f"e{k:02d}" for k in range(robots)]
     proc, urls = serve(names, base_port)
+    bus_options = None
+    listener = None
+    stats_seen: list = []
+    if bus:
+        from emir_console.bus import BusOptions, BusPublisher
+
+        endpoint = f"tcp/127.0.0.1:{base_port + 90}"
+        bus_options = BusOptions(listen=(endpoint,))
+        listener = subscriber(endpoint)
+        real_close = BusPublisher.close
+
+        def close_and_keep(self, timeout_s: float = 1.0) -> None:
+            real_close(self, timeout_s)
+            stats_seen.append(self.stats)
+
+        BusPublisher.close = close_and_keep
     starts: list[float] = []
     durations: list[float] = []
     real_step = control.ControlLoop.step_safely
@@ -100,12 +155,20 @@ def run_case(robots: int, rate_hz: float, seconds: float, base_port: int) -> dic
                 rate_hz=rate_hz,
                 duration_s=seconds,
                 ports=urls,
+                bus=bus_options,
             )
         )
     finally:
         control.ControlLoop.step_safely = real_step
+        if bus:
+            BusPublisher.close = real_close
         proc.terminate()
         proc.wait(timeout=5)
+    received = None
+    if listener is not None:
+        out, _ = listener.communicate("", timeout=10)
+        lines = out.strip().splitlines()
+        received = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else None
     period = 1.0 / rate_hz
     gaps = [b - a for a, b in itertools.pairwise(starts)]
     jitter_ms = [abs(g - period) * 1000 for g in gaps]
@@ -127,6 +190,8 @@ def run_case(robots: int, rate_hz: float, seconds: float, base_port: int) -> dic
         ),
         "gap_rms_cm": gap_rms,
         "broken": summary.get("broken"),
+        "bus": stats_seen[0] if stats_seen else None,
+        "received": received,
     }
 
 
@@ -137,12 +202,20 @@ def main(argv: list[str] | None = None) -> int:
         "--case", action="append", metavar="NxHZ", help="robots x rate (default 10x5 and 3x20)"
     )
     parser.add_argument("--base-port", type=int, default=7401)
+    parser.add_argument(
+        "--bus", action="store_true", help="each case without, then with, the fleet bus"
+    )
     args = parser.parse_args(argv)
     cases = [tuple(float(x) for x in c.split("x")) for c in (args.case or ["10x5", "3x20"])]
     ok = True
     print(f"control loop timing, real time, {args.seconds:g} s per case ({Path(__file__).name})")
-    for robots, rate in cases:
-        r = run_case(int(robots), rate, args.seconds, args.base_port)
+    runs = [
+        (robots, rate, bus)
+        for robots, rate in cases
+        for bus in ((False, True) if args.bus else (False,))
+    ]
+    for robots, rate, bus in runs:
+        r = run_case(int(robots), rate, args.seconds, args.base_port, bus=bus)
         j50, j99, jmax = r["jitter_ms"]
         s50, s99, smax = r["step_ms"]
         good = r["missed"] == 0 and j99 < TARGET_JITTER_P99_MS and not r["broken"]
@@ -155,6 +228,12 @@ def main(argv: list[str] | None = None) -> int:
             f" max {jmax:.2f} ms; step p50 {s50:.2f} / p99 {s99:.2f} / max {smax:.2f} ms;"
             f" worst follower RMS gap (rangers) {worst if worst is None else f'{worst:.2f} cm'};"
             f" broken: {r['broken']}"
+            + (
+                f"; BUS on: put {r['bus'].put}, dropped {r['bus'].dropped},"
+                f" failed {r['bus'].failed}; received in another process: {r['received']}"
+                if bus and r["bus"] is not None
+                else ("; bus off" if args.bus else "")
+            )
         )
     return 0 if ok else 1
 

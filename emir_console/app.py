@@ -128,6 +128,7 @@ class EmirConsole(App[None]):
         self._loop_worker: Worker[None] | None = None
         """The Textual thread worker running the control loop (None: the session runs it)."""
         self._leaving = False
+        self._bus_failures_seen = 0
 
     # ---------------------------------------------------------------- layout
 
@@ -186,8 +187,12 @@ class EmirConsole(App[None]):
         if os.environ.get("TMUX"):
             self.set_interval(1.0, self._check_tmux_attached)
         self._fit_to_size(self.size.width, self.size.height)
-        if self.session.simulated:
-            self.sub_title = "SIMULATED robots"
+        parts = ["SIMULATED robots"] if self.session.simulated else []
+        if self.session.bus is not None:
+            bus = self.session.bus
+            parts.append(f"bus: fleet {bus.keys.fleet} at {bus.endpoints}")
+        if parts:
+            self.sub_title = " · ".join(parts)
 
     def _install_signal_handlers(self) -> None:
         """A dropped SSH session (SIGHUP), SIGTERM or SIGINT stops the robots, exits cleanly."""
@@ -317,6 +322,7 @@ class EmirConsole(App[None]):
             gamepad=gamepad.device_name if gamepad is not None else None,
             recording=recorder.path.name if recorder is not None else None,
             simulated=self.session.simulated,
+            bus=self._bus_line(),
         )
         for event in snap.events:
             if event.seq > self._events_seen:
@@ -325,6 +331,24 @@ class EmirConsole(App[None]):
                 self.notify(
                     event.message, severity=severity, timeout=6 if severity != "error" else 12
                 )
+
+    def _bus_line(self) -> str | None:
+        """The bus on the drive line; a failing bus is a warning (the robots go on)."""
+        bus = self.session.bus
+        if bus is None:
+            return None
+        stats = bus.stats
+        if stats.failed > self._bus_failures_seen:
+            self._bus_failures_seen = stats.failed
+            if stats.failed == 1 or stats.failed % 100 == 0:
+                self.notify(
+                    f"the bus failed to publish ({stats.last_error}); the robots are unaffected",
+                    severity="warning",
+                )
+        line = f"bus: {bus.watchers} watching"
+        if stats.dropped:
+            line += f" · {stats.dropped} dropped"
+        return line
 
     # ---------------------------------------------------------------- intents
 

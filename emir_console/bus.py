@@ -141,10 +141,15 @@ def _open_session(options: BusOptions):
         return zenoh.open(config)
     except Exception as exc:
         where = ", ".join((*options.listen, *options.connect)) or "no endpoint"
-        raise BusError(
-            f"cannot open the bus on {where}: {exc}. Is another console already listening"
-            " there? Give another endpoint with --bus tcp/127.0.0.1:PORT"
-        ) from None
+        if "Address already in use" in str(exc):
+            raise BusError(
+                f"cannot listen for the bus at {where}: the address is in use, by another"
+                " emir-console or by a Zenoh router (zenohd, rmw_zenohd and"
+                " zenoh-bridge-ros2dds listen on port 7447 by default). Listen elsewhere"
+                " with --bus tcp/127.0.0.1:7448, or join that router with"
+                " --bus-connect tcp/127.0.0.1:7447"
+            ) from None
+        raise BusError(f"cannot open the bus on {where}: {exc}") from None
 
 
 def _tcp_accepts(endpoint: str, timeout_s: float = 0.5) -> bool:
@@ -205,6 +210,8 @@ class BusPublisher:
         self._session = None
         self._token = None
         self._estop_sub = None
+        self._consoles_sub = None
+        self._watchers: set[str] = set()
         self._publishers: dict[str, Any] = {}
         self._thread: threading.Thread | None = None
 
@@ -215,6 +222,9 @@ class BusPublisher:
             self.keys.console(console_key_segment(info))
         )
         self._estop_sub = self._session.declare_subscriber(self.keys.estop, self._estop)
+        self._consoles_sub = self._session.liveliness().declare_subscriber(
+            self.keys.console(), self._on_console, history=True
+        )
         self._thread = threading.Thread(target=self._run, name="bus-publisher", daemon=True)
         self._thread.start()
         return self
@@ -306,6 +316,24 @@ class BusPublisher:
             with contextlib.suppress(Exception):
                 callback(estop_sender(bytes(sample.payload)))
 
+    def _on_console(self, sample) -> None:
+        info = parse_console_key(str(sample.key_expr))
+        if info is None or info.console_id == self.console_id or info.drives:
+            return
+        if sample.kind == _zenoh().SampleKind.DELETE:
+            self._watchers.discard(info.console_id)
+        else:
+            self._watchers.add(info.console_id)
+
+    @property
+    def watchers(self) -> int:
+        """Watch consoles on the bus now (their liveliness tokens)."""
+        return len(self._watchers)
+
+    @property
+    def endpoints(self) -> str:
+        return ", ".join((*self.options.listen, *self.options.connect))
+
     def close(self, timeout_s: float = 1.0) -> None:
         """Put what is queued (within ``timeout_s``), then leave the bus."""
         with self._cv:
@@ -316,7 +344,12 @@ class BusPublisher:
         session, self._session = self._session, None
         if session is None:
             return
-        for entity in (self._estop_sub, self._token, *self._publishers.values()):
+        for entity in (
+            self._consoles_sub,
+            self._estop_sub,
+            self._token,
+            *self._publishers.values(),
+        ):
             if entity is not None:
                 with contextlib.suppress(Exception):
                     entity.undeclare()

@@ -129,9 +129,11 @@ def _finite(value: Any) -> Any:
 
 
 def _dumps(payload: dict[str, Any]) -> bytes:
-    return json.dumps(_finite(payload), separators=(",", ":"), allow_nan=False, default=str).encode(
-        "utf-8"
-    )
+    try:
+        text = json.dumps(payload, separators=(",", ":"), allow_nan=False, default=str)
+    except ValueError:  # a NaN or an infinity somewhere: rare, so walk only then
+        text = json.dumps(_finite(payload), separators=(",", ":"), allow_nan=False, default=str)
+    return text.encode("utf-8")
 
 
 def _loads(data: bytes | str, what: str) -> dict[str, Any]:

@@ -406,3 +406,27 @@ def test_a_fleet_estop_ends_a_headless_run_with_every_robot_stopped(tmp_path: Pa
     last_step = [r for r in records if r["type"] == "step"][-1]
     assert last_step["commands"] == {"red": None, "blue": None}  # None: stop was sent
     assert records[-1] == {"type": "end", "t": records[-1]["t"], "reason": summary["ended"]}
+
+
+def test_a_taken_bus_address_is_an_error_that_says_what_to_do() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+        with pytest.raises(BusError) as info:
+            BusPublisher(BusOptions(listen=(endpoint,))).start()
+    message = str(info.value)
+    assert endpoint in message and "in use" in message and "--bus-connect" in message
+
+
+def test_a_nan_in_a_snapshot_travels_as_null() -> None:
+    from emir_console.bus_payloads import telemetry_payload
+
+    _loop, _links, run = simulated_loop()
+    snap = run(1.0)
+    telemetry = snap.robots[0].telemetry
+    import dataclasses
+
+    odd = dataclasses.replace(telemetry, azimuth_deg=float("nan"))
+    record = json.loads(telemetry_payload("red", 1.0, odd))
+    assert record["azimuth_deg"] is None and record["battery_v"] == telemetry.battery_v

@@ -29,6 +29,8 @@ class DriveStatus(LinesWidget):
         self.gamepad: str | None = None
         self.recording: str | None = None
         self.simulated = False
+        self.bus: str | None = None
+        """What the fleet bus is doing (``bus lab · 2 watching``), or None: no bus."""
 
     def show(
         self,
@@ -38,8 +40,10 @@ class DriveStatus(LinesWidget):
         gamepad: str | None,
         recording: str | None,
         simulated: bool,
+        bus: str | None = None,
     ) -> None:
         self.snapshot = snapshot
+        self.bus = bus
         self.source = source
         self.gamepad = gamepad
         self.recording = recording
@@ -75,4 +79,6 @@ class DriveStatus(LinesWidget):
             text.append(f"  gamepad: {self.gamepad}", style="dim")
         if self.recording:
             text.append(f"  ● REC {self.recording}", style=f"bold {self.colour('error', 'red')}")
+        if self.bus:
+            text.append(f"  {self.bus}", style="dim")
         return _clip(text)
