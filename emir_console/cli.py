@@ -492,7 +492,10 @@ def bus_options(args: argparse.Namespace, table: dict, *, driver: bool):
         return None
     connect = tuple(args.bus_connect or table.get("connect", []))
     if driver:
-        listen = (args.bus,) if args.bus else tuple(table.get("listen", [DEFAULT_ENDPOINT]))
+        # Joining a router (--bus-connect) does not listen unless asked: a router on
+        # this machine already holds 7447.
+        default_listen = [] if connect else [DEFAULT_ENDPOINT]
+        listen = (args.bus,) if args.bus else tuple(table.get("listen", default_listen))
     else:
         listen = ()
         first = args.bus or (table.get("listen") or [DEFAULT_ENDPOINT])[0]

@@ -430,3 +430,58 @@ def test_a_nan_in_a_snapshot_travels_as_null() -> None:
     odd = dataclasses.replace(telemetry, azimuth_deg=float("nan"))
     record = json.loads(telemetry_payload("red", 1.0, odd))
     assert record["azimuth_deg"] is None and record["battery_v"] == telemetry.battery_v
+
+
+def _certificates(tmp_path: Path) -> tuple[Path, Path, Path]:
+    """A throw-away CA and a certificate for localhost, made with openssl."""
+    import shutil
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed: no certificates to test TLS with")
+
+    def openssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out",
+            "ca.pem", "-days", "1", "-subj", "/CN=emir-test-ca")  # fmt: skip
+    openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "server.key", "-out",
+            "server.csr", "-subj", "/CN=localhost")  # fmt: skip
+    (tmp_path / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n", "utf-8")
+    openssl("x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+            "-CAcreateserial", "-out", "server.pem", "-days", "1",
+            "-extfile", "san.cnf")  # fmt: skip
+    return tmp_path / "ca.pem", tmp_path / "server.key", tmp_path / "server.pem"
+
+
+def test_tls_connects_with_the_lab_s_ca_and_refuses_without_it(tmp_path: Path) -> None:
+    ca, key, certificate = _certificates(tmp_path)
+    driver_config = tmp_path / "driver.json5"
+    driver_config.write_text(
+        json.dumps({"transport": {"link": {"tls": {
+            "listen_private_key": str(key), "listen_certificate": str(certificate)}}}}),
+        "utf-8",
+    )  # fmt: skip
+    watcher_config = tmp_path / "watcher.json5"
+    watcher_config.write_text(
+        json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(ca)}}}}), "utf-8"
+    )
+    port = free_endpoint().rsplit(":", 1)[1]
+    endpoint = f"tls/localhost:{port}"
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,), zenoh_config=driver_config), console="tls-driver"
+    ).start()
+    try:
+        trusted = BusWatcher(BusOptions(connect=(endpoint,), zenoh_config=watcher_config)).start()
+        try:
+            assert trusted.wait_connected(5.0) is None
+            assert wait_for(lambda: trusted.state().driver is not None, 5.0)
+        finally:
+            trusted.close()
+        stranger = BusWatcher(BusOptions(connect=(endpoint,))).start()  # no CA: no trust
+        try:
+            message = stranger.wait_connected(2.0)
+        finally:
+            stranger.close()
+        assert message is not None and "TLS" in message
+    finally:
+        publisher.close()
