@@ -30,6 +30,7 @@ CORE = [
     "emir_console.sim.sensors",
     "emir_console.sim.firmware",
     "emir_console.sim.world",
+    "emir_console.bus_payloads",
 ]
 FORBIDDEN = ["textual", "rich", "serial", "pygame", "socket", "selectors", "threading"]
 
@@ -58,6 +59,7 @@ ENGINE = [
     "emir_console.record",
     "emir_console.recorded",
     "emir_console.replay",
+    "emir_console.bus",
 ]
 """The second tier: threads and I/O, but never the UI (headless runs and the loop
 must not need Textual)."""
@@ -66,3 +68,9 @@ UI = ["textual", "rich"]
 
 def test_engine_modules_import_no_ui() -> None:
     assert imported(ENGINE, UI) == []
+
+
+def test_the_console_needs_no_fleet_extra_until_the_bus_is_asked_for() -> None:
+    """Zenoh and cattrs are the [fleet] extra: the console imports them only for --bus."""
+    modules = ["emir_console.cli", "emir_console.session", "emir_console.app"]
+    assert imported(modules, ["zenoh", "cattrs"]) == []
