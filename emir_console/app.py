@@ -188,8 +188,8 @@ class EmirConsole(App[None]):
             self.set_interval(1.0, self._check_tmux_attached)
         self._fit_to_size(self.size.width, self.size.height)
         parts = ["SIMULATED robots"] if self.session.simulated else []
-        if self.session.bus is not None:
-            bus = self.session.bus
+        bus = getattr(self.session, "bus", None)  # a replay has no bus
+        if bus is not None:
             parts.append(f"bus: fleet {bus.keys.fleet} at {bus.endpoints}")
         if parts:
             self.sub_title = " · ".join(parts)
@@ -334,7 +334,7 @@ class EmirConsole(App[None]):
 
     def _bus_line(self) -> str | None:
         """The bus on the drive line; a failing bus is a warning (the robots go on)."""
-        bus = self.session.bus
+        bus = getattr(self.session, "bus", None)
         if bus is None:
             return None
         stats = bus.stats
