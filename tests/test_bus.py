@@ -155,26 +155,28 @@ def test_a_full_queue_drops_the_oldest_and_counts_it() -> None:
     assert times == [float(i) for i in range(5, 13)]
 
 
-def test_a_stalled_bus_never_blocks_the_loop() -> None:
+def test_a_stalled_flooded_bus_never_blocks_the_loop() -> None:
+    """Every put hangs (a dead network): the loop and its links still step, all of them."""
     endpoint = free_endpoint()
     publisher = BusPublisher(BusOptions(listen=(endpoint,), queue_size=16)).start()
     release = threading.Event()
-    publisher._put = lambda key, payload: release.wait(10)  # the network hangs
-    _loop, _links, run = simulated_loop()
-    snap = run(0.5)
-    offered = threading.Event()
-
-    def offer_many() -> None:
-        for _ in range(2000):
-            publisher.offer_snapshot(snap)
-        offered.set()
-
-    threading.Thread(target=offer_many, daemon=True).start()
+    publisher._put = lambda key, payload: release.wait(30)  # the network hangs
+    loop, links, run = simulated_loop(("red", "blue", "yellow"))
+    for link in links:
+        link.add_listener(publisher.frame_listener(link.name))
+        link.add_send_listener(publisher.send_listener(link.name))
+    loop.add_listener(publisher.offer_snapshot)
+    stepped: list = []
+    runner = threading.Thread(target=lambda: stepped.append(run(5.0)), daemon=True)
+    runner.start()
     try:
-        # Every offer returned while the one put in flight hung.
-        assert offered.wait(5.0)
-        assert publisher.stats.dropped >= 2000 - 16 - 1
+        runner.join(20.0)
+        assert not runner.is_alive(), "the loop waited on the bus"
+        snap = stepped[0]
+        assert snap.seq >= 24  # 5 s of virtual time at 5 Hz: every step was taken
+        assert snap.formation is FormationMode.BEHIND and snap.broken is None
         assert len(publisher._queue) <= 16
+        assert publisher.stats.dropped > 100  # flooded: the oldest went
     finally:
         release.set()
         publisher.close()
@@ -363,13 +365,14 @@ def test_a_fleet_estop_stops_the_console_s_robots() -> None:
 
         assert wait_for(lambda: firmware_modes()[0] != 0, 5.0)  # the leader really moves
         watcher.estop()
+        # The issue's bound: the simulated robots stop within 0.5 s of the put.
+        assert wait_for(lambda: firmware_modes() == [0, 0], 0.5)
         assert wait_for(
             lambda: any("fleet e-stop from projector" in e.message for e in loop.snapshot.events),
             3.0,
         )
         assert loop.snapshot.leader_command == (0, 0)
         assert session.keyboard.setpoint == (0, 0)
-        assert wait_for(lambda: firmware_modes() == [0, 0], 3.0)  # the robots stand still
     finally:
         watcher.close()
         session.shutdown()
@@ -386,11 +389,31 @@ def test_a_fleet_estop_ends_a_headless_run_with_every_robot_stopped(tmp_path: Pa
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="lab-laptop").start()
+    telemetry: dict[str, list[dict]] = {}
     try:
+        watcher._session.declare_subscriber(
+            "emir/lab/robots/*/telemetry",
+            lambda s: telemetry.setdefault(str(s.key_expr), []).append(
+                json.loads(bytes(s.payload))
+            ),
+        )
         assert wait_for(lambda: watcher.state().snapshot is not None, 20.0), proc.stderr
-        assert watcher.state().driver is not None
+        assert wait_for(lambda: len(telemetry) == 2, 5.0)
+        # Another process's packets, under the documented keys, with the documented fields.
+        assert set(telemetry) == {"emir/lab/robots/red/telemetry", "emir/lab/robots/blue/telemetry"}
+        record = telemetry["emir/lab/robots/blue/telemetry"][-1]
+        assert record["robot"] == "blue" and len(record["distances_cm"]) == 6
+        assert record["battery_v"] > 10 and record["raw"].startswith("*")
+        snap = watcher.state().snapshot
+        assert [r.name for r in snap.robots] == ["red", "blue"]
+        assert snap.formation is FormationMode.BEHIND and snap.controller == "default"
+        assert snap.robots[1].terms is not None  # the follower's terms and state
+        driver = watcher.state().driver
+        assert driver is not None and driver.drives  # its liveliness token
         watcher.estop()
         out, err = proc.communicate(timeout=20)
+        # The run is over: its token went with its session.
+        assert wait_for(lambda: watcher.state().driver is None, 5.0)
     finally:
         watcher.close()
         if proc.poll() is None:
@@ -485,3 +508,23 @@ def test_tls_connects_with_the_lab_s_ca_and_refuses_without_it(tmp_path: Path) -
         assert message is not None and "TLS" in message
     finally:
         publisher.close()
+
+
+def test_a_watcher_recovers_when_the_driver_restarts() -> None:
+    endpoint = free_endpoint()
+    watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="watcher-4").start()
+    try:
+        first = BusPublisher(BusOptions(listen=(endpoint,)), console="driver-4a").start()
+        assert wait_for(lambda: watcher.state().driver is not None, 15.0)
+        first.close()
+        assert wait_for(lambda: not watcher.connected, 5.0)
+        second = BusPublisher(BusOptions(listen=(endpoint,)), console="driver-4b").start()
+        try:
+            assert wait_for(
+                lambda: (d := watcher.state().driver) is not None and d.console_id == "driver-4b",
+                20.0,
+            )
+        finally:
+            second.close()
+    finally:
+        watcher.close()
