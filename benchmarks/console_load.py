@@ -12,12 +12,21 @@ prints:
 * time from start to the first full screen.
 
 Targets (issue 5): CPU < 15 % of one core, < 20 kB/s, first screen < 2 s.
-Usage: python benchmarks/console_load.py [--seconds 20] [--size 100x30]
+
+With ``--bus``: three robots served apart, the console run without and then
+with ``--bus`` (a subscriber in another process on loopback), for the fleet
+issue's targets: console CPU with the bus on and 3 robots < 15 % of a core,
+and the bus latency from status packet to watcher, p50 < 5 ms. The latency
+is the watcher's CLOCK_MONOTONIC at arrival minus the ``t`` the console
+stamped on the packet when its link read it (the same clock: one machine).
+
+Usage: python benchmarks/console_load.py [--seconds 20] [--size 100x30] [--bus]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pty
 import select
@@ -102,12 +111,91 @@ def run_console(args: list[str], seconds: float, cols: int, rows: int) -> dict[s
     }
 
 
+LATENCY_SUBSCRIBER = """
+import json, statistics, sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("scouting/gossip/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+lat = {"telemetry": [], "formation": []}
+def on(sample):
+    now = time.monotonic()
+    kind = str(sample.key_expr).rsplit("/", 1)[-1]
+    if kind in lat:
+        record = json.loads(bytes(sample.payload))
+        lat[kind].append(1000.0 * (now - record["t" if kind == "telemetry" else "t_s"]))
+sub = s.declare_subscriber("emir/**", on)
+sys.stdin.read()
+def q(v, p):
+    v = sorted(v)
+    return v[min(len(v) - 1, int(p * len(v)))] if v else float("nan")
+print(json.dumps({k: [len(v), q(v, 0.5), q(v, 0.99), max(v, default=float("nan"))]
+                  for k, v in lat.items()}), flush=True)
+sub.undeclare()
+s.close()
+"""
+
+
+def bus_case(seconds: float, cols: int, rows: int) -> None:
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "emir_console.cli", "sim", "--port", "7311",
+         "--robots", "red,blue,yellow"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    urls = {}
+    while len(urls) < 3:
+        name, url = sim.stdout.readline().split()
+        urls[name] = url
+    ports = [arg for name, url in urls.items() for arg in ("--port", f"{name}={url}")]
+    endpoint = "tcp/127.0.0.1:7397"
+    try:
+        without = run_console(ports, seconds, cols, rows)
+        listener = subprocess.Popen(
+            [sys.executable, "-c", LATENCY_SUBSCRIBER, endpoint],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        with_bus = run_console([*ports, "--bus", endpoint], seconds, cols, rows)
+        out, _ = listener.communicate("", timeout=20)
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)
+    latency = json.loads(out.strip().splitlines()[-1])
+    print(f"terminal {cols}x{rows}, {seconds:.0f} s of formation driving, 3 robots served apart")
+    for label, r in (("bus off", without), ("bus on", with_bus)):
+        print(
+            f"{label:8s} CPU {r['cpu_pct']:5.1f} % of a core   "
+            f"terminal {r['bytes_per_s'] / 1000:5.1f} kB/s"
+            f"   first screen {r['first_screen_s']:.2f} s"
+        )
+    since = {
+        "telemetry": "the console's read of the status packet",
+        "formation": "the start of the loop step (its work included)",
+    }
+    for kind, (count, p50, p99, worst) in latency.items():
+        print(
+            f"bus latency, {kind}, from {since[kind]} to a watcher process:"
+            f" {count} messages, p50 {p50:.2f} / p99 {p99:.2f} / max {worst:.2f} ms"
+        )
+    print("targets: CPU with the bus on < 15 % of a core; telemetry latency p50 < 5 ms")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--size", default="100x30", help="terminal COLSxROWS")
+    parser.add_argument(
+        "--bus", action="store_true", help="3 robots, without and with the fleet bus"
+    )
     opts = parser.parse_args()
     cols, rows = (int(v) for v in opts.size.split("x"))
+    if opts.bus:
+        bus_case(opts.seconds, cols, rows)
+        return
 
     sim = subprocess.Popen(
         [sys.executable, "-m", "emir_console.cli", "sim", "--port", "7301"],
