@@ -438,6 +438,7 @@ class ControlLoop:
                         leader_telemetry=telemetry[k - 1],
                         joystick_y=predecessor[0],
                         leader_telemetry_age_s=ages[k - 1],
+                        head_command=None if k == 1 else (commands[0] or (0, 0)),
                     )
                 )
                 cmd = (result.speed_pct, result.rotation_pct)

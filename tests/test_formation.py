@@ -515,3 +515,25 @@ def test_default_reacquires_only_after_reacquire_steps_good_pairs():
     back = run_pairs(ctl, [(17, 17)] * cfg.reacquire_steps, t0=2.2)
     assert all(c.terms.state is ControlState.LEADER_LOST for c in back[:-1])
     assert back[-1].terms.state is not ControlState.LEADER_LOST
+
+
+def test_a_follower_of_a_follower_takes_the_direction_of_travel_from_the_head() -> None:
+    """Beside, 3 cm too far out: the follower heads in, the way the formation travels.
+    Its predecessor backs off for a moment (a follower correcting), the head drives on."""
+
+    def rotation(predecessor: tuple[int, int], head: tuple[int, int] | None) -> int:
+        ctl = DefaultController()
+        cmd = None
+        for k in range(6):
+            cmd = ctl.step(
+                FollowerInputs(
+                    k * 0.2, 0.2, BESIDE, status(20, 20, BESIDE), 0.05, True, predecessor,
+                    None, predecessor[0], head_command=head,
+                )
+            )  # fmt: skip
+        return cmd.rotation_pct
+
+    forward = rotation((40, 0), None)
+    assert forward != 0
+    assert (rotation((-30, 0), (40, 0)) > 0) == (forward > 0)  # the head drives forward
+    assert (rotation((-30, 0), None) > 0) != (forward > 0)  # its predecessor is the head

@@ -76,3 +76,27 @@ def test_hard_course_on_a_varied_plant_holds_the_formation(
     # shaping is allowed, standing still is not
     leader = vary_params(vary, ("red", "blue"))["red"]
     assert summary["leader_path_m"] >= 0.8 * asked_path_m(rows, leader.full_speed_mps)
+
+
+@pytest.mark.parametrize(
+    ("course", "formation"),
+    [("reverse", "behind"), ("s_curve", "beside")],
+)
+def test_a_chain_of_six_holds_formation(course: str, formation: str) -> None:
+    """Robot k follows robot k − 1. A follower of a follower takes the direction of
+    travel from the chain's head: read from its predecessor's swinging command, the
+    chain's worst follower erred 8.3 cm (reverse behind) and 35 cm with six loss events
+    (S-curve beside) on these very runs."""
+    summary = run_simulated(
+        RunOptions(
+            script=load_script(COURSES / f"{course}.csv"),
+            robots=tuple(f"r{k}" for k in range(6)),
+            formation=FormationMode(formation),
+            seed=0,
+        )
+    )
+    assert summary["collisions"] == 0
+    for name, follower in summary["followers"].items():
+        truth = follower["truth"]
+        assert truth["gap_error_cm"]["rms"] <= 3.0, name
+        assert truth["loss_events"] == 0, name

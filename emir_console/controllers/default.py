@@ -81,6 +81,11 @@ class DefaultConfig:
     lateral_gain_per_s: float = 1.0
     """Behind: how fast the leader's line-of-sight offset is steered away."""
     heading_gain_per_s: float = 1.5
+    chain_heading_gain_per_s: float = 1.0
+    """Beside, the heading gain of a follower whose predecessor is a follower. Each link
+    of a chain passes on its predecessor's yaw through a loop with lag; at 1.5 the
+    overshoot compounded link by link (a chain of 10 beside: worst follower 7.2 cm over
+    three seeds, 2 collisions; 1.0: 3.0 cm, none; benchmarks/chain.py)."""
     side_gap_gain_per_s: float = 0.6  # beside: rate the side-gap error is closed by heading in
     heading_max_deg: float = 10.0  # beside: largest heading used to close a side gap
     side_gap_ki_per_s2: float = 0.15
@@ -475,7 +480,15 @@ class DefaultController:
         gap_cm = flt.gap_cm((x, y, psi))
         gap_error = gap_cm - cfg.reference_gap_cm
         ref_x = flt.geometry.reference[0]
-        blend = max(-1.0, min(1.0, v_l / cfg.reverse_blend_cm_s))
+        # The formation's direction of travel is its head's. In a chain a follower's
+        # predecessor is a follower whose command swings both ways as it corrects: read
+        # as the direction of travel, each swing flipped the side-gap heading and the
+        # reversing law down the chain, and the swings grew (a chain of 10 beside held
+        # its leader still, lost followers and erred 40 cm; see benchmarks/chain.py).
+        v_dir = v_l
+        if inputs.head_command is not None:
+            v_dir = inputs.head_command[0] * cfg.cm_s_per_pct
+        blend = max(-1.0, min(1.0, v_dir / cfg.reverse_blend_cm_s))
         if self._mode is FormationMode.BEHIND:
             # Look-ahead point at the reference gap tracks the centre of the leader's
             # plate, so both rays stay on it (the plate swings out when the leader turns).
@@ -501,12 +514,12 @@ class DefaultController:
             lateral_arm = qy
         else:
             # Close the side gap by heading in (sign follows the direction of travel).
-            speed_ref = max(abs(v_l), 5.0)
+            speed_ref = max(abs(v_dir), 5.0)
             psi_max = math.radians(cfg.heading_max_deg)
             # The integral answers what the rays cannot tell apart from a heading: two
             # rangers' unequal gains (an apparent tilt) and a robot that curves unseen.
             bias_max = math.radians(cfg.side_bias_max_deg)
-            if abs(v_l) > cfg.reverse_blend_cm_s:
+            if abs(v_dir) > cfg.reverse_blend_cm_s:
                 self._side_integral += gap_error * inputs.dt_s
                 bound = bias_max * speed_ref / max(cfg.side_gap_ki_per_s2, 1e-9)
                 self._side_integral = clamp(self._side_integral, bound)
@@ -514,9 +527,12 @@ class DefaultController:
             side_i = clamp(cfg.side_gap_ki_per_s2 * self._side_integral / speed_ref, bias_max)
             psi_des = blend * (side_p + side_i)
             heading_error = psi - psi_des
-            w_cmd = w_l + cfg.heading_gain_per_s * heading_error
+            heading_gain = cfg.heading_gain_per_s
+            if inputs.head_command is not None:
+                heading_gain = cfg.chain_heading_gain_per_s
+            w_cmd = w_l + heading_gain * heading_error
             angle_error_deg = math.degrees(heading_error)
-            angle_p = cfg.heading_gain_per_s * heading_error
+            angle_p = heading_gain * heading_error
             speed_error = x - ref_x  # along-track slip: leader ahead → speed up
             along_rate, lateral_arm, turn_scale = v_l * math.cos(psi), y, 1.0
         rot_pct = clamp(w_cmd / cfg.rad_s_per_pct, cfg.max_rotation_pct)

@@ -134,6 +134,9 @@ class FollowerInputs:
     joystick_y: int
     leader_telemetry_age_s: float | None = None
     """Age of ``leader_telemetry`` (None: unknown, or none yet)."""
+    head_command: tuple[int, int] | None = None
+    """(speed_pct, rotation_pct) sent to the chain's leader this step; None: the
+    predecessor is the chain's leader (``leader_command``)."""
 
 
 @dataclass(frozen=True)
