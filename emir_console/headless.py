@@ -103,7 +103,7 @@ def _run_simulated(options: RunOptions, world, links, clock, bus: _RunBus | None
         options, links, ScriptedJoystick(options.script), clock, "simulated", bus
     )
     wall_start_s = time.monotonic()
-    ended = "end of script"
+    ended = "end of run"
 
     duration_s = options.duration_s or options.script[-1].t_s
     leader = options.robots[0]
@@ -121,7 +121,7 @@ def _run_simulated(options: RunOptions, world, links, clock, bus: _RunBus | None
             ahead_s = world.now_s - (time.monotonic() - wall_start_s)
             if ahead_s > 0:
                 bus.estop.wait(ahead_s)
-            if bus.estop.is_set() and ended == "end of script":
+            if bus.estop.is_set() and ended == "end of run":
                 ended = f"fleet e-stop from {bus.sender}"
                 loop.post(StopAll(ended + " on the bus"))
                 loop.stop_all_robots()
@@ -193,6 +193,7 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
     assert options.ports is not None
     links = [RobotLink(url, name=name) for name, url in options.ports.items()]
     started: list[RobotLink] = []
+    bus: _RunBus | None = None
     try:
         for link in links:
             started.append(link.start())
@@ -200,7 +201,7 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
         joystick = ScriptedJoystick(options.script, start_s=time.monotonic())
         loop, figures, recorder = _assemble(options, links, joystick, time.monotonic, "serial", bus)
         duration_s = options.duration_s or options.script[-1].t_s
-        ended = "end of script"
+        ended = "end of run"
         loop.start()
         try:
             if bus is None:
