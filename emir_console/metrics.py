@@ -65,7 +65,7 @@ MAX_PLATE_ANGLE_DEG = 35.0
 one ray has passed its edge (a formation at 17 cm never turns the plate this far)."""
 UNTRUSTED = ("spike", "settling")
 """Samples that say nothing about the formation: left out of the gap and plate angle,
-and holding the last measured state for time in formation. The other invalid ones
+and counted in time in formation in the state the next trusted sample shows. The other invalid ones
 (``out of range``, ``off the plate``) say the follower is out of place."""
 BEARING_NOT_MEASURED = (
     "not measurable from the rangers: two parallel rays on a flat plate give its"
@@ -222,6 +222,8 @@ class FollowerMetrics:
     """Packets since the first that placed the follower (the denominator of time in
     formation)."""
     _in_place: bool | None = None
+    _untrusted_run: int = 0
+    """Untrusted packets since the last trusted one, once placed: not yet counted."""
     rejected: dict[str, int] = field(
         default_factory=lambda: {"spike": 0, "settling": 0, "off the plate": 0, "out of range": 0}
     )
@@ -244,6 +246,7 @@ class FollowerMetrics:
         """One status packet (calibrated, if the robot is) received while ``mode`` was on."""
         if mode is not self._mode or self._filter is None:
             # A new formation uses another pair: its filter starts afresh.
+            self._flush_untrusted()
             self._mode = mode
             self._filter = PairFilter(self.pairs.spacing_cm)
             self._in_place = None
@@ -263,12 +266,20 @@ class FollowerMetrics:
             self._in_place = sample.valid and (
                 abs(sample.gap_cm - self.reference_gap_cm) <= IN_FORMATION_GAP_CM
             )
-        if self._in_place is not None:
-            # Time in formation counts every packet once the first has placed the
-            # follower; one that cannot be trusted keeps the state last measured (its
-            # status is late by the same latency on the way in as on the way out).
+            if self._untrusted_run:
+                # The packets that could not be trusted since the last one that could
+                # take the state the follower turned out to be in. A ranger's reading
+                # that jumps because its beam left the plate first looks like a spike
+                # (held as the old state, it counted a follower already out of place
+                # as in formation: +7.8 points on a sharp turn); an isolated spike has
+                # the same state on both sides, so it is counted the same either way.
+                self.placed += self._untrusted_run
+                self.in_formation += self._in_place * self._untrusted_run
+                self._untrusted_run = 0
             self.placed += 1
             self.in_formation += self._in_place
+        elif self._in_place is not None:
+            self._untrusted_run += 1  # counted when the next trusted packet says how
         if not sample.valid:
             self.rejected[sample.why] += 1
             return sample
@@ -278,8 +289,22 @@ class FollowerMetrics:
         self.plate_angle.add(sample.plate_angle_deg)
         return sample
 
+    def _flush_untrusted(self) -> None:
+        """Untrusted packets with no trusted one after them keep the last state."""
+        if self._untrusted_run and self._in_place is not None:
+            self.placed += self._untrusted_run
+            self.in_formation += self._in_place * self._untrusted_run
+        self._untrusted_run = 0
+
+    @property
+    def in_formation_pct(self) -> float | None:
+        """Time in formation so far (untrusted packets still open keep the last state)."""
+        pending = self._untrusted_run if self._in_place is not None else 0
+        return _pct(self.in_formation + pending * bool(self._in_place), self.placed + pending)
+
     def formation_off(self) -> None:
         """The formation was switched off or broke: the next packet starts a new filter."""
+        self._flush_untrusted()
         self._filter = None
         self._loss_run = 0
         self._in_place = None
@@ -322,7 +347,7 @@ class FollowerMetrics:
             "plate_angle_deg": self.plate_angle.as_dict(),
             "bearing_error_deg": None,
             "not_measured": {"bearing_error_deg": BEARING_NOT_MEASURED},
-            "in_formation_pct": _pct(self.in_formation, self.placed),
+            "in_formation_pct": self.in_formation_pct,
             "loss_events": self.loss_events,
             "status_packets": self.samples,
             "valid_pct": _pct(self.valid, self.samples),
@@ -393,7 +418,7 @@ class RunFigures:
             return MeasuredView(
                 latest=metrics.latest,
                 gap_rms_cm=metrics.gap.rms,
-                in_formation_pct=_pct(metrics.in_formation, metrics.placed),
+                in_formation_pct=metrics.in_formation_pct,
                 valid_pct=_pct(metrics.valid, metrics.samples),
                 loss_events=metrics.loss_events,
             )

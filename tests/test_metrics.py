@@ -85,9 +85,10 @@ def test_out_of_range_samples_are_counted_as_such() -> None:
     assert summary["rejected"]["spike"] == 1 and summary["rejected"]["out of range"] == 2
     assert summary["loss_events"] == 1
     assert summary["status_packets"] == 7 and summary["valid_pct"] == pytest.approx(28.6)
-    # In formation for the two valid packets and the spike (it holds the last state),
-    # out of it for the two lost ones: 3 of the 5 packets since the first valid one.
-    assert summary["in_formation_pct"] == 60.0
+    # In formation for the two valid packets; the "spike" turned out to be the start
+    # of the loss (the next packets say so), so it is out with the two lost ones:
+    # 2 of the 5 packets since the first valid one.
+    assert summary["in_formation_pct"] == 40.0
 
 
 def test_a_ray_past_the_plates_edge_is_not_read_as_a_turned_plate() -> None:
@@ -105,16 +106,36 @@ def test_a_ray_past_the_plates_edge_is_not_read_as_a_turned_plate() -> None:
 
 
 def test_time_in_formation_lags_the_truth_symmetrically() -> None:
-    """Untrusted packets hold the last measured state: a late excursion out of
-    formation costs as long in the figures as in truth."""
+    """An excursion out of formation costs as long in the figures as in truth."""
     metrics = FollowerMetrics("blue")
     pattern = [17] * 20 + [24] * 10 + [17] * 20
     for gap in pattern:
         metrics.add_telemetry(status(gap, gap), BEHIND)
     summary = metrics.summary()
     # 2 settling packets at the start; then 48 packets, 10 of them out of formation
-    # (the jump to 24 is a "spike" first, holding "in", and the return likewise).
+    # (the jump to 24 is a "spike" first, counted as the "out" that follows, and the
+    # return likewise as "in").
     assert summary["in_formation_pct"] == pytest.approx(100 * 38 / 48, abs=0.1)
+
+
+def test_a_follower_leaving_formation_is_out_from_the_packet_its_rangers_jumped() -> None:
+    """The first readings of a real jump look like spikes. They are counted in the state
+    the next trusted packet shows, so the excursion is counted from its start (held as
+    the old state, they counted a follower that had already left as in formation)."""
+    metrics = FollowerMetrics("blue")
+    for gap in [17] * 20 + [24] * 10:
+        metrics.add_telemetry(status(gap, gap), BEHIND)
+    # 2 settling packets at the start; then 28 packets, the last 10 of them out.
+    assert metrics.summary()["in_formation_pct"] == pytest.approx(100 * 18 / 28, abs=0.1)
+    assert metrics.rejected["spike"] >= 1  # the jump did look like a spike at first
+
+
+def test_an_isolated_spike_does_not_move_time_in_formation() -> None:
+    metrics = FollowerMetrics("blue")
+    for gap in [17] * 10 + [40] + [17] * 10:
+        metrics.add_telemetry(status(gap, gap), BEHIND)
+    assert metrics.rejected["spike"] == 1
+    assert metrics.summary()["in_formation_pct"] == 100.0
 
 
 def test_the_bearing_is_said_to_be_unmeasurable_not_guessed() -> None:
