@@ -60,9 +60,12 @@ SPIKE_GATE_CM = 3.0
 """A reading further than this (plus SPIKE_GATE_REL of the median) from its ranger's
 5-reading median is a spike."""
 SPIKE_GATE_REL = 0.10
-MAX_PLATE_ANGLE_DEG = 35.0
+MAX_PLATE_ANGLE_DEG = 30.0
 """Two readings further apart than L·tan(this) cannot both be on the leader's plate:
-one ray has passed its edge (a formation at 17 cm never turns the plate this far)."""
+one ray has passed its edge. The governor's tightest turn behind (R ≈ 1.14 m) holds the
+plate at 24° in formation; at 35° a follower backing up with a beam on the leader's
+side read the plate 31° the wrong way, and its measured gap erred 1.2 cm against truth
+(measurement.py, reverse behind, vary 207)."""
 UNTRUSTED = ("spike", "settling")
 """Samples that say nothing about the formation: left out of the gap and plate angle,
 and counted in time in formation in the state the next trusted sample shows. The other invalid ones
