@@ -537,3 +537,21 @@ def test_a_follower_of_a_follower_takes_the_direction_of_travel_from_the_head() 
     assert forward != 0
     assert (rotation((-30, 0), (40, 0)) > 0) == (forward > 0)  # the head drives forward
     assert (rotation((-30, 0), None) > 0) != (forward > 0)  # its predecessor is the head
+
+
+def test_an_estimate_whose_rays_miss_the_leader_never_floors_the_throttle() -> None:
+    """At a predicted pose where both rays would miss the leader's face, the range they
+    would read is undefined: the gap comes from the pose, never as infinity (which the
+    speed PI turned into 100 % forward, toward a leader 7 cm away)."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 4)  # locked on, the leader 17 cm ahead and square
+    assert ctl._filter is not None
+    # The pose predicted a moment ahead (for the wheels' lag) puts both rays past the
+    # face's edges, as a chain's follower saw with its estimate turned 28°: no range
+    # there (the estimate now, checked first, still has the face in view).
+    flt = ctl._filter
+    face_range = flt.gap_cm
+    flt.gap_cm = lambda state=None: face_range() if state is None else math.inf
+    cmd = ctl.step(inputs(status(17, 17), t=0.8))
+    assert cmd.terms.gap_cm is not None and math.isfinite(cmd.terms.gap_cm)
+    assert abs(cmd.speed_pct) <= 15

@@ -478,6 +478,12 @@ class DefaultController:
         w_l = inputs.leader_command[1] * cfg.rad_s_per_pct
         x, y, psi = self._relative_at(inputs.now_s + cfg.lead_s, inputs.now_s)
         gap_cm = flt.gap_cm((x, y, psi))
+        if not math.isfinite(gap_cm):
+            # Both rays would miss the leader's face at the predicted pose, so the range
+            # they would read is undefined. It was infinite here, and a follower of a
+            # chain, its estimate turned 28°, asked for 100 % forward while its nose was
+            # 7 cm from its leader (the guard stopped it). Take the gap from the pose.
+            gap_cm = cfg.reference_gap_cm + self._pose_gap_error_cm(x, y)
         gap_error = gap_cm - cfg.reference_gap_cm
         ref_x = flt.geometry.reference[0]
         # The formation's direction of travel is its head's. In a chain a follower's
@@ -548,6 +554,16 @@ class DefaultController:
         terms = ControlTerms(gap_cm, math.degrees(psi), distance, angle, state, reason)
         scale = self._leader_scale(gap_error, psi)
         return FollowerCommand(speed, rotation, terms, scale, turn_scale)
+
+    def _pose_gap_error_cm(self, x_cm: float, y_cm: float) -> float:
+        """The gap error the pose gives directly: behind along the pair's axis, beside
+        across it (how much further the leader is than its reference place)."""
+        flt = self._filter
+        assert flt is not None
+        rx, ry, _ = flt.geometry.reference
+        if self._mode is FormationMode.BEHIND:
+            return x_cm - rx
+        return abs(y_cm) - abs(ry)
 
     def _speed_terms(self, error: float, feed_pct: float, dt_s: float) -> PidTerms:
         """Feed-forward + PI(D) on ``error`` (cm), with a clamped integrator."""
