@@ -39,7 +39,12 @@ from typing import Protocol
 
 from emir_console import protocol
 from emir_console.calibration import RobotCalibration
-from emir_console.controllers.governor import FollowerState, Governor, GovernorConfig
+from emir_console.controllers.governor import (
+    FollowerState,
+    Governor,
+    GovernorConfig,
+    link_rotation_pct,
+)
 from emir_console.controllers.guard import Guard, GuardConfig, GuardResult
 from emir_console.formation import (
     Controller,
@@ -418,6 +423,7 @@ class ControlLoop:
         guard_actions: list[tuple[str, ...]] = [guarded.actions]
         commands: list[tuple[int, int] | None] = [leader_cmd if leader_cmd != (0, 0) else None]
         terms: list[ControlTerms | None] = [None]
+        shaped_for: dict[int, str] = {}
 
         # Followers: robot k follows robot k-1.
         states: list[FollowerState] = []
@@ -442,7 +448,16 @@ class ControlLoop:
                     )
                 )
                 cmd = (result.speed_pct, result.rotation_pct)
-                check = self._guarded(k, now_s, telemetry, fresh, cmd, pair)
+                drive_cmd = cmd
+                if k + 1 < len(self.links) and self.config.governor:
+                    # It leads the next follower: its turn is shaped for that one.
+                    rotation, shaped = link_rotation_pct(
+                        cmd, self._formation, self._governor.config
+                    )
+                    if shaped is not None:
+                        drive_cmd = (cmd[0], rotation)
+                        shaped_for[k] = f"{shaped} for {self.links[k + 1].name}"
+                check = self._guarded(k, now_s, telemetry, fresh, drive_cmd, pair)
                 held = "; ".join(check.actions) if check.holds_formation else None
                 states.append(
                     FollowerState(
@@ -469,6 +484,8 @@ class ControlLoop:
                 guard_actions.append(())
                 terms.append(None)
         self._follower_states = states
+        if shaped_for:
+            self.governor_steps["link"] = self.governor_steps.get("link", 0) + 1
 
         sent = [self._send(i, cmd) for i, cmd in enumerate(commands)]
         robots = tuple(
@@ -484,6 +501,7 @@ class ControlLoop:
                 battery=self._battery_state[link.name],
                 requested=requested[i],
                 guard=guard_actions[i],
+                shaped=shaped_for.get(i),
                 measured=self.figures.view(link.name) if formation_on else None,
                 calibrated=link.name in self._calibrated,
             )

@@ -85,6 +85,7 @@ def step_record(s: LoopSnapshot) -> dict[str, Any]:
         # Before the guard (a follower: its controller's; the leader: the governor's).
         "requested": {r.name: None if r.requested is None else list(r.requested) for r in s.robots},
         "guard": {r.name: list(r.guard) for r in s.robots if r.guard},
+        "shaped": {r.name: r.shaped for r in s.robots if r.shaped},
         "leader_request": list(s.leader_request),
         "governor": list(s.governor),
         "sent": {r.name: r.sent for r in s.robots},

@@ -70,6 +70,9 @@ class RobotView:
     """What the controller (or, for the leader, the governor) asked before the guard."""
     guard: tuple[str, ...] = ()
     """What the guard changed this step (empty: nothing)."""
+    shaped: str | None = None
+    """A chain's follower that leads the next: what shaping its command for that one
+    changed this step (e.g. "turn held to +5 % for r3"), or None."""
     calibrated: bool = False
     """Its readings here are corrected by its ranger calibration (the panel says so)."""
     measured: MeasuredView | None = None

@@ -137,3 +137,18 @@ def test_the_envelope_is_solved_when_the_governor_is_made_not_on_the_loops_first
     gov.step((40, 10), 0.2, BEHIND, BLUE)
     assert behind_min_radius_cm.cache_info().misses == before + 1  # nothing solved in step
     assert gov.behind_min_radius_cm == behind_min_radius_cm(cfg)
+
+
+def test_a_chain_follower_s_turn_is_held_for_its_successor_behind_only() -> None:
+    from emir_console.controllers.governor import behind_max_rotation_pct, link_rotation_pct
+
+    cfg = GovernorConfig()
+    limit = behind_max_rotation_pct(100, cfg)  # the envelope, above the allowance
+    assert limit > cfg.link_turn_allowance_pct
+    rotation, note = link_rotation_pct((100, 30), FormationMode.BEHIND, cfg)
+    assert rotation == int(limit) and note == f"turn held to {int(limit):+d} %"
+    # Standing still it may still square up, a little, either way.
+    assert link_rotation_pct((0, -30), FormationMode.BEHIND, cfg) == (-5, "turn held to -5 %")
+    assert link_rotation_pct((0, 4), FormationMode.BEHIND, cfg) == (4, None)
+    # Beside a flank follower turns to correct its heading: not shaped.
+    assert link_rotation_pct((0, 30), FormationMode.BESIDE, cfg) == (30, None)

@@ -100,3 +100,23 @@ def test_a_chain_of_six_holds_formation(course: str, formation: str) -> None:
         truth = follower["truth"]
         assert truth["gap_error_cm"]["rms"] <= 3.0, name
         assert truth["loss_events"] == 0, name
+
+
+def test_a_chain_of_ten_behind_holds_its_s_curve() -> None:
+    """Each follower leads the next: its turn is shaped for its successor. Unshaped, a
+    follower spun at 30 % to find its predecessor, the one behind lost its swinging
+    plate, and on this run the worst follower erred 5.0 cm with two loss events."""
+    summary = run_simulated(
+        RunOptions(
+            script=load_script(COURSES / "s_curve.csv"),
+            robots=tuple(f"r{k}" for k in range(10)),
+            formation=FormationMode.BEHIND,
+            seed=4,
+        )
+    )
+    assert summary["collisions"] == 0
+    assert summary["governor_steps"].get("link", 0) > 0
+    for name, follower in summary["followers"].items():
+        truth = follower["truth"]
+        assert truth["gap_error_cm"]["rms"] <= 3.0, name
+        assert truth["loss_events"] == 0, name

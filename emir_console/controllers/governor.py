@@ -70,6 +70,12 @@ class GovernorConfig:
     leader's, and it needs speed to spare for correcting the gap and the slip."""
     beside_follower_min_share: float = 0.5
     """Beside, the innermost follower keeps at least this share of the leader's speed."""
+    link_turn_allowance_pct: float = 5.0
+    """Behind, in a chain, a follower with a successor is that successor's leader: its
+    turn is held to the envelope too, but never below this (it must still square up to
+    its own predecessor standing still). Unshaped, a chain's followers spun at 30 % to
+    find their predecessors and the followers behind them lost the swinging plate (a
+    chain of 10 behind: worst follower 5.0 cm, loss events; shaped: 1.2 cm, none)."""
     speed_rise_pct_per_s: float = 60.0
     """Speed magnitude may grow this fast (it may always fall at once)."""
     turn_rise_pct_per_s: float = 20.0
@@ -201,6 +207,27 @@ def behind_max_rotation_pct(speed_pct: float, cfg: GovernorConfig) -> float:
     """|r| allowed behind at leader speed ``speed_pct`` (0 standing still)."""
     radius = behind_min_radius_cm(cfg)
     return abs(speed_pct) * cfg.cm_s_per_pct / (radius * cfg.rad_s_per_pct)
+
+
+def link_rotation_pct(
+    command: tuple[int, int], mode: FormationMode, cfg: GovernorConfig
+) -> tuple[int, str | None]:
+    """A chain's follower with a successor: its rotation, shaped for that successor.
+
+    Behind, held to the curvature the successor can follow at its speed (as the
+    leader's is), with ``link_turn_allowance_pct`` left for squaring up. Beside, not
+    shaped: a flank follower corrects its heading by turning, and the bounds that keep
+    the leader's turn followable forbid any turn standing still (measured: far worse).
+    Returns (rotation, what was changed or None).
+    """
+    speed, rotation = command
+    if mode is not FormationMode.BEHIND:
+        return rotation, None
+    limit = max(cfg.link_turn_allowance_pct, behind_max_rotation_pct(speed, cfg))
+    if abs(rotation) <= limit:
+        return rotation, None
+    shaped = _toward_zero(math.copysign(limit, rotation))
+    return shaped, f"turn held to {shaped:+d} %"
 
 
 def beside_rotation_bounds(
