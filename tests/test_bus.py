@@ -271,9 +271,15 @@ def test_a_watcher_finds_the_driver_when_it_comes_back() -> None:
         watcher.close()
 
 
-def _acl_config(tmp_path: Path) -> Path:
+def _acl_config(tmp_path: Path, *, watchers_may_estop: bool = True) -> Path:
     """The lab-network example of docs/bus.md, with its password file in tmp_path."""
     text = (ROOT / "docs" / "bus-acl.json5").read_text(encoding="utf-8")
+    if not watchers_may_estop:  # as docs/bus.md says: add the rule to the policy
+        policy = '{ rules: ["driver-only"], subjects: ["watchers"] }'
+        assert policy in text
+        text = text.replace(
+            policy, '{ rules: ["driver-only", "no-estop"], subjects: ["watchers"] }'
+        )
     users = tmp_path / "bus-users.txt"
     users.write_text("driver:drive-secret\nobserver:watch-secret\n", encoding="utf-8")
     path = tmp_path / "bus-acl.json5"
@@ -528,3 +534,25 @@ def test_a_watcher_recovers_when_the_driver_restarts() -> None:
             second.close()
     finally:
         watcher.close()
+
+
+def test_the_acl_can_keep_watchers_from_the_estop(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    estops: list[str] = []
+    config = _acl_config(tmp_path, watchers_may_estop=False)
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,), zenoh_config=config, user="driver", password="drive-secret"),
+        on_estop=estops.append,
+    ).start()
+    watcher = BusWatcher(
+        BusOptions(connect=(endpoint,), user="observer", password="watch-secret"),
+        console="observer-pc",
+    ).start()
+    try:
+        assert watcher.wait_connected(5.0) is None
+        assert wait_for(lambda: watcher.state().driver is not None, 5.0)  # it still watches
+        watcher.estop()
+        assert not wait_for(lambda: bool(estops), 1.0)  # refused at the driver
+    finally:
+        watcher.close()
+        publisher.close()
