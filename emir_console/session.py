@@ -280,9 +280,6 @@ class Session:
                     closer.close()
         with contextlib.suppress(Exception):
             self.stop_recording()
-        if self.bus is not None:
-            with contextlib.suppress(Exception):
-                self.bus.close()
         # Closing a socket:// port sleeps 0.3 s inside pyserial: close them together.
         closers = [
             threading.Thread(target=_close_quietly, args=(link,), daemon=True)
@@ -292,11 +289,17 @@ class Session:
             closer.start()
         for closer in closers:
             closer.join(timeout=2.0)
+        if self.bus is not None:
+            # After the links, so that their last stops are published too; on a thread
+            # with a deadline, since a dead network must not hang the way out.
+            bus_closer = threading.Thread(target=_close_quietly, args=(self.bus,), daemon=True)
+            bus_closer.start()
+            bus_closer.join(timeout=2.0)
         if self.server is not None:
             with contextlib.suppress(Exception):
                 self.server.stop()
 
 
-def _close_quietly(link: RobotLink) -> None:
+def _close_quietly(closable: RobotLink | BusPublisher) -> None:
     with contextlib.suppress(Exception):
-        link.close()
+        closable.close()

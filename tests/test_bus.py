@@ -556,3 +556,30 @@ def test_the_acl_can_keep_watchers_from_the_estop(tmp_path: Path) -> None:
     finally:
         watcher.close()
         publisher.close()
+
+
+def test_a_hung_bus_never_holds_the_console_s_way_out() -> None:
+    from emir_console.session import Session, SessionOptions
+
+    session = Session(
+        SessionOptions(
+            sim_robots=("red", "blue"), gamepad=False, bus=BusOptions(listen=(free_endpoint(),))
+        )
+    ).start()
+    release = threading.Event()
+    try:
+        assert session.bus is not None
+        session.bus._put = lambda key, payload: release.wait(60)  # the network hangs
+        loop = session.loop
+        assert wait_for(lambda: loop.snapshot is not None and loop.snapshot.armed, 5.0)
+        session.keyboard.step(dy=3)
+        world = session.server.world
+        assert wait_for(lambda: int(world.firmware("red").mode) != 0, 5.0)
+        leaving = threading.Thread(target=session.shutdown, daemon=True)
+        leaving.start()
+        leaving.join(15.0)
+        assert not leaving.is_alive(), "shutdown waited on the bus"
+        assert session.loop is not None and not session.loop.running
+    finally:
+        release.set()
+        session.shutdown()
