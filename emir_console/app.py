@@ -30,24 +30,19 @@ from textual.worker import Worker, WorkerState
 
 from emir_console import control
 from emir_console.config import save_gains
-from emir_console.formation import CONTROLLERS, REFERENCE_GAP_CM, FormationMode
+from emir_console.formation import CONTROLLERS, FormationMode
 from emir_console.gains import default_config, to_toml
-from emir_console.metrics import IN_FORMATION_GAP_CM
 from emir_console.screens import ArenaScreen, ConfirmScreen, GainsScreen, HelpScreen
 from emir_console.session import Session
 from emir_console.theming import DEFAULT_THEME, load_themes, remember_theme
 from emir_console.widgets.drive_status import DriveStatus
-from emir_console.widgets.formation_panel import FormationPanel
+from emir_console.widgets.fleet_view import robot_panels, show_snapshot, side_column
 from emir_console.widgets.layout import fit_panels
-from emir_console.widgets.plot import TimePlot
-from emir_console.widgets.robot_panel import RobotPanel
 
 TURN_LIMITS_PCT = (5, 10, 15, 20, 30)
 """The turn limits the palette offers (10 % is the thesis's; 30 % for sharp turns)."""
 REFRESH_HZ = 5.0
 """Redraw rate: enough to follow a 5 Hz loop, modest over SSH."""
-PLOT_PERIOD_S = 0.5
-"""The plots scroll slowly; redrawing them at 2 Hz halves what SSH must carry."""
 
 
 @dataclass
@@ -136,28 +131,9 @@ class EmirConsole(App[None]):
         names = self.session.robot_names
         with Horizontal(id="main"):
             with Vertical(id="robots"):
-                for name in names:
-                    yield RobotPanel(name, id=f"robot-{name}")
+                yield from robot_panels(names)
             with Vertical(id="side"):
-                yield FormationPanel(id="formation")
-                follower = names[1] if len(names) > 1 else names[0]
-                lead = names[0]
-                yield TimePlot(
-                    f"gap {follower} → {lead} (rangers)",
-                    unit="cm",
-                    reference=REFERENCE_GAP_CM,
-                    band=IN_FORMATION_GAP_CM,
-                    span=(0.0, 40.0),
-                    id="gap-plot",
-                )
-                yield TimePlot(
-                    f"relative heading {follower} (estimate)",
-                    unit="°",
-                    reference=0.0,
-                    band=0.0,  # on a curve the heading is large by design: no error band
-                    span=(-45.0, 45.0),
-                    id="heading-plot",
-                )
+                yield from side_column(names)
         yield DriveStatus(id="drive")
         yield Footer()
 
@@ -293,19 +269,7 @@ class EmirConsole(App[None]):
         if snap is None or snap.seq == self._last_seq:
             return
         self._last_seq = snap.seq
-        for view in snap.robots:
-            self.query_one(f"#robot-{view.name}", RobotPanel).show(view, snap.formation)
-        self.query_one(FormationPanel).show(snap)
-        follower = snap.robots[1] if len(snap.robots) > 1 else None
-        gap_plot = self.query_one("#gap-plot", TimePlot)
-        heading_plot = self.query_one("#heading-plot", TimePlot)
-        gap_plot.add(snap.t_s, None if follower is None else follower.measured_gap_cm)
-        heading_plot.add(snap.t_s, None if follower is None else follower.relative_heading_deg)
-        if snap.t_s - self._plots_drawn_s >= PLOT_PERIOD_S:
-            # 30 s across ~90 dot columns: a column every 0.3 s; 2 Hz redraw is smooth.
-            self._plots_drawn_s = snap.t_s
-            gap_plot.redraw()
-            heading_plot.redraw()
+        self._plots_drawn_s = show_snapshot(self, snap, self._plots_drawn_s)
         drive = self.session.drive
         gamepad = self.session.gamepad
         pad_name = gamepad.device_name if gamepad is not None else None

@@ -21,37 +21,27 @@ from textual.widgets import Footer
 
 from emir_console.bus import BusWatcher
 from emir_console.bus_payloads import BusError
-from emir_console.formation import REFERENCE_GAP_CM
-from emir_console.metrics import IN_FORMATION_GAP_CM
 from emir_console.snapshot import LoopSnapshot
 from emir_console.theming import DEFAULT_THEME, load_themes
-from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import clip
-from emir_console.widgets.drive_status import DriveStatus
-from emir_console.widgets.formation_panel import FormationPanel
+from emir_console.widgets.drive_status import DriveStatus, StatusLine
+from emir_console.widgets.fleet_view import (
+    retitle_plots,
+    robot_panels,
+    show_snapshot,
+    side_column,
+)
 from emir_console.widgets.layout import fit_panels
 from emir_console.widgets.plot import TimePlot
-from emir_console.widgets.robot_panel import RobotPanel
 
 REFRESH_HZ = 5.0
-PLOT_PERIOD_S = 0.5
 DRIVER_SILENT_S = 2.0
 """No step from the driver for this long: the watch says so and greys nothing it
 cannot know (the robots' own 1 s watchdog stops them without commands)."""
 
 
-class BusStatus(LinesWidget):
+class BusStatus(StatusLine):
     """One line: the fleet, the bus, who drives, and whether the data is live."""
-
-    DEFAULT_CSS = """
-    BusStatus {
-        text-wrap: nowrap;
-        text-overflow: ellipsis;
-        height: 1;
-        padding: 0 1;
-        background: $panel;
-    }
-    """
 
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
@@ -116,23 +106,7 @@ class FleetWatch(App[None]):
         with Horizontal(id="main"):
             yield Vertical(id="robots")
             with Vertical(id="side"):
-                yield FormationPanel(id="formation")
-                yield TimePlot(
-                    "gap (rangers)",
-                    unit="cm",
-                    reference=REFERENCE_GAP_CM,
-                    band=IN_FORMATION_GAP_CM,
-                    span=(0.0, 40.0),
-                    id="gap-plot",
-                )
-                yield TimePlot(
-                    "relative heading (estimate)",
-                    unit="°",
-                    reference=0.0,
-                    band=0.0,
-                    span=(-45.0, 45.0),
-                    id="heading-plot",
-                )
+                yield from side_column(())
         yield BusStatus(id="bus-status")
         yield DriveStatus(id="drive")
         yield Footer()
@@ -234,18 +208,7 @@ class FleetWatch(App[None]):
         names = tuple(view.name for view in snap.robots)
         if names != self._names:
             self._mount_panels(names)
-        for view in snap.robots:
-            self.query_one(f"#robot-{view.name}", RobotPanel).show(view, snap.formation)
-        self.query_one(FormationPanel).show(snap)
-        follower = snap.robots[1] if len(snap.robots) > 1 else None
-        gap_plot = self.query_one("#gap-plot", TimePlot)
-        heading_plot = self.query_one("#heading-plot", TimePlot)
-        gap_plot.add(snap.t_s, None if follower is None else follower.measured_gap_cm)
-        heading_plot.add(snap.t_s, None if follower is None else follower.relative_heading_deg)
-        if snap.t_s - self._plots_drawn_s >= PLOT_PERIOD_S or snap.t_s < self._plots_drawn_s:
-            self._plots_drawn_s = snap.t_s
-            gap_plot.redraw()
-            heading_plot.redraw()
+        self._plots_drawn_s = show_snapshot(self, snap, self._plots_drawn_s)
         self.query_one(DriveStatus).show(
             snap, source="driver", gamepad=None, recording=None, simulated=False
         )
@@ -254,14 +217,8 @@ class FleetWatch(App[None]):
         robots = self.query_one("#robots", Vertical)
         robots.remove_children()
         self._names = names
-        robots.mount_all([RobotPanel(name, id=f"robot-{name}") for name in names])
-        if len(names) > 1:
-            self.query_one(
-                "#gap-plot", TimePlot
-            ).border_title = f"gap {names[1]} → {names[0]} (rangers)"
-            self.query_one(
-                "#heading-plot", TimePlot
-            ).border_title = f"relative heading {names[1]} (estimate)"
+        robots.mount_all(robot_panels(names))
+        retitle_plots(self, names)
         fit_panels(self, len(names), self.size.height - 1)
 
     # ---------------------------------------------------------------- actions

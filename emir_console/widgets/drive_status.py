@@ -9,11 +9,11 @@ from emir_console.widgets._lines import LinesWidget
 from emir_console.widgets._text import clip as _clip
 
 
-class DriveStatus(LinesWidget):
-    """One or two lines under the panels: what the leader is being told and why."""
+class StatusLine(LinesWidget):
+    """A one-line bar under the panels (the drive line, watch's bus line)."""
 
     DEFAULT_CSS = """
-    DriveStatus {
+    StatusLine {
         text-wrap: nowrap;
         text-overflow: ellipsis;
         height: 1;
@@ -21,6 +21,10 @@ class DriveStatus(LinesWidget):
         background: $panel;
     }
     """
+
+
+class DriveStatus(StatusLine):
+    """One line under the panels: what the leader is being told and why."""
 
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
