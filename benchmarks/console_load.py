@@ -33,6 +33,7 @@ import select
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -111,33 +112,6 @@ def run_console(args: list[str], seconds: float, cols: int, rows: int) -> dict[s
     }
 
 
-LATENCY_SUBSCRIBER = """
-import json, statistics, sys, time, zenoh
-c = zenoh.Config()
-c.insert_json5("mode", '"peer"')
-c.insert_json5("scouting/multicast/enabled", "false")
-c.insert_json5("scouting/gossip/enabled", "false")
-c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-s = zenoh.open(c)
-lat = {"telemetry": [], "formation": []}
-def on(sample):
-    now = time.monotonic()
-    kind = str(sample.key_expr).rsplit("/", 1)[-1]
-    if kind in lat:
-        record = json.loads(bytes(sample.payload))
-        lat[kind].append(1000.0 * (now - record["t" if kind == "telemetry" else "t_s"]))
-sub = s.declare_subscriber("emir/**", on)
-sys.stdin.read()
-def q(v, p):
-    v = sorted(v)
-    return v[min(len(v) - 1, int(p * len(v)))] if v else float("nan")
-print(json.dumps({k: [len(v), q(v, 0.5), q(v, 0.99), max(v, default=float("nan"))]
-                  for k, v in lat.items()}), flush=True)
-sub.undeclare()
-s.close()
-"""
-
-
 def bus_case(seconds: float, cols: int, rows: int) -> None:
     sim = subprocess.Popen(
         [sys.executable, "-m", "emir_console.cli", "sim", "--port", "7311",
@@ -154,7 +128,7 @@ def bus_case(seconds: float, cols: int, rows: int) -> None:
     try:
         without = run_console(ports, seconds, cols, rows)
         listener = subprocess.Popen(
-            [sys.executable, "-c", LATENCY_SUBSCRIBER, endpoint],
+            [sys.executable, str(Path(__file__).with_name("bus_listener.py")), endpoint],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
@@ -164,7 +138,8 @@ def bus_case(seconds: float, cols: int, rows: int) -> None:
     finally:
         sim.terminate()
         sim.wait(timeout=10)
-    latency = json.loads(out.strip().splitlines()[-1])
+    report = json.loads(out.strip().splitlines()[-1])
+    latency = {kind: report[kind] for kind in ("telemetry", "formation") if kind in report}
     print(f"terminal {cols}x{rows}, {seconds:.0f} s of formation driving, 3 robots served apart")
     for label, r in (("bus off", without), ("bus on", with_bus)):
         print(

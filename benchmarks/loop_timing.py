@@ -80,35 +80,14 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[k]
 
 
-SUBSCRIBER = """
-import json, sys, time, zenoh
-c = zenoh.Config()
-c.insert_json5("mode", '"peer"')
-c.insert_json5("scouting/multicast/enabled", "false")
-c.insert_json5("scouting/gossip/enabled", "false")
-c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-s = zenoh.open(c)
-counts = {}
-def on(sample):
-    kind = str(sample.key_expr).split("/")[-1]
-    counts[kind] = counts.get(kind, 0) + 1
-sub = s.declare_subscriber("emir/**", on)
-print("ready", flush=True)
-sys.stdin.read()
-print(json.dumps(counts), flush=True)
-sub.undeclare()
-s.close()
-"""
-
-
 def subscriber(endpoint: str) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [sys.executable, "-c", SUBSCRIBER, endpoint],
+    """A watcher in another process (bus_listener.py): it reports at stdin's EOF."""
+    return subprocess.Popen(
+        [sys.executable, str(Path(__file__).with_name("bus_listener.py")), endpoint],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
     )
-    return proc
 
 
 def run_case(
@@ -168,7 +147,8 @@ def run_case(
     if listener is not None:
         out, _ = listener.communicate("", timeout=10)
         lines = out.strip().splitlines()
-        received = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else None
+        report = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {}
+        received = {kind: figures[0] for kind, figures in report.items()}
     period = 1.0 / rate_hz
     gaps = [b - a for a, b in itertools.pairwise(starts)]
     jitter_ms = [abs(g - period) * 1000 for g in gaps]

@@ -164,7 +164,7 @@ class EmirConsole(App[None]):
             self.set_interval(1.0, self._check_tmux_attached)
         self._fit_to_size(self.size.width, self.size.height)
         parts = ["SIMULATED robots"] if self.session.simulated else []
-        bus = getattr(self.session, "bus", None)  # a replay has no bus
+        bus = self.session.bus
         if bus is not None:
             parts.append(f"bus: fleet {bus.keys.fleet} at {bus.endpoints}")
         if parts:
@@ -298,7 +298,7 @@ class EmirConsole(App[None]):
 
     def _bus_line(self) -> str | None:
         """The bus on the drive line; a failing bus is a warning (the robots go on)."""
-        bus = getattr(self.session, "bus", None)
+        bus = self.session.bus
         if bus is None:
             return None
         stats = bus.stats

@@ -19,6 +19,7 @@ Nothing listens beyond loopback unless asked for: the driver listens at
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import socket
 import threading
@@ -196,7 +197,7 @@ class BusPublisher:
         robots: tuple[str, ...] = (),
     ) -> None:
         if not options.listen and not options.connect:
-            options = BusOptions(**{**options.__dict__, "listen": (DEFAULT_ENDPOINT,)})
+            options = dataclasses.replace(options, listen=(DEFAULT_ENDPOINT,))
         self.options = options
         self.keys = options.keys
         self.console_id = console or console_id()
@@ -390,7 +391,7 @@ class BusWatcher:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not options.listen and not options.connect:
-            options = BusOptions(**{**options.__dict__, "connect": (DEFAULT_ENDPOINT,)})
+            options = dataclasses.replace(options, connect=(DEFAULT_ENDPOINT,))
         self.options = options
         self.keys = options.keys
         self.console_id = console or console_id()

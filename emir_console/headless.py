@@ -122,9 +122,7 @@ def _run_simulated(options: RunOptions, world, links, clock, bus: _RunBus | None
             if ahead_s > 0:
                 bus.estop.wait(ahead_s)
             if bus.estop.is_set() and ended == "end of run":
-                ended = f"fleet e-stop from {bus.sender}"
-                loop.post(StopAll(ended + " on the bus"))
-                loop.stop_all_robots()
+                ended = bus.stop_everything(loop)
                 # One more step applies the stop (its event and its step reach the log),
                 # then the run settles one second with every robot stopped.
                 duration_s = min(duration_s, next_step_s + 2 * PHYSICS_STEP_S)
@@ -207,9 +205,7 @@ def run_real_time(options: RunOptions) -> dict[str, Any]:
             if bus is None:
                 time.sleep(duration_s)
             elif bus.estop.wait(duration_s):
-                ended = f"fleet e-stop from {bus.sender}"
-                loop.post(StopAll(ended + " on the bus"))
-                loop.stop_all_robots()
+                ended = bus.stop_everything(loop)
                 time.sleep(2.0 / options.rate_hz)  # the stop and its event reach the log
         finally:
             loop.stop()
@@ -248,6 +244,13 @@ class _RunBus:
         if not self.estop.is_set():
             self.sender = sender
             self.estop.set()
+
+    def stop_everything(self, loop: ControlLoop) -> str:
+        """The e-stop arrived: every robot stops now; returns why the run ends."""
+        why = f"fleet e-stop from {self.sender}"
+        loop.post(StopAll(why + " on the bus"))
+        loop.stop_all_robots()
+        return why
 
     def close(self) -> None:
         self.publisher.close()

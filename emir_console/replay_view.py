@@ -52,6 +52,7 @@ class ReplaySession:
     phone = None
     recorder = None
     server = None
+    bus = None  # a recording publishes nothing
     app_runs_loop = False  # a replay drives no robot: there is no control loop to run
 
     def __init__(self, run: RecordedRun, clock=time.monotonic) -> None:

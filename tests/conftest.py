@@ -22,6 +22,17 @@ def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0, step_s: floa
     return condition()
 
 
+async def until(pilot, condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    """In a Textual pilot test: let the app run until ``condition`` holds (or time out)."""
+    waited = 0.0
+    while waited < timeout_s:
+        if condition():
+            return True
+        await pilot.pause(0.05)
+        waited += 0.05
+    return condition()
+
+
 STATUS = p.encode_status([17, 18, 19, 40, 41, 80], 12.3, 20, -5, 15, 25, 1, 0, 90, 3, 4)
 """A status packet the fake robot answers every read with."""
 

@@ -21,6 +21,7 @@ from emir_console.link import VirtualLink
 from emir_console.session import DriveSources, Session, SessionOptions
 from emir_console.widgets.formation_panel import FormationPanel
 from emir_console.widgets.robot_panel import RobotPanel
+from tests.conftest import until
 
 
 @pytest.fixture(autouse=True)
@@ -34,16 +35,6 @@ def live_session(tmp_path: Path, **options) -> Session:
             gamepad=False, log_dir=tmp_path / "runs", config_path=tmp_path / "c.toml", **options
         )
     ).start(run_loop=False)  # as the console does: the app runs the loop in a worker
-
-
-async def until(pilot, condition, timeout_s: float = 5.0) -> bool:
-    waited = 0.0
-    while waited < timeout_s:
-        if condition():
-            return True
-        await pilot.pause(0.05)
-        waited += 0.05
-    return condition()
 
 
 def firmware(session: Session, name: str):

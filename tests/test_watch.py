@@ -12,17 +12,8 @@ from emir_console.bus import BusOptions, BusPublisher, BusWatcher
 from emir_console.cli import main
 from emir_console.watch import BusStatus, FleetWatch
 from emir_console.widgets.robot_panel import RobotPanel
+from tests.conftest import until
 from tests.test_bus import free_endpoint, simulated_loop
-
-
-async def until(pilot, condition, timeout_s: float = 8.0) -> bool:
-    waited = 0.0
-    while waited < timeout_s:
-        if condition():
-            return True
-        await pilot.pause(0.05)
-        waited += 0.05
-    return condition()
 
 
 def status_text(app: FleetWatch) -> str:
@@ -65,7 +56,7 @@ async def test_watch_draws_the_driver_s_fleet_and_space_stops_it(fleet) -> None:
                 p.view is not None for p in app.query(RobotPanel)
             )
 
-        assert await until(pilot, drawn)
+        assert await until(pilot, drawn, 8.0)
         assert await until(pilot, lambda: "driven by driver-w" in status_text(app))
         assert app.query_one("#robot-blue", RobotPanel).view.terms is not None
         await pilot.press("space")
@@ -86,7 +77,7 @@ async def test_ten_robots_each_get_a_line_at_80_by_24(fleet) -> None:
             run(0.4)
             return len(app.query(RobotPanel)) == 10
 
-        assert await until(pilot, drawn)
+        assert await until(pilot, drawn, 8.0)
         await pilot.pause(0.3)
         for panel in app.query(RobotPanel):
             region = panel.region
