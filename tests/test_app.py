@@ -354,6 +354,7 @@ class FrozenSession:
     gamepad = None
     phone = None
     recorder = None
+    bus = None
 
     def __init__(self, robots=("red", "blue"), seconds: float = 12.0) -> None:
         from emir_console.sim.world import World, WorldConfig
