@@ -403,7 +403,12 @@ def test_a_fleet_estop_ends_a_headless_run_with_every_robot_stopped(tmp_path: Pa
                 json.loads(bytes(s.payload))
             ),
         )
-        assert wait_for(lambda: watcher.state().snapshot is not None, 20.0), proc.stderr
+        # The first step (t = 0) has no terms yet: wait for one of the follower's.
+        def follower_terms() -> bool:
+            snap = watcher.state().snapshot
+            return snap is not None and snap.robots[1].terms is not None
+
+        assert wait_for(follower_terms, 20.0), proc.stderr
         assert wait_for(lambda: len(telemetry) == 2, 5.0)
         # Another process's packets, under the documented keys, with the documented fields.
         assert set(telemetry) == {"emir/lab/robots/red/telemetry", "emir/lab/robots/blue/telemetry"}

@@ -56,9 +56,14 @@ async def test_watch_draws_the_driver_s_fleet_and_space_stops_it(fleet) -> None:
                 p.view is not None for p in app.query(RobotPanel)
             )
 
+        def follower_terms() -> bool:  # the first step has none yet
+            run(0.2)
+            view = app.query_one("#robot-blue", RobotPanel).view
+            return view is not None and view.terms is not None
+
         assert await until(pilot, drawn, 8.0)
         assert await until(pilot, lambda: "driven by driver-w" in status_text(app))
-        assert app.query_one("#robot-blue", RobotPanel).view.terms is not None
+        assert await until(pilot, follower_terms, 8.0)
         await pilot.press("space")
         assert await until(pilot, lambda: estops == ["watcher-w"])
         assert app.estops_sent == 1
