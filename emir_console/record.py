@@ -12,6 +12,8 @@ each with ``type`` and ``t`` (seconds on the run's clock):
 * ``event`` — ``level``, ``message``.
 * ``truth`` — simulator ground truth per follower: ``robot``, ``gap_cm``, ``bearing_deg``,
   ``visible`` (a ranger of the pair truly sees the leader within 65 cm).
+* ``pose`` — simulator ground truth per robot: ``robot``, ``x_cm``, ``y_cm``,
+  ``heading_deg`` (the arena's frame; heading 0 = +x, counter-clockwise positive).
 * ``end`` — ``reason``.
 
 The file is flushed after every control step, so a crash loses at most one
@@ -159,6 +161,18 @@ class Recorder:
     def truth(self, t_s: float, robot: str, truth: TruthSample) -> None:
         self._write({"type": "truth", "t": round(t_s, 4), "robot": robot, **truth.record()})
 
+    def pose(self, t_s: float, robot: str, x_cm: float, y_cm: float, heading_deg: float) -> None:
+        self._write(
+            {
+                "type": "pose",
+                "t": round(t_s, 4),
+                "robot": robot,
+                "x_cm": round(x_cm, 2),
+                "y_cm": round(y_cm, 2),
+                "heading_deg": round((heading_deg + 180.0) % 360.0 - 180.0, 2),
+            }
+        )
+
     def close(self, reason: str = "end of run") -> None:
         self._write({"type": "end", "t": self._last_t, "reason": reason}, flush=True)
         with self._lock:
@@ -185,9 +199,15 @@ def _finite(record: dict[str, Any]) -> dict[str, Any]:
 def read_log(path: str | Path) -> Iterator[dict[str, Any]]:
     """The records of a log, in order; a truncated last line (a crash) is skipped.
 
-    Raises :class:`LogError` naming the file and line for anything else.
+    Raises :class:`LogError` naming the file and line for anything else. An MCAP
+    export of a log (``emir-console export --mcap``) reads back as the log's records.
     """
     path = Path(path)
+    from emir_console.lab.mcap_log import is_mcap, read_mcap
+
+    if is_mcap(path):
+        yield from read_mcap(path)
+        return
     try:
         handle = path.open(encoding="utf-8")
     except OSError as exc:
