@@ -354,6 +354,82 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- lab tools
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """A run's self-contained HTML report, and its plots as PNG files if asked."""
+    from emir_console.lab import ExtraMissing
+
+    try:
+        from emir_console.lab.report import build_report
+
+        out, pngs = build_report(args.log, args.output, args.png)
+    except (LogError, ExtraMissing) as exc:
+        return _fail(str(exc), 1)
+    print(f"report: {out}")
+    for path in pngs:
+        print(f"figure: {path}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """A run log as MCAP (Foxglove, PlotJuggler) and/or CSV files (spreadsheets, pandas)."""
+    from emir_console.lab import ExtraMissing
+    from emir_console.lab.csv_log import write_csv
+    from emir_console.lab.mcap_log import write_mcap
+    from emir_console.record import read_log
+
+    if not args.mcap and not args.csv:
+        return _fail("export needs --mcap OUT.mcap, --csv DIR, or both")
+    try:
+        if args.mcap:
+            counts = write_mcap(read_log(args.log), args.mcap)
+            print(f"mcap: {args.mcap}: {sum(counts.values())} messages on {len(counts)} channels")
+        if args.csv:
+            counts = write_csv(read_log(args.log), args.csv)
+            print(f"csv: {args.csv}: " + ", ".join(f"{k}.csv {v} rows" for k, v in counts.items()))
+    except (LogError, ExtraMissing) as exc:
+        return _fail(str(exc), 1)
+    return 0
+
+
+def _watch_args(args: argparse.Namespace) -> list[str]:
+    """serve's options that each tab's watch takes, as watch's own command line."""
+    out: list[str] = []
+    for flag, value in (
+        ("--bus", args.bus),
+        ("--fleet", args.fleet),
+        ("--bus-config", args.bus_config),
+        ("--bus-user", args.bus_user),
+        ("--config", args.config),
+        ("--theme", args.theme),
+    ):
+        if value:
+            out += [flag, str(Path(value).resolve()) if flag.endswith("config") else value]
+    for endpoint in args.bus_connect or []:
+        out += ["--bus-connect", endpoint]
+    return out
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """``watch`` in a web browser, one process per tab, through textual-serve."""
+    from emir_console.lab import ExtraMissing
+    from emir_console.lab.serve import ServeError, ServeOptions, serve
+
+    try:
+        file_cfg = load_config(
+            Path(args.config) if args.config else default_config_path(),
+            required=bool(args.config),
+        )
+        bus_options(args, file_cfg.bus, driver=False)  # a bad value fails here, not per tab
+        options = ServeOptions(host=args.host, port=args.port, watch_args=tuple(_watch_args(args)))
+        serve(options)
+    except (ConfigError, ServeError, ExtraMissing) as exc:
+        return _fail(str(exc))
+    return 0
+
+
 # ---------------------------------------------------------------- console
 
 
@@ -717,6 +793,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary", action="store_true", help="print the figures, open no viewer")
     p.add_argument("--theme", help="the viewer's theme")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser(
+        "report",
+        help="a run's report: one self-contained HTML page of its figures and plots",
+        description="Write an HTML page (viewable offline) with the run's summary table, the"
+        " figures replay prints, and plots: gap and bearing against their bands, commanded"
+        " against reported speed and rotation, PID terms, battery, and the simulator's"
+        " tracks. LOG is a JSON Lines log or its MCAP export.",
+    )
+    p.add_argument("log", help="a run log (JSON Lines) or its MCAP export")
+    p.add_argument("-o", "--output", metavar="FILE.html", help="the page (LOG with .html)")
+    p.add_argument("--png", metavar="DIR", help="also write each plot as DIR/<name>.png")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "export",
+        help="a run log as MCAP (Foxglove, PlotJuggler) or CSV (spreadsheets, pandas)",
+        description="Convert a run log: --mcap writes one channel per robot's telemetry and"
+        " commands, the formation terms, the joystick, events (foxglove.Log) and, for"
+        " simulated runs, true poses (foxglove.PoseInFrame), each with a JSON Schema;"
+        " --csv writes one CSV per record type, with units in the column names.",
+    )
+    p.add_argument("log", help="a run log (JSON Lines) or its MCAP export")
+    p.add_argument("--mcap", metavar="OUT.mcap", help="write an MCAP file")
+    p.add_argument("--csv", metavar="DIR", help="write CSV files into DIR")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser(
+        "serve",
+        help="watch the fleet in a web browser (textual-serve; read-only, one process per tab)",
+        description="Serve 'watch' over HTTP with textual-serve: each browser tab runs its own"
+        " read-only watcher on the bus, opening no links (Space: the fleet e-stop). Listens"
+        " on loopback unless --host says otherwise; the page loads nothing from the internet.",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="TCP port (8000)")
+    _add_bus_options(p, driver=False)
+    p.add_argument("--config", metavar="FILE", help=f"config file ({default_config_path()})")
+    p.add_argument("--theme", help="the watcher's theme")
+    p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser(
         "sim",

@@ -1,4 +1,4 @@
-"""The wheel ships every subpackage and the themes.
+"""The wheel ships every subpackage, the themes and serve's page template.
 
 pyproject.toml lists the packages by hand, because the top-level ``themes/``
 folder is shipped as ``emir_console.themes`` (setuptools' discovery cannot map a
@@ -37,3 +37,5 @@ def test_the_wheel_holds_every_subpackage_and_theme(tmp_path: Path) -> None:
     assert not [m for m in modules if m not in names]
     themes = sorted(t.name for t in (ROOT / "themes").glob("*.toml"))
     assert themes and all(f"emir_console/themes/{t}" in names for t in themes)
+    # serve's own page (textual-serve's stock one links a web font): package data.
+    assert "emir_console/lab/templates/app_index.html" in names
