@@ -150,6 +150,35 @@ def test_mcap_messages_carry_the_logs_values_and_foxglove_fields(recorded, expor
     assert q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1.0)
 
 
+def test_foxglove_channels_use_the_foxglove_sdks_schemas_and_validate_against_them(exported):
+    """Foxglove's Log and 3D panels read these channels only if they are its schemas."""
+    import jsonschema
+    from mcap.reader import make_reader
+
+    official = {
+        name: json.loads((ROOT / "tests" / "data" / "foxglove" / f"{name}.json").read_text())
+        for name in ("Log", "PoseInFrame")
+    }
+
+    def shape(schema):  # the schema without its prose
+        if isinstance(schema, dict):
+            return {k: shape(v) for k, v in schema.items() if k not in ("description", "$comment")}
+        if isinstance(schema, list):
+            return [shape(v) for v in schema]
+        return schema
+
+    checked: dict[str, int] = {}
+    with exported.open("rb") as stream:
+        for schema, _channel, message in make_reader(stream).iter_messages():
+            if not schema.name.startswith("foxglove."):
+                continue
+            name = schema.name.removeprefix("foxglove.")
+            assert shape(json.loads(schema.data)) == shape(official[name])
+            jsonschema.validate(json.loads(message.data), official[name])
+            checked[name] = checked.get(name, 0) + 1
+    assert checked["Log"] >= 1 and checked["PoseInFrame"] > 100
+
+
 def test_an_mcap_export_reads_back_as_the_log_and_replays_to_the_same_figures(recorded, exported):
     assert list(read_log(exported)) == list(read_log(recorded))
     replayed = summarise_log(exported)

@@ -67,16 +67,28 @@ _VECTOR3 = {
     "type": "object",
     "title": "foxglove.Vector3",
     "properties": {k: _NUMBER for k in "xyz"},
+    "required": list("xyz"),
 }
 _QUATERNION = {
     "type": "object",
     "title": "foxglove.Quaternion",
     "properties": {k: _NUMBER for k in "xyzw"},
+    "required": list("xyzw"),
 }
 
 
-def _object(title: str, description: str, properties: dict[str, Any]) -> dict[str, Any]:
-    return {"title": title, "description": description, "type": "object", "properties": properties}
+def _object(
+    title: str, description: str, properties: dict[str, Any], required: list[str] | None = None
+) -> dict[str, Any]:
+    schema = {
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+    }
+    if required:
+        schema["required"] = required
+    return schema
 
 
 SCHEMAS: dict[str, dict[str, Any]] = {
@@ -165,7 +177,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
     "foxglove.Log": _object(
         "foxglove.Log",
-        "A log message",
+        "A log message",  # the Foxglove SDK's schema, field for field
         {
             "timestamp": _TIME,
             "level": {
@@ -182,6 +194,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "file": _STRING,
             "line": {"type": "integer", "minimum": 0},
         },
+        required=["timestamp", "level", "message", "name", "file", "line"],
     ),
     "foxglove.PoseInFrame": _object(
         "foxglove.PoseInFrame",
@@ -193,8 +206,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                 "type": "object",
                 "title": "foxglove.Pose",
                 "properties": {"position": _VECTOR3, "orientation": _QUATERNION},
+                "required": ["position", "orientation"],
             },
         },
+        required=["timestamp", "frame_id", "pose"],
     ),
 }
 
