@@ -60,6 +60,10 @@ ENGINE = [
     "emir_console.recorded",
     "emir_console.replay",
     "emir_console.bus",
+    "emir_console.lab.report",
+    "emir_console.lab.mcap_log",
+    "emir_console.lab.csv_log",
+    "emir_console.lab.serve",
 ]
 """The second tier: threads and I/O, but never the UI (headless runs and the loop
 must not need Textual)."""
@@ -74,3 +78,17 @@ def test_the_console_needs_no_fleet_extra_until_the_bus_is_asked_for() -> None:
     """Zenoh and cattrs are the [fleet] extra: the console imports them only for --bus."""
     modules = ["emir_console.cli", "emir_console.session", "emir_console.app"]
     assert imported(modules, ["zenoh", "cattrs"]) == []
+
+
+def test_the_console_needs_no_lab_extra_until_a_lab_command_runs() -> None:
+    """matplotlib, mcap and textual-serve are the [lab] extra: imported only when used."""
+    modules = [
+        "emir_console.cli",
+        "emir_console.app",
+        "emir_console.record",
+        "emir_console.replay",
+        "emir_console.lab.report",
+        "emir_console.lab.mcap_log",
+        "emir_console.lab.serve",
+    ]
+    assert imported(modules, ["matplotlib", "mcap", "textual_serve", "aiohttp"]) == []

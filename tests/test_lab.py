@@ -284,7 +284,8 @@ def test_the_report_holds_the_replay_figures_and_every_plot(recorded, report):
         png = png_dir / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert text.count("<svg") == len(plots)
-    assert "time (s)" in text and "gap (cm)" in text and "x (cm)" in text  # axes in units
+    for axis in ("start (s)", "gap (cm)", "angle (°)", "speed (%)", "battery (V)", "x (cm)"):
+        assert axis in text  # axes in units (matplotlib names each text path in the SVG)
     # self-contained: nothing to fetch (SVG namespaces are names, not loads)
     assert not re.search(r"""(src|href)=["']?(https?:|//)|<link|url\((?!#)""", text)
 

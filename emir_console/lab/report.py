@@ -40,6 +40,7 @@ from emir_console.replay import summarise_log
 from emir_console.robots import robot_colour
 
 _Series = tuple[list[float], list[float | None]]
+TIME_LABEL = "time from the recording's start (s)"
 
 
 def _series() -> _Series:
@@ -88,11 +89,15 @@ class RunSeries:
         formation, broken = FormationMode.OFF, False
         off_since: float | None = None
         last_t = 0.0
+        t0: float | None = None
         for number, record in enumerate(records, start=2):
             kind, t = record.get("type"), record.get("t")
-            if not isinstance(t, int | float):
+            if not isinstance(t, int | float) or kind == "end":
                 continue
-            last_t = max(last_t, float(t))
+            # Time from the recording's start: a console's log runs on the monotonic clock.
+            t0 = float(t) if t0 is None else t0
+            t = float(t) - t0
+            last_t = max(last_t, t)
             if kind == "telemetry":
                 robot = str(record.get("robot"))
                 if robot not in robots:
@@ -233,7 +238,7 @@ def gap_plot(run: RunSeries) -> Plot | None:
         ax.set_ylabel(f"{follower}: gap (cm)")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7, ncols=3)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         "gap",
         "Gap to the robot ahead",
@@ -276,7 +281,7 @@ def bearing_plot(run: RunSeries) -> Plot | None:
         ax.set_ylabel(f"{follower}: angle (°)")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7, ncols=2)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         "bearing",
         "Bearing, plate angle and relative heading",
@@ -303,7 +308,7 @@ def command_plot(run: RunSeries, robot: str) -> Plot:
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         f"commands_{robot}",
         f"{robot}: commanded and reported speed and rotation",
@@ -336,7 +341,7 @@ def pid_plot(run: RunSeries, follower: str) -> Plot | None:
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=7, ncols=4)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         f"pid_{follower}",
         f"{follower}: the formation controller's terms",
@@ -354,7 +359,7 @@ def battery_plot(run: RunSeries) -> Plot | None:
     for robot in run.robots:
         _line(ax, run.battery.get(robot), color=_colour(robot), lw=1.2, label=robot)
     ax.set_ylabel("battery (V)")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(TIME_LABEL)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower left", fontsize=7, ncols=min(5, len(run.robots)))
     return Plot("battery", "Battery", "Each robot's battery voltage, as it reported it.", fig)
@@ -510,8 +515,8 @@ def render_html(summary: dict[str, Any], run: RunSeries, found: list[Plot]) -> s
         for t, level, message in run.events
     )
     events_html = (
-        '<table><tr><th>t (s)</th><th class="name">level</th><th class="name">message</th>'
-        f"</tr>{events}</table>"
+        '<table><tr><th>t from start (s)</th><th class="name">level</th>'
+        f'<th class="name">message</th></tr>{events}</table>'
         if events
         else "<p>No events.</p>"
     )
