@@ -119,7 +119,14 @@ def zenoh_config_record(options: BusOptions) -> dict[str, Any]:
     return record
 
 
-def _open_session(options: BusOptions):
+def check_options(options: BusOptions) -> None:
+    """Raise BusError if ``options`` cannot open a session (Zenoh missing, a config file
+    that is not there or not Zenoh's, a setting refused), without opening one: for a
+    command that starts watchers later, such as ``serve``."""
+    _config(options)
+
+
+def _config(options: BusOptions):
     zenoh = _zenoh()
     import json
 
@@ -138,6 +145,12 @@ def _open_session(options: BusOptions):
             config.insert_json5(key, json.dumps(value))
         except Exception as exc:
             raise BusError(f"bus setting {key} = {value!r} refused by Zenoh: {exc}") from None
+    return config
+
+
+def _open_session(options: BusOptions):
+    zenoh = _zenoh()
+    config = _config(options)
     try:
         return zenoh.open(config)
     except Exception as exc:

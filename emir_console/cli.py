@@ -414,6 +414,8 @@ def _watch_args(args: argparse.Namespace) -> list[str]:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """``watch`` in a web browser, one process per tab, through textual-serve."""
+    from emir_console.bus import check_options
+    from emir_console.bus_payloads import BusError
     from emir_console.lab import ExtraMissing
     from emir_console.lab.serve import ServeError, ServeOptions, serve
 
@@ -422,10 +424,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
             Path(args.config) if args.config else default_config_path(),
             required=bool(args.config),
         )
-        bus_options(args, file_cfg.bus, driver=False)  # a bad value fails here, not per tab
+        watch_bus = bus_options(args, file_cfg.bus, driver=False)
+        assert watch_bus is not None
+        check_options(watch_bus)  # a bad value fails here, not in every tab
         options = ServeOptions(host=args.host, port=args.port, watch_args=tuple(_watch_args(args)))
         serve(options)
-    except (ConfigError, ServeError, ExtraMissing) as exc:
+    except (ConfigError, ServeError, ExtraMissing, BusError) as exc:
         return _fail(str(exc))
     return 0
 

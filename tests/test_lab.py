@@ -432,6 +432,9 @@ def test_serve_listens_on_loopback_by_default_and_names_a_bad_port(capsys):
     assert (args.host, args.port) == ("127.0.0.1", 8000)
     with pytest.raises(ServeError, match="--port 70000"):
         ServeOptions(port=70000)
+    # A bad bus option fails at serve, before it listens, not in every browser tab.
+    assert main(["serve", "--port", str(_free_port()), "--bus-config", "/no/such.json5"]) == 2
+    assert "/no/such.json5" in capsys.readouterr().err
     command = ServeOptions(watch_args=("--bus", "tcp/127.0.0.1:7447", "--fleet", "lab")).command
     assert command.endswith("-m emir_console.cli watch --bus tcp/127.0.0.1:7447 --fleet lab")
 
