@@ -340,24 +340,22 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
         raise LogError("the log has no header record")
     out = Path(out)
     tmp = out.with_name(out.name + ".part")
-    body = list(records)
-    t0 = next(
-        (r["t"] for r in body if isinstance(r.get("t"), int | float) and r["type"] != "end"), 0.0
-    )
-    clock = _Clock(_start_ns(header), float(t0))
+    clock: _Clock | None = None  # set on the first timed record: the run's t = 0 in MCAP
     end_reason: str | None = None
     try:
         with tmp.open("wb") as stream:
             writer = mcap_writer.Writer(stream)
             writer.start(profile=PROFILE, library="emir-console")
             channels = _Channels(writer)
-            for seq, record in enumerate(body, start=1):
+            for seq, record in enumerate(records, start=1):
                 kind, t = record.get("type"), record.get("t")
                 if kind == "end":
                     end_reason = str(record.get("reason", ""))
                     continue
                 if not isinstance(t, int | float):
                     continue
+                if clock is None:
+                    clock = _Clock(_start_ns(header), float(t))
                 t_ns = clock.ns(t)
                 message = {k: v for k, v in record.items() if k != "type"}
                 if kind == "telemetry":
@@ -395,6 +393,7 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
                     }
                     topic = f"/truth/{record.get('robot')}/pose"
                     channels.add(topic, "foxglove.PoseInFrame", t_ns, pose, seq)
+            clock = clock or _Clock(_start_ns(header), 0.0)
             writer.add_metadata(
                 HEADER_METADATA,
                 {
@@ -433,9 +432,11 @@ def read_mcap(path: str | Path) -> Iterator[dict[str, Any]]:
         with path.open("rb") as stream:
             reader = reader_module.make_reader(stream)
             metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-            found = []
-            for _schema, channel, message in reader.iter_messages():
-                found.append((message.sequence, channel.topic, message))
+            # The export writes in the log's order (sequence = the record's number).
+            found = [
+                (message.sequence, channel.topic, message)
+                for _schema, channel, message in reader.iter_messages(log_time_order=False)
+            ]
     except OSError as exc:
         raise LogError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
     except (exceptions.McapError, ValueError, EOFError) as exc:
