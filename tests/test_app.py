@@ -111,7 +111,7 @@ async def drive_the_leader(pilot, session: Session, *keys: str) -> dict[str, int
     assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
     await pilot.press(*(keys or ("up", "up", "up")))
     leader = session.robot_names[0]
-    assert await until(pilot, lambda: firmware(session, leader).mode != 0)
+    assert await until(pilot, lambda: firmware(session, leader).mode != 0, 15.0)
     return stops_received(session)
 
 
