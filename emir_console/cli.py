@@ -420,12 +420,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from emir_console.lab.serve import ServeError, ServeOptions, serve
 
     try:
-        file_cfg = load_config(
-            Path(args.config) if args.config else default_config_path(),
-            required=bool(args.config),
-        )
-        watch_bus = bus_options(args, file_cfg.bus, driver=False)
-        assert watch_bus is not None
+        _file_cfg, watch_bus = _watcher_options(args)
         check_options(watch_bus)  # a bad value fails here, not in every tab
         options = ServeOptions(host=args.host, port=args.port, watch_args=tuple(_watch_args(args)))
         serve(options)
@@ -594,18 +589,24 @@ def bus_options(args: argparse.Namespace, table: dict, *, driver: bool):
         raise ConfigError(str(exc)) from None
 
 
+def _watcher_options(args: argparse.Namespace):
+    """(the config file, the BusOptions) of a watcher: watch, and serve's tabs."""
+    file_cfg = load_config(
+        Path(args.config) if args.config else default_config_path(),
+        required=bool(args.config),
+    )
+    options = bus_options(args, file_cfg.bus, driver=False)
+    assert options is not None  # a watcher's bus is always on
+    return file_cfg, options
+
+
 def cmd_watch(args: argparse.Namespace) -> int:
     """The fleet from the bus, read-only: no links; Space is the fleet e-stop."""
     from emir_console.bus import BusWatcher
     from emir_console.bus_payloads import BusError
 
     try:
-        file_cfg = load_config(
-            Path(args.config) if args.config else default_config_path(),
-            required=bool(args.config),
-        )
-        options = bus_options(args, file_cfg.bus, driver=False)
-        assert options is not None
+        file_cfg, options = _watcher_options(args)
         watcher = BusWatcher(options).start()
     except (ConfigError, BusError) as exc:
         return _fail(str(exc))

@@ -244,6 +244,18 @@ def read_log(path: str | Path) -> Iterator[dict[str, Any]]:
         yield record
 
 
+def read_header(records: Iterator[dict[str, Any]], path: str | Path) -> tuple[dict, list[str]]:
+    """The first record of ``records`` (from :func:`read_log`), which must be a header
+    naming the robots: (the header, the robots, leader first)."""
+    header = next(records, None)
+    if header is None or header.get("type") != "header":
+        raise LogError(f"{str(path)!r}: no header line; not an emir-console log")
+    robots = [str(r) for r in header.get("robots", [])]
+    if not robots:
+        raise LogError(f"{path}:1: the header names no robots")
+    return header, robots
+
+
 def header_calibration(header: dict[str, Any], path: str | Path) -> dict[str, RobotCalibration]:
     """The ranger calibration a logged run used (its header's config), validated."""
     tables = (header.get("config") or {}).get("calibration") or {}

@@ -21,7 +21,7 @@ from emir_console.joystick import JoystickReading
 from emir_console.link_types import LinkState, LinkStats
 from emir_console.metrics import MeasuredView, RunFigures
 from emir_console.protocol import PacketError, Telemetry, decode_packet
-from emir_console.record import LogError, header_calibration, read_log
+from emir_console.record import LogError, header_calibration, read_header, read_log
 from emir_console.snapshot import Event, LoopSnapshot, RobotView, battery_band
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
@@ -73,12 +73,7 @@ class RecordedRun:
         """Read a log; LogError names the file and line of anything unusable."""
         path = Path(path)
         records = read_log(path)
-        header = next(records, None)
-        if header is None or header.get("type") != "header":
-            raise LogError(f"{str(path)!r}: no header line; not an emir-console log")
-        robots = [str(r) for r in header.get("robots", [])]
-        if not robots:
-            raise LogError(f"{path}:1: the header names no robots")
+        header, robots = read_header(records, path)
         run = cls(path, robots, str(header.get("source", "")))
         run.telemetry = {name: ([], []) for name in robots}
         run.calibration = header_calibration(header, path)

@@ -35,7 +35,7 @@ from emir_console.formation import REFERENCE_GAP_CM, FormationMode
 from emir_console.lab import require
 from emir_console.metrics import IN_FORMATION_BEARING_DEG, IN_FORMATION_GAP_CM, RunFigures
 from emir_console.protocol import PacketError, Telemetry, decode_packet
-from emir_console.record import LogError, header_calibration, read_log
+from emir_console.record import LogError, header_calibration, read_header, read_log
 from emir_console.replay import summarise_log
 from emir_console.robots import robot_colour
 
@@ -78,12 +78,7 @@ class RunSeries:
     @classmethod
     def from_records(cls, records: Iterable[dict[str, Any]], path: str | Path) -> RunSeries:
         records = iter(records)
-        header = next(records, None)
-        if header is None or header.get("type") != "header":
-            raise LogError(f"{str(path)!r}: no header line; not an emir-console log")
-        robots = [str(r) for r in header.get("robots", [])]
-        if not robots:
-            raise LogError(f"{path}:1: the header names no robots")
+        header, robots = read_header(records, path)
         run = cls(robots, header)
         figures = RunFigures(robots, header_calibration(header, path))
         formation, broken = FormationMode.OFF, False
