@@ -229,6 +229,15 @@ class Session:
         recorder = self.recorder
         if recorder is not None:
             recorder.on_snapshot(snapshot)
+            server = self.server
+            if server is not None:
+                # Simulated robots: their true poses too, for the report's tracks.
+                with server.lock:
+                    poses = [(name, server.world.pose(name)) for name in self.robot_names]
+                for name, pose in poses:
+                    recorder.pose(
+                        snapshot.t_s, name, pose.x_m * 100, pose.y_m * 100, pose.heading_deg
+                    )
 
     def start_recording(self, path: Path | None = None) -> Path:
         """Begin a log (a new file in ``log_dir`` unless given); returns its path."""

@@ -8,6 +8,7 @@ reached through the real RobotLink; snapshot tests render a frozen run
 from __future__ import annotations
 
 import functools
+import json
 from pathlib import Path
 
 import pytest
@@ -296,6 +297,14 @@ async def test_record_key_writes_a_log_that_replays(tmp_path) -> None:
     summary = summarise_log(path)
     assert summary["complete"] and summary["steps"] >= 5
     assert summary["followers"]["blue"]["status_packets"] > 5
+    # Simulated robots: the console records their true poses, one per robot per step.
+    records = [json.loads(line) for line in path.read_text().splitlines()]
+    steps = [r for r in records if r["type"] == "step"]
+    poses = [r for r in records if r["type"] == "pose"]
+    assert {p["robot"] for p in poses} == {"red", "blue"}
+    # (the recording may stop between a step and its poses: the last step may have none)
+    assert 2 * (len(steps) - 1) <= len(poses) <= 2 * len(steps)
+    assert {p["t"] for p in poses} <= {s["t"] for s in steps}
 
 
 async def test_help_and_beep_and_palette_actions(tmp_path) -> None:

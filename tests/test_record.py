@@ -46,7 +46,10 @@ def test_simulated_run_writes_every_kind_of_record(recorded: tuple[dict, Path]) 
     records = lines_of(log)
     kinds = [r["type"] for r in records]
     assert kinds[0] == "header" and kinds[-1] == "end"
-    assert {"telemetry", "step", "truth"} <= set(kinds)
+    assert {"telemetry", "step", "truth", "pose"} <= set(kinds)
+    poses = [r for r in records if r["type"] == "pose"]
+    assert {p["robot"] for p in poses} == {"red", "blue"}
+    assert all(-180 < p["heading_deg"] <= 180 for p in poses)
     assert kinds.count("header") == 1 and kinds.count("end") == 1
 
     header = records[0]
