@@ -144,7 +144,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
     "emir_console.Joystick": _object(
         "emir_console.Joystick",
-        "The leader's stick at one control step, -100..100 (y forward, x right)",
+        "The leader's stick at one control step, -100..100: y speed, x turn (+ = left)",
         {"t": _NUMBER, "x": _NUMBER, "y": _NUMBER},
     ),
     "emir_console.Step": _object(
