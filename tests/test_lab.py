@@ -361,9 +361,52 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait(5)
 
 
+def _open_tab(browser, port: int, requests: list[str]):
+    """A page on the server, and the WebSocket frames it receives (the terminal's bytes:
+    the screen is drawn on a canvas, so the frames are what it shows)."""
+    frames: list[bytes] = []
+    page = browser.new_page(viewport={"width": 1200, "height": 800})
+    page.on("request", lambda r: requests.append(r.url))
+    page.on(
+        "websocket",
+        lambda ws: ws.on(
+            "framereceived",
+            lambda data: frames.append(data if isinstance(data, bytes) else data.encode()),
+        ),
+    )
+    page.goto(f"http://127.0.0.1:{port}/")
+    return page, frames
+
+
+def _wait_for_fleet(page, frames: list[bytes], timeout_s: float = 25.0) -> None:
+    shown = b""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        page.wait_for_timeout(200)
+        shown = b"".join(frames)
+        if b"red" in shown and b"blue" in shown and b"driven by" in shown:
+            return
+    assert b"red" in shown and b"blue" in shown, "the robots never reached the page"
+    assert b"driven by" in shown, "the page never said which console drives"
+
+
+def _watchers(bus: str) -> list[int]:
+    """The pids of the watch processes on ``bus`` (one per open tab)."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"emir_console.cli" in argv and b"watch" in argv and bus.encode() in argv:
+            found.append(int(proc.name))
+    return found
+
+
 @needs_chromium
 def test_the_served_page_shows_the_fleet_from_the_bus_in_chromium(tmp_path):
-    """A simulated run drives on the bus; serve runs watch per tab; Chromium shows it."""
+    """A simulated run drives on the bus; serve runs a watch per tab; Chromium shows it,
+    in two tabs at once."""
     from playwright.sync_api import sync_playwright
 
     bus = f"tcp/127.0.0.1:{_free_port()}"
@@ -378,7 +421,6 @@ def test_the_served_page_shows_the_fleet_from_the_bus_in_chromium(tmp_path):
         [sys.executable, "-m", "emir_console.cli", "serve", "--port", str(port), "--bus", bus],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
     )  # fmt: skip
-    frames: list[bytes] = []
     requests: list[str] = []
     try:
         deadline = time.monotonic() + 20
@@ -391,32 +433,22 @@ def test_the_served_page_shows_the_fleet_from_the_bus_in_chromium(tmp_path):
         with sync_playwright() as playwright:
             browser = _browser(playwright)
             try:
-                page = browser.new_page(viewport={"width": 1200, "height": 800})
-                page.on("request", lambda r: requests.append(r.url))
-                page.on(
-                    "websocket",
-                    lambda ws: ws.on(
-                        "framereceived",
-                        lambda data: frames.append(
-                            data if isinstance(data, bytes) else data.encode()
-                        ),
-                    ),
-                )
-                page.goto(f"http://127.0.0.1:{port}/")
-                shown = b""
-                deadline = time.monotonic() + 25
-                while time.monotonic() < deadline:
-                    page.wait_for_timeout(200)
-                    shown = b"".join(frames)
-                    if all(r.encode() in shown for r in ("red", "blue")) and b"driven by" in shown:
-                        break
-                assert b"red" in shown and b"blue" in shown, "the robots never reached the page"
-                assert b"driven by" in shown  # watch names the console that drives
+                first, first_frames = _open_tab(browser, port, requests)
+                _wait_for_fleet(first, first_frames)
+                # A second tab gets its own watcher process: nothing is shared to fight over.
+                second, second_frames = _open_tab(browser, port, requests)
+                _wait_for_fleet(second, second_frames)
+                assert len(_watchers(bus)) == 2, _watchers(bus)
                 shot = tmp_path / "served.png"
-                page.wait_for_timeout(500)
-                page.screenshot(path=str(shot))
+                first.wait_for_timeout(500)
+                first.screenshot(path=str(shot))
             finally:
                 browser.close()
+        # The tabs closed: their watchers end with them (the server keeps running).
+        deadline = time.monotonic() + 15
+        while _watchers(bus) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _watchers(bus) == [] and server.poll() is None
     finally:
         _stop(server)
         _stop(driver)
