@@ -422,7 +422,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         _file_cfg, watch_bus = _watcher_options(args)
         check_options(watch_bus)  # a bad value fails here, not in every tab
-        options = ServeOptions(host=args.host, port=args.port, watch_args=tuple(_watch_args(args)))
+        options = ServeOptions(
+            host=args.host,
+            port=args.port,
+            watch_args=tuple(_watch_args(args)),
+            max_tabs=args.max_tabs,
+        )
         serve(options)
     except (ConfigError, ServeError, ExtraMissing, BusError) as exc:
         return _fail(str(exc))
@@ -834,6 +839,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="TCP port (8000)")
+    p.add_argument(
+        "--max-tabs", type=int, default=8, help="watchers (browser tabs) at most at once (8)"
+    )
     _add_bus_options(p, driver=False)
     p.add_argument("--config", metavar="FILE", help=f"config file ({default_config_path()})")
     p.add_argument("--theme", help="the watcher's theme")

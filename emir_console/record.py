@@ -156,7 +156,7 @@ class Recorder:
                     }
                 )
                 self._events_seen = event.seq
-        self._write(_finite(step_record(snapshot)), flush=True)
+        self._write(json_safe(step_record(snapshot)), flush=True)
 
     def truth(self, t_s: float, robot: str, truth: TruthSample) -> None:
         self._write({"type": "truth", "t": round(t_s, 4), "robot": robot, **truth.record()})
@@ -181,7 +181,7 @@ class Recorder:
                 self._file = None
 
 
-def _finite(record: dict[str, Any]) -> dict[str, Any]:
+def json_safe(record: dict[str, Any]) -> dict[str, Any]:
     """JSON has no NaN/inf: replace them with None, recursively."""
 
     def clean(value: Any) -> Any:

@@ -151,7 +151,8 @@ def test_mcap_messages_carry_the_logs_values_and_foxglove_fields(recorded, expor
 
 
 def test_foxglove_channels_use_the_foxglove_sdks_schemas_and_validate_against_them(exported):
-    """Foxglove's Log and 3D panels read these channels only if they are its schemas."""
+    """Foxglove's Log and 3D panels read these channels only if they are its schemas;
+    every message validates against its own channel's schema."""
     import jsonschema
     from mcap.reader import make_reader
 
@@ -170,6 +171,7 @@ def test_foxglove_channels_use_the_foxglove_sdks_schemas_and_validate_against_th
     checked: dict[str, int] = {}
     with exported.open("rb") as stream:
         for schema, _channel, message in make_reader(stream).iter_messages():
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
             if not schema.name.startswith("foxglove."):
                 continue
             name = schema.name.removeprefix("foxglove.")
@@ -390,6 +392,32 @@ def _wait_for_fleet(page, frames: list[bytes], timeout_s: float = 25.0) -> None:
     assert b"driven by" in shown, "the page never said which console drives"
 
 
+def _until(condition, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return condition()
+
+
+def _upgrade(port: int, *, origin: str | None = None, host: str | None = None) -> int:
+    """The HTTP status of a WebSocket upgrade to serve's /ws with these headers."""
+    host = host or f"127.0.0.1:{port}"
+    lines = [
+        "GET /ws?width=80&height=24 HTTP/1.1",
+        f"Host: {host}",
+        "Upgrade: websocket",
+        "Connection: Upgrade",
+        "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+        "Sec-WebSocket-Version: 13",
+    ]
+    if origin is not None:
+        lines.append(f"Origin: {origin}")
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        s.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
+        status_line = s.recv(200).split(b"\r\n", 1)[0]
+    return int(status_line.split()[1])
+
+
 def _watchers(bus: str) -> list[int]:
     """The pids of the watch processes on ``bus`` (one per open tab)."""
     found = []
@@ -442,18 +470,40 @@ def test_the_served_page_shows_the_fleet_from_the_bus_in_chromium(tmp_path):
                 shot = tmp_path / "served.png"
                 first.wait_for_timeout(500)
                 first.screenshot(path=str(shot))
+                # Another site's page may not open a watcher, nor a rebound DNS name.
+                assert _upgrade(port, origin="http://evil.example") == 403
+                assert _upgrade(port, host=f"rebound.example:{port}") == 403
+                # A closed tab's watcher ends with it; the server keeps running.
+                second.close()
+                assert _until(lambda: len(_watchers(bus)) == 1), _watchers(bus)
+                assert server.poll() is None
+                # Ctrl-C with a tab open: the server and its watcher end promptly.
+                server.send_signal(signal.SIGINT)
+                server.wait(10)
+                assert _until(lambda: _watchers(bus) == []), _watchers(bus)
             finally:
                 browser.close()
-        # The tabs closed: their watchers end with them (the server keeps running).
-        deadline = time.monotonic() + 15
-        while _watchers(bus) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert _watchers(bus) == [] and server.poll() is None
     finally:
         _stop(server)
         _stop(driver)
     assert [u for u in requests if not u.startswith(f"http://127.0.0.1:{port}")] == []
     assert _not_blank(shot) > 0.03
+
+
+def test_serve_refuses_other_origins_and_hosts():
+    from emir_console.lab.serve import ServeOptions, refusal
+
+    here = ServeOptions(port=8000)
+    page = "http://127.0.0.1:8000"
+    assert refusal(here, "/ws", "127.0.0.1:8000", page) is None
+    assert refusal(here, "/ws", "localhost:8000", "http://localhost:8000") is None
+    assert refusal(here, "/ws", "127.0.0.1:8000", None) is None  # a script, not a page
+    assert "evil.example" in refusal(here, "/ws", "127.0.0.1:8000", "http://evil.example")
+    assert "loopback" in refusal(here, "/", "rebound.example:8000", None)
+    lab = ServeOptions(host="0.0.0.0", port=8000)  # the lab network: any name, same origin
+    assert refusal(lab, "/ws", "lab-pc.local:8000", "http://lab-pc.local:8000") is None
+    assert refusal(lab, "/ws", "lab-pc.local:8000", "https://evil.example") is not None
+    assert refusal(lab, "/", "10.0.0.5:8000", "https://evil.example") is None  # the page itself
 
 
 def test_serve_listens_on_loopback_by_default_and_names_a_bad_port(capsys):
@@ -489,3 +539,86 @@ def test_export_says_what_it_needs(recorded, capsys):
     assert "--mcap" in capsys.readouterr().err
     assert main(["export", str(recorded.with_name("missing.jsonl")), "--csv", "x"]) == 1
     assert "missing.jsonl" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------- odd logs
+
+
+def _log(path: Path, *records: dict) -> Path:
+    header = {"type": "header", "t": 0.0, "schema": "emir-console-log/1",
+              "started": "2026-12-17T10:00:00+00:00", "robots": ["red", "blue"],
+              "source": "serial", "config": {"formation": "behind"}}  # fmt: skip
+    lines = [json.dumps(header)] + [json.dumps(r) for r in records]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_odd_records_export_and_report_without_a_traceback(recorded, tmp_path, capsys):
+    """A hand-edited or damaged log: a pose without numbers, a NaN, an unknown level."""
+    telemetry = next(r for r in read_log(recorded) if r["type"] == "telemetry")
+    step = next(r for r in read_log(recorded) if r["type"] == "step" and r["terms"])
+    text = _log(
+        tmp_path / "odd.jsonl",
+        {**telemetry, "robot": "red", "battery_v": None},
+        {**telemetry, "robot": "blue", "t": 0.1},
+        {**step, "t": 0.2},
+        {"type": "pose", "t": 0.2, "robot": "red", "x_cm": None, "y_cm": 1, "heading_deg": 0},
+        {"type": "event", "t": 0.3, "level": "debug", "message": None},
+    ).read_text()
+    log = tmp_path / "odd.jsonl"
+    log.write_text(text.replace('"battery_v": null', '"battery_v": NaN'))
+    out = tmp_path / "odd.mcap"
+    assert main(["export", str(log), "--mcap", str(out), "--csv", str(tmp_path / "csv")]) == 0
+    assert main(["report", str(out), "-o", str(tmp_path / "odd.html")]) == 0
+    records = list(read_log(out))
+    assert [r["type"] for r in records] == ["header", "telemetry", "telemetry", "step", "event"]
+    assert records[1]["battery_v"] is None  # JSON has no NaN
+    assert records[-1]["level"] == "debug" and records[-1]["message"] == ""
+
+
+def test_export_into_a_missing_folder_is_one_clear_line(recorded, tmp_path, capsys):
+    target = tmp_path / "no" / "such" / "run.mcap"
+    assert main(["export", str(recorded), "--mcap", str(target)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(target) in err and "folder" in err
+    assert not list(tmp_path.rglob("*.part"))
+
+
+def test_a_csv_export_into_a_used_folder_leaves_nothing_of_the_earlier_run(recorded, tmp_path):
+    out = tmp_path / "csv"
+    assert main(["export", str(recorded), "--csv", str(out)]) == 0
+    assert len((out / "truth.csv").read_text().splitlines()) > 10
+    real = _log(tmp_path / "real.jsonl", {"type": "event", "t": 1.0, "level": "info",
+                                           "message": "hello"})  # fmt: skip
+    assert main(["export", str(real), "--csv", str(out)]) == 0
+    for name in ("truth", "poses", "telemetry"):
+        assert len((out / f"{name}.csv").read_text().splitlines()) == 1, name  # header only
+
+
+def test_a_one_robot_log_reports_that_it_has_no_formation_figures(tmp_path):
+    log = tmp_path / "solo.jsonl"
+    header = {"type": "header", "t": 0.0, "schema": "emir-console-log/1", "robots": ["red"],
+              "source": "serial", "config": {}}  # fmt: skip
+    log.write_text(json.dumps(header) + "\n" + json.dumps({"type": "step", "t": 0.0,
+                   "formation": "off", "commands": {"red": None}}) + "\n")  # fmt: skip
+    assert main(["report", str(log), "-o", str(tmp_path / "solo.html")]) == 0
+    assert "No followers" in (tmp_path / "solo.html").read_text()
+
+
+def test_serve_hands_each_tab_every_watch_option(tmp_path):
+    import shlex
+
+    from emir_console.cli import _watch_args, build_parser
+    from emir_console.lab.serve import ServeOptions
+
+    config = tmp_path / "my lab" / "emir.toml"
+    args = build_parser().parse_args(
+        ["serve", "--bus", "tcp/10.0.0.2:7447", "--bus-connect", "tcp/10.0.0.3:7447",
+         "--fleet", "lab2", "--bus-user", "ta", "--config", str(config), "--theme", "nord"]
+    )  # fmt: skip
+    argv = shlex.split(ServeOptions(watch_args=tuple(_watch_args(args))).command)
+    watch = build_parser().parse_args(argv[argv.index("watch") :])
+    assert (watch.bus, watch.bus_connect, watch.fleet, watch.bus_user, watch.theme) == (
+        "tcp/10.0.0.2:7447", ["tcp/10.0.0.3:7447"], "lab2", "ta", "nord",
+    )  # fmt: skip
+    assert watch.config == str(config)  # a path with a space survives the shell

@@ -97,8 +97,10 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     ),
     "poses": ("t_s", "robot", "x_cm", "y_cm", "heading_deg"),
 }
-ALWAYS = ("telemetry", "commands", "terms", "steps", "events")
-"""Written even when empty (a header row alone), so a script finds every file."""
+ALWAYS = tuple(COLUMNS)
+"""Every file is written, a header row alone where the log has no such records (a real
+robots' run has no truth): a script finds every file, and an export into a folder used
+before leaves nothing of the earlier run."""
 
 
 def _pair(value: Any) -> tuple[Any, Any]:

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from emir_console.lab import ExtraMissing, require
-from emir_console.record import LogError
+from emir_console.record import LogError, json_safe
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""  # JSON messages with JSON Schemas: no ROS profile
@@ -213,8 +213,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
 }
 
-_LEVELS = {"info": 2, "warning": 3, "error": 4}
-_LEVEL_NAMES = {value: name for name, value in _LEVELS.items()}
+_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+_LEVEL_NAMES = {value: name for name, value in _LEVELS.items()} | {0: "unknown"}
 
 
 @dataclass
@@ -267,7 +267,8 @@ class _Channels:
                 topic=topic, message_encoding="json", schema_id=schema_id
             )
             self.channel_ids[topic] = channel
-        data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        # JSON has no NaN: a log read back may hold one where a robot sent garbage.
+        data = json.dumps(json_safe(message), separators=(",", ":"), allow_nan=False).encode()
         self.writer.add_message(
             channel_id=channel, log_time=t_ns, publish_time=t_ns, data=data, sequence=seq
         )
@@ -343,7 +344,13 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
     clock: _Clock | None = None  # set on the first timed record: the run's t = 0 in MCAP
     end_reason: str | None = None
     try:
-        with tmp.open("wb") as stream:
+        stream_cm = tmp.open("wb")
+    except OSError as exc:
+        raise LogError(
+            f"cannot write {str(out)!r}: {exc.strerror or exc} (does its folder exist?)"
+        ) from None
+    try:
+        with stream_cm as stream:
             writer = mcap_writer.Writer(stream)
             writer.start(profile=PROFILE, library="emir-console")
             channels = _Channels(writer)
@@ -369,7 +376,7 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
                     log = {
                         "timestamp": clock.stamp(t),
                         "level": _LEVELS.get(str(record.get("level")), 0),
-                        "message": str(record.get("message", "")),
+                        "message": str(record.get("message") or ""),
                         "name": "emir-console",
                         "file": "",
                         "line": 0,
@@ -378,7 +385,7 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
                 elif kind == "truth":
                     topic = f"/truth/{record.get('robot')}/formation"
                     channels.add(topic, "emir_console.Truth", t_ns, message, seq)
-                elif kind == "pose":
+                elif kind == "pose" and _pose_numbers(record):
                     pose = {
                         "timestamp": clock.stamp(t),
                         "frame_id": ARENA_FRAME,
@@ -405,11 +412,22 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
             if end_reason is not None:
                 writer.add_metadata(END_METADATA, {"reason": end_reason})
             writer.finish()
-        os.replace(tmp, out)
+        try:
+            os.replace(tmp, out)
+        except OSError as exc:
+            raise LogError(f"cannot write {str(out)!r}: {exc.strerror or exc}") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return channels.counts
+
+
+def _pose_numbers(record: dict[str, Any]) -> bool:
+    """A pose record with a number in each field (a hand-edited log may lack one)."""
+    return all(
+        isinstance(record.get(k), int | float) and math.isfinite(record[k])
+        for k in ("x_cm", "y_cm", "heading_deg")
+    )
 
 
 def is_mcap(path: str | Path) -> bool:

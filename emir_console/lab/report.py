@@ -142,7 +142,9 @@ class RunSeries:
                 gap = record.get("axis_gap_cm", record.get("gap_cm"))
                 _add(run.true_gap, robot, t, gap)
                 _add(run.true_bearing, robot, t, record.get("bearing_deg"))
-            elif kind == "pose":
+            elif kind == "pose" and all(
+                isinstance(record.get(k), int | float) for k in ("x_cm", "y_cm")
+            ):
                 xs, ys = run.tracks.setdefault(str(record.get("robot")), ([], []))
                 xs.append(float(record["x_cm"]))
                 ys.append(float(record["y_cm"]))
@@ -169,10 +171,16 @@ def _colour(name: str) -> str:
     return "#7a7a7a" if 0.299 * r + 0.587 * g + 0.114 * b > 200 else colour
 
 
+def _stem(name: str) -> str:
+    """A robot's name as part of a file name and an HTML id (a hand-made log's names
+    are not checked as the console checks them)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name)
+
+
 @dataclass
 class Plot:
     name: str
-    """File stem for --png, e.g. ``gap``."""
+    """File stem for --png and the figure's id, e.g. ``gap`` or ``commands_red``."""
     title: str
     caption: str
     figure: Any
@@ -305,7 +313,7 @@ def command_plot(run: RunSeries, robot: str) -> Plot:
         ax.legend(loc="upper right", fontsize=7)
     axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
-        f"commands_{robot}",
+        f"commands_{_stem(robot)}",
         f"{robot}: commanded and reported speed and rotation",
         "What the console sent (a stop drawn as 0) against what the robot's status packets"
         " reported.",
@@ -338,7 +346,7 @@ def pid_plot(run: RunSeries, follower: str) -> Plot | None:
         ax.legend(loc="upper right", fontsize=7, ncols=4)
     axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
-        f"pid_{follower}",
+        f"pid_{_stem(follower)}",
         f"{follower}: the formation controller's terms",
         "P, I and D of each channel and its output (for the default controller the output"
         " also holds the feed-forward: output − P − I − D).",
@@ -463,6 +471,8 @@ def summary_table(summary: dict[str, Any]) -> str:
         + ", ".join(f"{k} {v}" for k, v in (f.get("rejected") or {}).items())
         for name, f in followers.items()
     ]
+    if not followers:
+        return "<p>No followers: a run of one robot has no formation figures.</p>"
     return (
         f"<table><tr>{header}</tr>{''.join(rows)}</table>"
         "<p>Measured figures come from the followers' own rangers (docs/log-format.md);"
