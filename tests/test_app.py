@@ -268,10 +268,14 @@ async def test_turn_off_asks_first(tmp_path) -> None:
             await pilot.press("x")
             await pilot.pause(0.1)
             await pilot.press("y")
+            # Sent to each robot in turn: wait for both, not for the first alone.
             assert await until(
-                pilot, lambda: firmware(session, "red").commands_received["turn-off"] == 1
+                pilot,
+                lambda: all(
+                    firmware(session, name).commands_received["turn-off"] == 1
+                    for name in ("red", "blue")
+                ),
             )
-            assert firmware(session, "blue").commands_received["turn-off"] == 1
     finally:
         session.shutdown()
 
