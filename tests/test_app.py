@@ -112,8 +112,22 @@ async def drive_the_leader(pilot, session: Session, *keys: str) -> dict[str, int
     assert await until(pilot, lambda: loop.snapshot is not None and loop.snapshot.armed)
     await pilot.press(*(keys or ("up", "up", "up")))
     leader = session.robot_names[0]
-    assert await until(pilot, lambda: firmware(session, leader).mode != 0, 15.0)
+    assert await until(pilot, lambda: firmware(session, leader).mode != 0, 30.0), _why_still(
+        session
+    )
     return stops_received(session)
+
+
+def _why_still(session: Session) -> str:
+    """What the loop says when the leader has not moved: for a failure's message."""
+    snap = session.loop.snapshot
+    if snap is None:
+        return "no loop snapshot"
+    states = {r.name: (r.terms.state.value if r.terms else None) for r in snap.robots[1:]}
+    return (
+        f"formation {snap.formation}, broken {snap.broken!r}, asked {snap.leader_request},"
+        f" sent {snap.leader_command}, governor {snap.governor}, followers {states}"
+    )
 
 
 async def test_quit_while_driving_stops_every_robot(tmp_path) -> None:

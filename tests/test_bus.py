@@ -338,7 +338,9 @@ def test_the_acl_lets_only_the_driver_publish_and_watchers_estop(tmp_path: Path)
         session.put("emir/lab/formation", b"{}")
         watcher.estop()
         assert wait_for(lambda: estops == ["observer-pc"], 5.0)
-        assert heard == ["emir/lab/estop"]  # the three puts before it were refused
+        # The three puts before it were refused (the driver's own subscriber hears the
+        # e-stop a moment after its handler: wait for it, then compare the whole list).
+        assert wait_for(lambda: heard == ["emir/lab/estop"], 5.0), heard
     finally:
         watcher.close()
         publisher.close()
