@@ -502,7 +502,10 @@ async def test_gains_dialog_shows_the_tuning_gains_first_and_toasts_clear_its_ti
             assert "gain-noise--range_sigma_cm" not in tuning_ids
             assert "gain-robot_length_cm" not in tuning_ids
             # A toast while the dialog is open (e.g. "all robots stopped…") never covers
-            # the dialog's title line.
+            # the dialog's title line. (Only this one: on a loaded machine the simulated
+            # links can raise warnings of their own, and five stacked toasts at 80 × 24
+            # reach any title.)
+            app.clear_notifications()
             app.notify("all robots stopped (Space pressed); formation off", timeout=30)
             await pilot.pause(0.3)
             title = screen.query_one("Label").region
