@@ -206,6 +206,13 @@ def _line(ax, series: _Series | None, **style) -> bool:
     return True
 
 
+def _dress(ax, ylabel: str, cols: int = 1, loc: str = "upper right") -> None:
+    """Every axis alike: its quantity and unit, a light grid, a small legend."""
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc=loc, fontsize=7, ncols=cols)
+
+
 def gap_plot(run: RunSeries) -> Plot | None:
     if not run.followers:
         return None
@@ -238,9 +245,7 @@ def gap_plot(run: RunSeries) -> Plot | None:
         if run.measured_gap.get(follower):
             times, values = run.measured_gap[follower]
             ax.plot(times, values, ".", ms=2.5, color=colour, label="measured (valid samples)")
-        ax.set_ylabel(f"{follower}: gap (cm)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7, ncols=3)
+        _dress(ax, f"{follower}: gap (cm)", cols=3)
     axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         "gap",
@@ -281,9 +286,7 @@ def bearing_plot(run: RunSeries) -> Plot | None:
             alpha=0.5,
             label="relative heading, controller",
         )
-        ax.set_ylabel(f"{follower}: angle (°)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7, ncols=2)
+        _dress(ax, f"{follower}: angle (°)", cols=2)
     axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         "bearing",
@@ -308,9 +311,7 @@ def command_plot(run: RunSeries, robot: str) -> Plot:
             ax, commanded.get(robot), color="black", lw=1, drawstyle="steps-post", label="commanded"
         )
         _line(ax, reported.get(robot), color=colour, lw=1.2, label="reported by the robot")
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7)
+        _dress(ax, label)
     axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         f"commands_{_stem(robot)}",
@@ -341,9 +342,7 @@ def pid_plot(run: RunSeries, follower: str) -> Plot | None:
                 color="black" if term == "output" else None,
                 label=term,
             )
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7, ncols=4)
+        _dress(ax, label, cols=4)
     axes[-1].set_xlabel(TIME_LABEL)
     return Plot(
         f"pid_{_stem(follower)}",
@@ -384,9 +383,7 @@ def tracks_plot(run: RunSeries) -> Plot | None:
         ax.plot(xs[-1:], ys[-1:], "s", color=colour, ms=5)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (cm)")
-    ax.set_ylabel("y (cm)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=7)
+    _dress(ax, "y (cm)", loc="best")
     return Plot(
         "tracks",
         "Tracks (simulator's ground truth)",
