@@ -21,7 +21,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from emir_console.lab.mcap_log import step_messages
+from emir_console.lab.mcap_log import pair, step_messages
 from emir_console.record import LogError
 
 RANGERS = ("aa", "bb", "cc", "dd", "ee", "ff")
@@ -103,17 +103,11 @@ robots' run has no truth): a script finds every file, and an export into a folde
 before leaves nothing of the earlier run."""
 
 
-def _pair(value: Any) -> tuple[Any, Any]:
-    if isinstance(value, list | tuple) and len(value) == 2:
-        return value[0], value[1]
-    return None, None
-
-
 def _rows(record: dict[str, Any]) -> Iterable[tuple[str, list[Any]]]:
     kind, t = record.get("type"), record.get("t")
     if kind == "telemetry":
         distances = list(record.get("distances_cm") or [None] * 6)
-        left, right = _pair(record.get("pwm_pct"))
+        left, right = pair(record.get("pwm_pct"))
         yield (
             "telemetry",
             [
@@ -134,8 +128,8 @@ def _rows(record: dict[str, Any]) -> Iterable[tuple[str, list[Any]]]:
             ],
         )
     elif kind == "step":
-        x, y = _pair(record.get("joystick"))
-        speed, rotation = _pair(record.get("leader_request"))
+        x, y = pair(record.get("joystick"))
+        speed, rotation = pair(record.get("leader_request"))
         yield (
             "steps",
             [

@@ -275,7 +275,8 @@ class _Channels:
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
 
-def _pair(value: Any) -> tuple[float | None, float | None]:
+def pair(value: Any) -> tuple[Any, Any]:
+    """A logged [a, b] (a command, the stick, PWM) as two values; (None, None) if absent."""
     if isinstance(value, list | tuple) and len(value) == 2:
         return value[0], value[1]
     return None, None
@@ -288,8 +289,8 @@ def step_messages(step: dict[str, Any]) -> Iterator[tuple[str, str, dict[str, An
     guard = step.get("guard") or {}
     sent = step.get("sent") or {}
     for robot, command in (step.get("commands") or {}).items():
-        speed, rotation = _pair(command)
-        want_speed, want_rotation = _pair(requested.get(robot))
+        speed, rotation = pair(command)
+        want_speed, want_rotation = pair(requested.get(robot))
         yield (
             f"/robots/{robot}/command",
             "emir_console.Command",
@@ -322,7 +323,7 @@ def step_messages(step: dict[str, Any]) -> Iterator[tuple[str, str, dict[str, An
                 "angle": terms.get("angle") or {},
             },
         )
-    x, y = _pair(step.get("joystick"))
+    x, y = pair(step.get("joystick"))
     if x is not None and y is not None:
         yield "/joystick", "emir_console.Joystick", {"t": t, "x": x, "y": y}
 
