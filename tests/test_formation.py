@@ -443,6 +443,36 @@ def test_default_turns_toward_the_one_ray_that_sees_the_leader_before_it_locks()
     assert left_only[-1].rotation_pct > 0 and right_only[-1].rotation_pct < 0
 
 
+def test_a_pair_further_apart_than_the_plate_allows_is_one_ray_not_a_tilt():
+    """Regression (robustness draw 130): started 12 cm behind and 5 cm to the side, one
+    ray read the plate (12) and the other the leader's side wall (46). Taken as a pair,
+    three of them started the estimate at 67° of tilt. No tilt puts both hits on a 25 cm
+    plate 14 cm apart with |s2 − s1| > 18 cm: the nearer ray sees the leader, the other
+    does not, and the follower searches toward the nearer ray. (Locked on, such a ray
+    is read as past the plate's edge: test_estimation.)"""
+    cmds = run_pairs(DefaultController(), [(12, 46)] * 6, leader=(30, 0))
+    assert all(c.terms.state is ControlState.LEADER_LOST for c in cmds)
+    assert all(c.speed_pct == 0 and c.rotation_pct > 0 for c in cmds)  # toward s1, left
+    # The mirror image turns right; within the bound it is still a (tilted) pair.
+    mirrored = run_pairs(DefaultController(), [(46, 12)] * 3)
+    assert mirrored[-1].rotation_pct < 0
+    tilted = run_pairs(DefaultController(), [(12, 29)] * 4)
+    assert tilted[-1].terms.state is not ControlState.LEADER_LOST
+
+
+def test_the_pair_bound_follows_from_the_face_and_the_spacing():
+    from emir_console.controllers.estimation import (
+        behind_geometry,
+        beside_geometry,
+        max_pair_difference_cm,
+    )
+
+    # cos ψ = 14 / (25 − 2): |s2 − s1| = 14·tan ψ = 18.2 cm; beside 14 / 28: 24.2 cm.
+    assert max_pair_difference_cm(behind_geometry(30, 25, 14, 17)) == pytest.approx(18.25, abs=0.01)
+    assert max_pair_difference_cm(beside_geometry(30, 25, 14, 17)) == pytest.approx(24.25, abs=0.01)
+    assert max_pair_difference_cm(behind_geometry(30, 15, 14, 17)) == 0.0  # plate ≤ spacing
+
+
 def test_default_holds_still_while_it_acquires_after_a_search_and_drops_the_placed_prior():
     """One ray, then both: the search stops turning the moment both rays see the plate, so
     the readings that start the estimate are of one pose; and the follower, turned by the

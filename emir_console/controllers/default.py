@@ -16,6 +16,7 @@ from emir_console.controllers.estimation import (
     PairGeometry,
     behind_geometry,
     beside_geometry,
+    max_pair_difference_cm,
 )
 from emir_console.controllers.odometry import (
     OdometryConfig,
@@ -284,6 +285,21 @@ class DefaultController:
         ok = [cfg.range_min_cm <= r <= cfg.range_max_cm for r in raw]
         return (raw[0] if ok[0] else None, raw[1] if ok[1] else None)
 
+    def _acquirable(self, readings: tuple[int | None, int | None]) -> tuple[int | None, int | None]:
+        """Readings to acquire the leader from: a pair further apart than the face allows
+        cannot both be on it, so the nearer ray sees it and the other its side wall or
+        what lies past it. Taken as a pair, (12, 46) — started 12 cm behind and 5 cm to
+        the side — once started the estimate at 67° of tilt, and the follower drove on
+        it, 10 cm off the plate, for 18 s (robustness draw 130). Locked on, the filter
+        reads such a ray as past the edge (``LeaderPoseFilter.update``), which is
+        information; counting it as no reading there lost the leader needlessly."""
+        if readings[0] is None or readings[1] is None:
+            return readings
+        assert self._filter is not None
+        if abs(readings[0] - readings[1]) <= max_pair_difference_cm(self._filter.geometry):
+            return readings
+        return (None, readings[1]) if readings[0] > readings[1] else (readings[0], None)
+
     def step(self, inputs: FollowerInputs) -> FollowerCommand:
         cfg = self.config
         if inputs.mode is not self._mode:
@@ -310,6 +326,8 @@ class DefaultController:
             self._anchor_s = t_f
             self._anchor_poses = (self._own.pose_at(t_f), self._leader.pose_at(t_f))
             readings = self._readings(tel, inputs.mode)
+            if not flt.initialized:
+                readings = self._acquirable(readings)
             both = readings[0] is not None and readings[1] is not None
             self._valid_pairs = self._valid_pairs + 1 if both else 0
             if both or self._both_seen_s is None:

@@ -114,6 +114,30 @@ def associate(
     return None if best is None else best[1]
 
 
+def pair_spacing_cm(geometry: PairGeometry) -> float:
+    """The distance between the two rays' origins."""
+    r1, r2 = geometry.rays
+    return math.hypot(r1.origin_x_cm - r2.origin_x_cm, r1.origin_y_cm - r2.origin_y_cm)
+
+
+def max_pair_difference_cm(geometry: PairGeometry, margin_cm: float = 1.0) -> float:
+    """The largest |s2 − s1| two parallel rays can read while both hit the face.
+
+    Tilted by ψ, the face carries the two hits ``spacing / cos ψ`` apart, and
+    they must both lie on it, ``margin_cm`` inside its ends: cos ψ ≥ spacing /
+    (face − 2·margin), so |s2 − s1| = spacing · tan ψ has a bound. Behind (a
+    25 cm plate, rays 14 cm apart) that is 18 cm, at ψ = 52°; beside (the 30 cm
+    flank), 24 cm. A pair further apart has one ray off the face: on its side
+    wall, or past it.
+    """
+    spacing = pair_spacing_cm(geometry)
+    usable = 2 * (geometry.surface.half_length_cm - margin_cm)
+    if usable <= spacing:
+        return 0.0
+    psi = math.acos(spacing / usable)
+    return spacing * math.tan(psi)
+
+
 def ray_hit(ray: Ray, surface: Surface, state: State) -> tuple[float, float] | None:
     """(range_cm, along_cm) where the ray meets the face's line, or None if it cannot.
 
