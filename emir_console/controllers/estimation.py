@@ -268,8 +268,8 @@ class LeaderPoseFilter:
         tilt, tells the pair's bias from a real heading (None: no such prior).
         """
         rx, ry, rpsi = self.geometry.reference
-        (r1, r2) = self.geometry.rays
-        spacing = math.hypot(r1.origin_x_cm - r2.origin_x_cm, r1.origin_y_cm - r2.origin_y_cm)
+        r1 = self.geometry.rays[0]
+        spacing = pair_spacing_cm(self.geometry)
         psi = rpsi + math.atan((s2_cm - s1_cm) / spacing)
         boresight = (r1.dir_x, r1.dir_y)
         excess = (s1_cm + s2_cm) / 2 - self.gap_cm(self.geometry.reference)
@@ -431,8 +431,7 @@ class LeaderPoseFilter:
         hits = self.predicted()
         if hits[0] is None or hits[1] is None:
             return
-        r1, r2 = self.geometry.rays
-        spacing = math.hypot(r1.origin_x_cm - r2.origin_x_cm, r1.origin_y_cm - r2.origin_y_cm)
+        spacing = pair_spacing_cm(self.geometry)
         band = max(self.geometry.surface.half_length_cm - spacing / 2, 1.0)
         mean_along = (hits[0][1] + hits[1][1]) / 2
         if abs(mean_along) > band:
