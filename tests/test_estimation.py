@@ -132,3 +132,46 @@ def test_a_reading_far_past_the_face_while_the_partner_sees_it_is_an_edge():
     assert report.edge[0] and not report.used[0]
     assert flt.gap_cm() == pytest.approx(17.0, abs=1.0)
     assert flt.state[1] < -1.0  # the plate slid right, past the left ray
+
+
+def _drive_with_unseen_curvature(curvature_states: bool, leader_deg_per_m: float):
+    """Both robots' counters say "straight ahead, 2 cm a step"; in truth the leader also
+    curves at ``leader_deg_per_m`` (a tyre mismatch its encoders do not see), while the
+    follower turns to keep it ahead (its own turn its counters see). 2 m with the rays
+    on the plate, then 40 cm with both rays blank (a dropout: prediction only). Returns
+    the filter and its relative-heading error at the end of the dropout, degrees."""
+    from dataclasses import replace
+
+    from emir_console.controllers.estimation import FilterNoise
+    from emir_console.controllers.odometry import compose, inverse
+
+    geo = behind_geometry(30.0, 25.0, 14.0, 17.0)
+    flt = LeaderPoseFilter(geo, replace(FilterNoise(), curvature_states=curvature_states))
+    flt.initialize(17, 17)
+    true = geo.reference
+    kappa = math.radians(leader_deg_per_m) / 100.0  # rad per cm
+    for k in range(120):
+        follower = (2.0, 0.0, 0.5 * true[2])
+        true = compose(compose(inverse(follower), true), (2.0, 0.0, kappa * 2.0))
+        flt.predict_motion(follower, (2.0, 0.0, 0.0), 0.2, 0.3)
+        if k < 100:
+            hits = (ray_hit(r, geo.surface, true) for r in geo.rays)
+            flt.update(tuple(round(h[0]) if h else None for h in hits))
+    return flt, math.degrees(flt.state[2] - true[2])
+
+
+def test_the_filter_learns_a_curvature_the_counters_do_not_see():
+    """A leader whose tyres differ curves while its counters say straight. As a state,
+    the filter learns that drift and, when the rays drop
+    out, predicts it: the relative heading stays right, where the drift taken as white
+    noise is off by the whole turn (15°/m over 40 cm: 6°)."""
+    flt, error_deg = _drive_with_unseen_curvature(True, 15.0)
+    # Side by side at one speed only the difference of the two drifts shows (the tilt
+    # grows by it); it is learned to within a few °/m.
+    k_follower, k_leader = (math.degrees(k) * 100 for k in flt.curvature_per_cm)  # °/m
+    assert k_leader - k_follower == pytest.approx(15.0, abs=4.0)
+    _, white_error_deg = _drive_with_unseen_curvature(False, 15.0)
+    assert abs(error_deg) < 3.0 < abs(white_error_deg)
+    # No drift: nothing learned beyond the noise of whole-cm readings.
+    still, _ = _drive_with_unseen_curvature(True, 0.0)
+    assert all(abs(math.degrees(k) * 100) < 3.0 for k in still.curvature_per_cm)

@@ -200,11 +200,29 @@ class FilterNoise:
     beyond_margin_cm: float = 4.0
     """A reading this much (plus the gate) past the predicted face counts as "past the edge"."""
     unseen_curvature_deg_per_m: float = 30.0
-    """σ of the curvature a robot may drive without its counters seeing it: a ±4 %
-    left/right tyre mismatch on a 0.22 m track curves it by up to 21°/m."""
+    """σ of the curvature a robot may drive without its counters seeing it, as white
+    noise, when ``curvature_states`` is off: a ±4 % left/right tyre mismatch on a
+    0.22 m track curves it by up to 21°/m."""
     consistency_window: int = 10
     """Range innovations kept to judge whether the estimate still explains the readings."""
     divergence_median_nis: float = 6.0
+    curvature_states: bool = True
+    """Estimate each robot's unseen curvature as a filter state (the follower's and the
+    leader's), not as noise alone. A tyre mismatch is a constant of the robot: as white
+    noise it let every tilt the rays saw move the estimate, and a follower backing up
+    on a mismatched plant drove on a heading 13° wrong (robustness draw 208: 5.3 cm RMS).
+    As states, the filter learns the drift the counters miss from how the tilt and the
+    plate's edges move with the distance driven (figures: benchmarks/formation_notes.md)."""
+    unseen_curvature_prior_deg_per_m: float = 8.0
+    """Prior σ of each curvature state. A ±4 % mismatch on a 0.22 m track curves a robot
+    by up to 21°/m (σ ≈ 12°/m over the plants); a prior that wide let the states soak up
+    the model's own transient errors on a nominal plant (beside, RMS bearing 4.4° →
+    10°). Measured 8, 12 and 20: 8 keeps the nominal courses and most of the gain."""
+    unseen_curvature_walk_deg_per_m_per_sqrt_m: float = 2.0
+    """The states' random walk per √m travelled (floors, battery, wear)."""
+    residual_curvature_deg_per_m: float = 12.0
+    """With the states, the white part left over (σ per m travelled): uneven floors and
+    slip. (Without them, ``unseen_curvature_deg_per_m`` is all of it.)"""
     """A median normalised innovation² above this over the window: the estimate is wrong
     (a consistent filter's median is about 0.45)."""
 
@@ -227,15 +245,22 @@ class LeaderPoseFilter:
         self.bias_cm = 0.0
         """The pair's differential bias b (a fourth filter state, kept across losses)."""
         self._bias_var = noise.pair_bias_sigma_cm**2
+        self.curvature_per_cm = [0.0, 0.0]
+        """Unseen curvature of the follower and of the leader, rad per cm travelled
+        (states five and six, kept across losses: they are the robots' own)."""
+        k0 = (math.radians(noise.unseen_curvature_prior_deg_per_m) / 100.0) ** 2
+        self._curv_var = [k0, k0]
         self.reset()
 
     def reset(self) -> None:
         """Forget the leader (after a loss): the next valid pair re-initialises."""
         if hasattr(self, "cov"):  # the rangers' bias outlives the leader
             self._bias_var = min(float(self.cov[3, 3]), self.noise.pair_bias_sigma_cm**2)
+            self._curv_var = [float(self.cov[4, 4]), float(self.cov[5, 5])]
         self.state: State = self.geometry.reference
-        self.cov = np.diag([1.0, 1.0, 1.0, self._bias_var])
-        """Covariance of (x_cm, y_cm, heading_rad, bias_cm)."""
+        self.cov = np.diag([1.0, 1.0, 1.0, self._bias_var, *self._curv_var])
+        """Covariance of (x_cm, y_cm, heading_rad, bias_cm, follower's and leader's
+        unseen curvature in rad/cm)."""
         self.initialized = False
         self._spike_runs = [0, 0]
         self._blank_runs = [0, 0]
@@ -286,7 +311,10 @@ class LeaderPoseFilter:
         psi -= math.atan(self.bias_cm / spacing)
         self.state = (x, y, psi)
         along = self.noise.initial_along_sigma_cm**2
-        self.cov = np.diag([along, along, math.radians(5.0) ** 2, self._bias_var])
+        keep = self.cov[3:, 3:].copy() if self.cov.shape == (6, 6) else None
+        self.cov = np.diag([along, along, math.radians(5.0) ** 2, self._bias_var, *self._curv_var])
+        if keep is not None:
+            self.cov[3:, 3:] = keep
         self.initialized = True
         for _ in range(2):
             self.update((round(s1_cm), round(s2_cm)))
@@ -308,34 +336,48 @@ class LeaderPoseFilter:
         if not self.initialized or dt_s <= 0:
             return
 
-        def moved(state: State) -> State:
-            return compose(compose(inverse(follower), state), leader)
+        n = self.noise
+        use_k = n.curvature_states
 
-        base = moved(self.state)
-        jac = np.eye(4)
+        def moved(state: State, k_f: float, k_l: float) -> State:
+            f = (follower[0], follower[1], follower[2] + (k_f * follower[0] if use_k else 0.0))
+            lead = (leader[0], leader[1], leader[2] + (k_l * leader[0] if use_k else 0.0))
+            return compose(compose(inverse(f), state), lead)
+
+        k_f, k_l = self.curvature_per_cm
+        base = moved(self.state, k_f, k_l)
+        jac = np.eye(6)
         for k in range(3):
             bumped = list(self.state)
             bumped[k] += 1e-4
-            jac[:3, k] = (np.array(moved(tuple(bumped))) - base) / 1e-4  # type: ignore[arg-type]
-        n = self.noise
+            jac[:3, k] = (np.array(moved(tuple(bumped), k_f, k_l)) - base) / 1e-4  # type: ignore[arg-type]
+        if use_k:
+            step = 1e-7
+            jac[:3, 4] = (np.array(moved(self.state, k_f + step, k_l)) - base) / step
+            jac[:3, 5] = (np.array(moved(self.state, k_f, k_l + step)) - base) / step
         travel = abs(follower[0]) + abs(leader[0])
         turn = abs(follower[2]) + abs(leader[2])
         q_pos = (n.odometry_position_sigma_cm_per_sqrt_s * noise_scale) ** 2 * dt_s
         q_pos += (n.odometry_slip_fraction * travel) ** 2
         q_psi = (math.radians(n.odometry_heading_sigma_deg_per_sqrt_s) * noise_scale) ** 2 * dt_s
         q_psi += (n.odometry_turn_fraction * turn) ** 2
-        q = np.diag([q_pos, q_pos, q_psi, 0.0])
+        q = np.diag([q_pos, q_pos, q_psi, 0.0, 0.0, 0.0])
         # Each robot may curve without knowing it (unequal tyres: its own counters say
         # straight). The follower's unseen turn swings the leader sideways by x·δθ as well
         # as tilting it, the leader's only tilts it: so a tilt the rays see also moves
         # the lateral estimate, by the share the follower's turn likely had in it.
         x, y, _ = base
-        curve = math.radians(n.unseen_curvature_deg_per_m) / 100.0
+        white = n.residual_curvature_deg_per_m if use_k else n.unseen_curvature_deg_per_m
+        curve = math.radians(white) / 100.0
         sig_f = curve * abs(follower[0])
         sig_l = curve * abs(leader[0])
-        g_f = np.array([y, -x, -1.0, 0.0])
-        g_l = np.array([0.0, 0.0, 1.0, 0.0])
+        g_f = np.array([y, -x, -1.0, 0.0, 0.0, 0.0])
+        g_l = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
         q += sig_f**2 * np.outer(g_f, g_f) + sig_l**2 * np.outer(g_l, g_l)
+        if use_k:
+            walk = math.radians(n.unseen_curvature_walk_deg_per_m_per_sqrt_m) / 100.0
+            q[4, 4] = walk**2 * abs(follower[0]) / 100.0
+            q[5, 5] = walk**2 * abs(leader[0]) / 100.0
         self.cov = jac @ self.cov @ jac.T + q
         self.state = base
 
@@ -457,7 +499,7 @@ class LeaderPoseFilter:
         base = h(self.state)
         if base is None:
             return False
-        row = np.zeros(4)
+        row = np.zeros(6)
         row[3] = bias_coeff
         for k in range(3):
             bumped = list(self.state)
@@ -473,10 +515,11 @@ class LeaderPoseFilter:
         if gate is not None and innovation**2 > gate**2 * s_var:
             return False
         gain = self.cov @ row / s_var
-        new = np.array([*self.state, self.bias_cm]) + gain * innovation
+        new = np.array([*self.state, self.bias_cm, *self.curvature_per_cm]) + gain * innovation
         self.state = (float(new[0]), float(new[1]), float(new[2]))
         self.bias_cm = float(new[3])
-        self.cov = (np.eye(4) - np.outer(gain, row)) @ self.cov
+        self.curvature_per_cm = [float(new[4]), float(new[5])]
+        self.cov = (np.eye(6) - np.outer(gain, row)) @ self.cov
         self.cov = (self.cov + self.cov.T) / 2
         return True
 
