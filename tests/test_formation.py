@@ -452,12 +452,48 @@ def test_a_pair_further_apart_than_the_plate_allows_is_one_ray_not_a_tilt():
     is read as past the plate's edge: test_estimation.)"""
     cmds = run_pairs(DefaultController(), [(12, 46)] * 6, leader=(30, 0))
     assert all(c.terms.state is ControlState.LEADER_LOST for c in cmds)
-    assert all(c.speed_pct == 0 and c.rotation_pct > 0 for c in cmds)  # toward s1, left
-    # The mirror image turns right; within the bound it is still a (tilted) pair.
-    mirrored = run_pairs(DefaultController(), [(46, 12)] * 3)
+    # (12 cm is too near to turn: it backs off first, see the next test.) From 14 cm it
+    # turns toward s1, left; the mirror image right.
+    cmds = run_pairs(DefaultController(), [(14, 46)] * 6, leader=(30, 0))
+    assert all(c.terms.state is ControlState.LEADER_LOST for c in cmds)
+    assert all(c.speed_pct == 0 and c.rotation_pct > 0 for c in cmds)
+    # Within the bound it is still a (tilted) pair.
+    mirrored = run_pairs(DefaultController(), [(46, 14)] * 3)
     assert mirrored[-1].rotation_pct < 0
     tilted = run_pairs(DefaultController(), [(12, 29)] * 4)
     assert tilted[-1].terms.state is not ControlState.LEADER_LOST
+
+
+def test_a_search_too_near_the_leaders_corner_backs_off_before_it_turns():
+    """Regression (robustness seed 1, draw 76): started 11 cm off the leader's corner, only
+    bb saw the leader, so the follower searched left, the guard vetoed the turn (aa read
+    11 cm: the nose would swing into the leader), and the leader was held still for the
+    whole run. Now it backs straight off, then turns once the front rangers read clear."""
+    import dataclasses
+
+    def tel(aa: int, bb: int) -> Telemetry:
+        return dataclasses.replace(status(bb, 255), distances_cm=(aa, bb, 255, 0, 0, 0))
+
+    ctl = DefaultController()
+    near = [ctl.step(inputs(tel(11, 14), t=0.2 * k, leader=(30, 0))) for k in range(4)]
+    assert all(c.speed_pct < 0 and c.rotation_pct == 0 for c in near)
+    assert all("backing off" in c.terms.reason for c in near)
+    assert all(c.leader_speed_scale == 0.0 for c in near)
+    clear = [ctl.step(inputs(tel(16, 17), t=0.8 + 0.2 * k, leader=(30, 0))) for k in range(2)]
+    assert clear[-1].speed_pct == 0 and clear[-1].rotation_pct > 0  # searching left again
+    # Beside, the flank search is not affected by the front rangers.
+    beside = DefaultController()
+    side = [
+        beside.step(
+            inputs(
+                dataclasses.replace(status(17, 255, BESIDE), distances_cm=(11, 0, 0, 17, 255, 0)),
+                t=0.2 * k,
+                mode=BESIDE,
+            )
+        )
+        for k in range(3)
+    ]
+    assert side[-1].speed_pct == 0 and side[-1].rotation_pct != 0
 
 
 def test_the_pair_bound_follows_from_the_face_and_the_spacing():

@@ -125,6 +125,12 @@ class DefaultConfig:
     """Not yet locked, with one ray on the leader: turn toward that ray's side."""
     search_rotation_pct: int = 15
     search_time_s: float = 4.0
+    search_clear_rangers: tuple[int, ...] = (0, 1, 2)
+    """Behind, the front rangers (aa, bb, cc) that must read clear of the leader before
+    the search turns: turning, the front corners swing…"""
+    search_clear_cm: float = 13.0
+    """…and nearer than this (the guard's slow zone; its corner veto is at 11 cm) the
+    follower first backs straight off."""
     slow_start_cm: float = 3.0
     """Leader slow-down (moderate by design: a leader that crawls "wins" by standing
     still). It starts once the gap error exceeds this (above the rangers' noise)…"""
@@ -361,7 +367,7 @@ class DefaultController:
         if too_near is not None and (lost_reason is not None or not flt.initialized):
             return self._emit(too_near, inputs.now_s)
         if lost_reason is not None:
-            return self._emit(self._search(inputs.now_s, lost_reason), inputs.now_s)
+            return self._emit(self._search(inputs.now_s, lost_reason, tel), inputs.now_s)
         return self._emit(self._track(inputs), inputs.now_s)
 
     def _too_near(self, tel: Telemetry, mode: FormationMode) -> FollowerCommand | None:
@@ -442,8 +448,9 @@ class DefaultController:
             return f"only one ranger on the leader for {one_ray_s:.1f} s"
         return None
 
-    def _search(self, now_s: float, reason: str) -> FollowerCommand:
-        """Stop; rotate toward the leader's last bearing for a bounded time."""
+    def _search(self, now_s: float, reason: str, tel: Telemetry) -> FollowerCommand:
+        """Stop; rotate toward the leader's last bearing for a bounded time (behind, first
+        backing off straight if a front ranger reads the leader too near to turn)."""
         cfg, flt = self.config, self._filter
         assert flt is not None
         if self._lost_since_s is None:
@@ -472,10 +479,29 @@ class DefaultController:
             reason += "; search timed out"
         elif searching:
             reason += "; searching " + ("left" if rotation > 0 else "right")
+        speed = 0
+        if rotation and self._mode is FormationMode.BEHIND and self._too_near_to_turn(tel):
+            # The search turn would swing a front corner into the leader, and the guard
+            # vetoes it: the follower would wait, and hold its leader, for ever
+            # (robustness seed 1, draw 76: started 11 cm off the leader's corner, the
+            # leader never moved). Back straight off first; the search starts afresh.
+            speed, rotation = -cfg.escape_speed_pct, 0
+            self._lost_since_s = now_s
+            reason += "; backing off to turn"
         terms = ControlTerms(
-            None, None, PidTerms(), PidTerms(output=rotation), ControlState.LEADER_LOST, reason
+            None,
+            None,
+            PidTerms(output=speed),
+            PidTerms(output=rotation),
+            ControlState.LEADER_LOST,
+            reason,
         )
-        return FollowerCommand(0, rotation, terms, leader_speed_scale=0.0)
+        return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
+
+    def _too_near_to_turn(self, tel: Telemetry) -> bool:
+        """A front ranger (aa, bb, cc) reads something within ``search_clear_cm``."""
+        cfg = self.config
+        return any(0 < tel.distances_cm[i] <= cfg.search_clear_cm for i in cfg.search_clear_rangers)
 
     def _bearing_side(self) -> float:
         """+1 to turn left, −1 right: whichever swings the pair's boresight toward the leader."""
