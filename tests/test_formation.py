@@ -281,6 +281,18 @@ def test_default_asks_the_leader_to_slow_when_lagging():
     assert floor <= far[-1].leader_speed_scale < 1.0 - 0.4 * (1.0 - floor)
 
 
+def test_beside_a_side_gap_error_does_not_slow_the_leader():
+    """Beside, the side gap closes only while the pair drives (the follower heads in), so
+    it must not slow the leader: that held a stop-and-go leader to 70 % while the gap
+    stayed 4 cm short (robustness draw 57). Behind, the same error is a lag and does."""
+    beside = run_pairs(
+        DefaultController(), [(17, 17)] * 3 + [(23, 23)] * 6, mode=BESIDE, leader=(50, 0)
+    )
+    assert beside[-1].terms.gap_cm > 20.0 and beside[-1].leader_speed_scale == 1.0
+    behind = run_pairs(DefaultController(), [(17, 17)] * 3 + [(23, 23)] * 6, leader=(50, 0))
+    assert behind[-1].leader_speed_scale < 1.0
+
+
 def test_default_stops_on_stale_or_missing_status():
     ctl = DefaultController()
     assert ctl.step(inputs(None)).terms.state is ControlState.STOPPED

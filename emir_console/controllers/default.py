@@ -133,7 +133,8 @@ class DefaultConfig:
     follower first backs straight off."""
     slow_start_cm: float = 3.0
     """Leader slow-down (moderate by design: a leader that crawls "wins" by standing
-    still). It starts once the gap error exceeds this (above the rangers' noise)…"""
+    still). It starts once the follower lags by more than this (behind, the gap error;
+    beside, the along-track slip), above the rangers' noise…"""
     slow_span_cm: float = 10.0
     """…and reaches ``min_leader_scale`` this much further."""
     slow_heading_start_deg: float = 30.0
@@ -596,7 +597,12 @@ class DefaultController:
         state = ControlState.TRACKING if ok else ControlState.CORRECTING
         reason = f"gap {gap_cm:.1f} cm, heading {math.degrees(psi):.1f}°"
         terms = ControlTerms(gap_cm, math.degrees(psi), distance, angle, state, reason)
-        scale = self._leader_scale(gap_error, psi)
+        # The leader waits for a follower that lags along its track: behind, that is the
+        # gap; beside, the along-track slip. A side-gap error is closed only by driving
+        # (heading in), so slowing the leader for it held a stop-and-go run's leader to
+        # 70 % while the side gap stayed 4 cm short (robustness draw 57: path 63 %).
+        lag_cm = gap_error if self._mode is FormationMode.BEHIND else speed_error
+        scale = self._leader_scale(lag_cm, psi)
         return FollowerCommand(speed, rotation, terms, scale, turn_scale)
 
     def _pose_gap_error_cm(self, x_cm: float, y_cm: float) -> float:
@@ -626,11 +632,12 @@ class DefaultController:
         i = gains.ki * self._integral
         return PidTerms(error, p, i, d, clamp(feed_pct + p + i + d, gains.out_limit))
 
-    def _leader_scale(self, gap_error_cm: float, psi_rad: float) -> float:
-        """Slow the leader when the follower lags, turns hard or nears the face's edge."""
+    def _leader_scale(self, lag_cm: float, psi_rad: float) -> float:
+        """Slow the leader when the follower lags (``lag_cm`` off its place along the
+        track), turns hard or nears the face's edge."""
         cfg, flt = self.config, self._filter
         assert flt is not None
-        lag = (abs(gap_error_cm) - cfg.slow_start_cm) / cfg.slow_span_cm
+        lag = (abs(lag_cm) - cfg.slow_start_cm) / cfg.slow_span_cm
         turn = (abs(math.degrees(psi_rad)) - cfg.slow_heading_start_deg) / cfg.slow_heading_span_deg
         hits = [h for h in flt.predicted() if h is not None]
         margin = min((flt.geometry.surface.half_length_cm - abs(h[1]) for h in hits), default=0.0)
