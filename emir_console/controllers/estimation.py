@@ -206,6 +206,8 @@ class FilterNoise:
     consistency_window: int = 10
     """Range innovations kept to judge whether the estimate still explains the readings."""
     divergence_median_nis: float = 6.0
+    """A median normalised innovation² above this over the window: the estimate is wrong
+    (a consistent filter's median is about 0.45)."""
     curvature_states: bool = True
     """Estimate each robot's unseen curvature as a filter state (the follower's and the
     leader's), not as noise alone. A tyre mismatch is a constant of the robot: as white
@@ -223,8 +225,6 @@ class FilterNoise:
     residual_curvature_deg_per_m: float = 12.0
     """With the states, the white part left over (σ per m travelled): uneven floors and
     slip. (Without them, ``unseen_curvature_deg_per_m`` is all of it.)"""
-    """A median normalised innovation² above this over the window: the estimate is wrong
-    (a consistent filter's median is about 0.45)."""
 
 
 @dataclass
@@ -311,10 +311,9 @@ class LeaderPoseFilter:
         psi -= math.atan(self.bias_cm / spacing)
         self.state = (x, y, psi)
         along = self.noise.initial_along_sigma_cm**2
-        keep = self.cov[3:, 3:].copy() if self.cov.shape == (6, 6) else None
-        self.cov = np.diag([along, along, math.radians(5.0) ** 2, self._bias_var, *self._curv_var])
-        if keep is not None:
-            self.cov[3:, 3:] = keep
+        kept = self.cov[3:, 3:].copy()  # the bias and the curvatures, as learned so far
+        self.cov = np.diag([along, along, math.radians(5.0) ** 2, 0.0, 0.0, 0.0])
+        self.cov[3:, 3:] = kept
         self.initialized = True
         for _ in range(2):
             self.update((round(s1_cm), round(s2_cm)))
