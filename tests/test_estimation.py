@@ -162,9 +162,9 @@ def _drive_with_unseen_curvature(curvature_states: bool, leader_deg_per_m: float
 
 def test_the_filter_learns_a_curvature_the_counters_do_not_see():
     """A leader whose tyres differ curves while its counters say straight. As a state,
-    the filter learns that drift and, when the rays drop
-    out, predicts it: the relative heading stays right, where the drift taken as white
-    noise is off by the whole turn (15°/m over 40 cm: 6°)."""
+    the filter learns that drift and, when the rays drop out, predicts it: the relative
+    heading stays right, where the drift taken as white noise is off by the whole turn
+    (15°/m over 40 cm: 6°)."""
     flt, error_deg = _drive_with_unseen_curvature(True, 15.0)
     # Side by side at one speed only the difference of the two drifts shows (the tilt
     # grows by it); it is learned to within a few °/m.

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from emir_console.controllers.estimation import (
+    behind_geometry,
+    beside_geometry,
+    max_pair_difference_cm,
+)
 from emir_console.formation import (
     ControlState,
     DefaultConfig,
@@ -481,7 +487,6 @@ def test_a_search_too_near_the_leaders_corner_backs_off_before_it_turns():
     bb saw the leader, so the follower searched left, the guard vetoed the turn (aa read
     11 cm: the nose would swing into the leader), and the leader was held still for the
     whole run. Now it backs straight off, then turns once the front rangers read clear."""
-    import dataclasses
 
     def tel(aa: int, bb: int) -> Telemetry:
         return dataclasses.replace(status(bb, 255), distances_cm=(aa, bb, 255, 0, 0, 0))
@@ -509,12 +514,6 @@ def test_a_search_too_near_the_leaders_corner_backs_off_before_it_turns():
 
 
 def test_the_pair_bound_follows_from_the_face_and_the_spacing():
-    from emir_console.controllers.estimation import (
-        behind_geometry,
-        beside_geometry,
-        max_pair_difference_cm,
-    )
-
     # cos ψ = 14 / (25 − 2): |s2 − s1| = 14·tan ψ = 18.2 cm; beside 14 / 28: 24.2 cm.
     assert max_pair_difference_cm(behind_geometry(30, 25, 14, 17)) == pytest.approx(18.25, abs=0.01)
     assert max_pair_difference_cm(beside_geometry(30, 25, 14, 17)) == pytest.approx(24.25, abs=0.01)
