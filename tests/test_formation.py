@@ -513,6 +513,23 @@ def test_a_search_too_near_the_leaders_corner_backs_off_before_it_turns():
     assert side[-1].speed_pct == 0 and side[-1].rotation_pct != 0
 
 
+def test_beside_only_the_first_follower_estimates_the_robots_unseen_curvature():
+    """In a chain beside, a follower of a follower leaves the curvature states out (they
+    compounded down the chain); the first follower, and every follower behind, keep them."""
+
+    def filter_of(mode: FormationMode, head: tuple[int, int] | None):
+        ctl = DefaultController()
+        tel = status(17, 17, mode)
+        ctl.step(
+            FollowerInputs(0.0, 0.2, mode, tel, 0.05, True, (0, 0), None, 0, head_command=head)
+        )
+        return ctl._filter
+
+    assert filter_of(BESIDE, None).noise.curvature_states
+    assert not filter_of(BESIDE, (30, 0)).noise.curvature_states
+    assert filter_of(BEHIND, (30, 0)).noise.curvature_states
+
+
 def test_the_pair_bound_follows_from_the_face_and_the_spacing():
     # cos ψ = 14 / (25 − 2): |s2 − s1| = 14·tan ψ = 18.2 cm; beside 14 / 28: 24.2 cm.
     assert max_pair_difference_cm(behind_geometry(30, 25, 14, 17)) == pytest.approx(18.25, abs=0.01)

@@ -76,6 +76,15 @@ class DefaultConfig:
     more than the 10° heading bound), and the follower then steered into the leader.
     The gap's drift while moving tells a real heading from it. (A wider prior, 2 cm,
     let the bias soak up the edges' along-track corrections.)"""
+    chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
+    """Beside, a follower whose predecessor is a follower: the same, without the curvature
+    states. Its predecessor's corrections (heading in, surges along the track) are
+    transients the motion model's lag does not follow; as curvature they compounded
+    down the chain (a chain of 10 beside, nominal plants, `benchmarks/chain.py --seeds 5`:
+    with them in every follower no course within 3 cm, worst 6.08 cm, the head's path
+    down to 31 %; without them past the first, 4 of 6, worst 3.92). The first keeps them:
+    on the varied plants of the two-robot sweep they are worth the beside worst run
+    5.27 → 4.10 cm (seed 1: 6.11 → 4.49)."""
     speed: PidGains = PidGains(kp=3.0, ki=0.6, kd=0.0, out_limit=100.0)  # noqa: RUF009 - frozen
     """Speed channel: % per cm of gap error (behind) or along-track slip (beside)."""
     integral_limit_pct: float = 15.0
@@ -313,6 +322,8 @@ class DefaultController:
             self.reset()
             self._mode = inputs.mode
             noise = cfg.noise if inputs.mode is FormationMode.BEHIND else cfg.beside_noise
+            if inputs.mode is FormationMode.BESIDE and inputs.head_command is not None:
+                noise = cfg.chain_beside_noise
             self._filter = LeaderPoseFilter(cfg.geometry(inputs.mode), noise)
         flt = self._filter
         assert flt is not None
