@@ -49,8 +49,12 @@ def recorded(tmp_path_factory) -> Path:
             formation=FormationMode.BEHIND,
             seed=1,
             log=log,
+            # Placed 6 cm too near: the guard acts at the start, so the log has events
+            # (a run that went cleanly had none, and the events' channel went untested).
+            world={"start_gap_error_cm": -6.0},
         )
     )
+    assert _records(log, "event"), "the recorded run must hold events for these tests"
     return log
 
 
