@@ -180,6 +180,17 @@ class DefaultConfig:
         return build(*args, self.reference_gap_cm)
 
 
+def _without_estimate(
+    speed: int, rotation: int, state: ControlState, reason: str
+) -> FollowerCommand:
+    """A command no estimate stands behind (opening the gap, searching): its terms carry
+    only the outputs, and the leader waits."""
+    terms = ControlTerms(
+        None, None, PidTerms(output=speed), PidTerms(output=rotation), state, reason
+    )
+    return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
+
+
 class DefaultController:
     """Simultaneous speed and rotation from an estimated leader pose, with feed-forward.
 
@@ -398,15 +409,7 @@ class DefaultController:
         else:
             speed, rotation = cfg.escape_speed_pct, cfg.escape_rotation_pct
         reason = "leader nearer than 10 cm: opening the gap"
-        terms = ControlTerms(
-            None,
-            None,
-            PidTerms(output=speed),
-            PidTerms(output=rotation),
-            ControlState.CORRECTING,
-            reason,
-        )
-        return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
+        return _without_estimate(speed, rotation, ControlState.CORRECTING, reason)
 
     def _agreeing(self) -> list[tuple[int, int]]:
         """The largest set of the recent pairs (in their order) that agree within
@@ -500,15 +503,7 @@ class DefaultController:
             speed, rotation = -cfg.escape_speed_pct, 0
             self._lost_since_s = now_s
             reason += "; backing off to turn"
-        terms = ControlTerms(
-            None,
-            None,
-            PidTerms(output=speed),
-            PidTerms(output=rotation),
-            ControlState.LEADER_LOST,
-            reason,
-        )
-        return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
+        return _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason)
 
     def _too_near_to_turn(self, tel: Telemetry) -> bool:
         """A front ranger (aa, bb, cc) reads something within ``search_clear_cm``."""
