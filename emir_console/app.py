@@ -36,6 +36,7 @@ from emir_console.screens import ArenaScreen, ConfirmScreen, GainsScreen, HelpSc
 from emir_console.session import Session
 from emir_console.theming import DEFAULT_THEME, load_themes, remember_theme
 from emir_console.widgets.drive_status import DriveStatus
+from emir_console.widgets.event_toasts import EventToasts
 from emir_console.widgets.fleet_view import robot_panels, show_snapshot, side_column
 from emir_console.widgets.layout import fit_panels
 
@@ -114,6 +115,7 @@ class EmirConsole(App[None]):
         self.session = session
         self._requested_theme = theme
         self._events_seen = 0
+        self._event_toasts = EventToasts()
         self._last_seq = -1
         self._plots_drawn_s = float("-inf")
         self._tmux_attached = False
@@ -291,10 +293,9 @@ class EmirConsole(App[None]):
         for event in snap.events:
             if event.seq > self._events_seen:
                 self._events_seen = event.seq
-                severity = {"error": "error", "warning": "warning"}.get(event.level, "information")
-                self.notify(
-                    event.message, severity=severity, timeout=6 if severity != "error" else 12
-                )
+                toast = self._event_toasts.toast(event)
+                if toast is not None:
+                    self.notify(toast.message, severity=toast.severity, timeout=toast.timeout_s)
 
     def _bus_line(self) -> str | None:
         """The bus on the drive line; a failing bus is a warning (the robots go on)."""

@@ -25,6 +25,7 @@ from emir_console.snapshot import LoopSnapshot
 from emir_console.theming import DEFAULT_THEME, load_themes
 from emir_console.widgets._text import clip
 from emir_console.widgets.drive_status import DriveStatus, StatusLine
+from emir_console.widgets.event_toasts import EventToasts
 from emir_console.widgets.fleet_view import (
     retitle_plots,
     robot_panels,
@@ -95,6 +96,7 @@ class FleetWatch(App[None]):
         self._last_seq: int | None = None
         self._last_t_s: float | None = None
         self._events_seen = 0
+        self._event_toasts = EventToasts()
         self._plots_drawn_s = float("-inf")
         self._driver_seen: str | None = None
         self._connected_seen: bool | None = None
@@ -146,8 +148,9 @@ class FleetWatch(App[None]):
         for event in state.events:
             if event.seq > self._events_seen:
                 self._events_seen = event.seq
-                severity = {"error": "error", "warning": "warning"}.get(event.level, "information")
-                self.notify(event.message, severity=severity, timeout=6)
+                toast = self._event_toasts.toast(event)
+                if toast is not None:
+                    self.notify(toast.message, severity=toast.severity, timeout=toast.timeout_s)
         parts: list[tuple[str, str]] = [
             (f"fleet {self.watcher.keys.fleet} ", "bold"),
             (f"via {', '.join(self.watcher.options.connect)}  ", "dim"),
