@@ -24,6 +24,8 @@ def test_the_guard_toasts_once_per_robot_per_interval_and_counts_the_rest():
     assert "9 more" in later.message
     again = toasts.toast(_guard(13.0, "blue"))
     assert again is not None and "more" not in again.message  # nothing folded since
+    # A new run (watch: another console drives) starts its clock again: shown at once.
+    assert toasts.toast(_guard(0.4, "blue")) is not None
 
 
 def test_every_other_event_is_a_toast_with_its_severity():

@@ -44,7 +44,8 @@ class EventToasts:
         if message.startswith(GUARD_PREFIX):
             robot = message[len(GUARD_PREFIX) :].split(":", 1)[0]
             last = self._guard_shown_s.get(robot)
-            if last is not None and event.t_s - last < self.guard_interval_s:
+            # Time going back is a new run (watch: another driver): nothing to fold into.
+            if last is not None and 0.0 <= event.t_s - last < self.guard_interval_s:
                 self._guard_folded[robot] = self._guard_folded.get(robot, 0) + 1
                 return None
             self._guard_shown_s[robot] = event.t_s
