@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
+import math
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -254,6 +255,18 @@ def read_header(records: Iterator[dict[str, Any]], path: str | Path) -> tuple[di
     if not robots:
         raise LogError(f"{path}:1: the header names no robots")
     return header, robots
+
+
+POSE_FIELDS = ("x_cm", "y_cm", "heading_deg")
+
+
+def pose_is_complete(record: dict[str, Any]) -> bool:
+    """A ``pose`` record with a finite number in each of its fields (one read back from a
+    hand-edited log, or with a JSON null where the simulator had NaN, may lack one)."""
+    return all(
+        isinstance(value := record.get(k), int | float) and math.isfinite(value)
+        for k in POSE_FIELDS
+    )
 
 
 def header_calibration(header: dict[str, Any], path: str | Path) -> dict[str, RobotCalibration]:

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from emir_console.lab import ExtraMissing, require
-from emir_console.record import LogError, json_safe
+from emir_console.record import LogError, json_safe, pose_is_complete
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""  # JSON messages with JSON Schemas: no ROS profile
@@ -386,7 +386,7 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
                 elif kind == "truth":
                     topic = f"/truth/{record.get('robot')}/formation"
                     channels.add(topic, "emir_console.Truth", t_ns, message, seq)
-                elif kind == "pose" and _pose_numbers(record):
+                elif kind == "pose" and pose_is_complete(record):
                     pose = {
                         "timestamp": clock.stamp(t),
                         "frame_id": ARENA_FRAME,
@@ -421,14 +421,6 @@ def write_mcap(records: Iterable[dict[str, Any]], out: str | Path) -> dict[str, 
         tmp.unlink(missing_ok=True)
         raise
     return channels.counts
-
-
-def _pose_numbers(record: dict[str, Any]) -> bool:
-    """A pose record with a number in each field (a hand-edited log may lack one)."""
-    return all(
-        isinstance(record.get(k), int | float) and math.isfinite(record[k])
-        for k in ("x_cm", "y_cm", "heading_deg")
-    )
 
 
 def is_mcap(path: str | Path) -> bool:

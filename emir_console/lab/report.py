@@ -35,7 +35,13 @@ from emir_console.formation import REFERENCE_GAP_CM, FormationMode
 from emir_console.lab import require
 from emir_console.metrics import IN_FORMATION_BEARING_DEG, IN_FORMATION_GAP_CM, RunFigures
 from emir_console.protocol import PacketError, Telemetry, decode_packet
-from emir_console.record import LogError, header_calibration, read_header, read_log
+from emir_console.record import (
+    LogError,
+    header_calibration,
+    pose_is_complete,
+    read_header,
+    read_log,
+)
 from emir_console.replay import summarise_log
 from emir_console.robots import robot_colour
 
@@ -142,9 +148,7 @@ class RunSeries:
                 gap = record.get("axis_gap_cm", record.get("gap_cm"))
                 _add(run.true_gap, robot, t, gap)
                 _add(run.true_bearing, robot, t, record.get("bearing_deg"))
-            elif kind == "pose" and all(
-                isinstance(record.get(k), int | float) for k in ("x_cm", "y_cm")
-            ):
+            elif kind == "pose" and pose_is_complete(record):
                 xs, ys = run.tracks.setdefault(str(record.get("robot")), ([], []))
                 xs.append(float(record["x_cm"]))
                 ys.append(float(record["y_cm"]))
