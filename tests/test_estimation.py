@@ -175,3 +175,23 @@ def test_the_filter_learns_a_curvature_the_counters_do_not_see():
     # No drift: nothing learned beyond the noise of whole-cm readings.
     still, _ = _drive_with_unseen_curvature(True, 0.0)
     assert all(abs(math.degrees(k) * 100) < 3.0 for k in still.curvature_per_cm)
+
+
+def test_the_filter_steers_by_a_learned_curvature_and_not_by_its_prior():
+    """What the controller steers by: each curvature state shrunk by k² / (k² + σ²). A
+    state at one σ of its uncertainty steers by half, one at three σ by nine tenths;
+    after 2 m of a 15°/m drift most of the learned difference is steered by."""
+    learned, _ = _drive_with_unseen_curvature(True, 15.0)
+    k_f, k_l = learned.curvature_per_cm
+    s_f, s_l = learned.steering_curvatures_per_cm()
+    assert 0.6 * (k_l - k_f) < s_l - s_f < k_l - k_f
+    sigma = math.sqrt(learned.cov[4, 4])
+    learned.curvature_per_cm = [sigma, -3 * math.sqrt(learned.cov[5, 5])]
+    s_f, s_l = learned.steering_curvatures_per_cm()
+    assert s_f == pytest.approx(0.5 * sigma)
+    assert s_l == pytest.approx(0.9 * learned.curvature_per_cm[1])
+    from dataclasses import replace
+
+    off = LeaderPoseFilter(learned.geometry, replace(learned.noise, curvature_states=False))
+    off.curvature_per_cm = [1e-3, 1e-3]
+    assert off.steering_curvatures_per_cm() == (0.0, 0.0)

@@ -120,3 +120,36 @@ def test_a_chain_of_ten_behind_holds_its_s_curve() -> None:
         truth = follower["truth"]
         assert truth["gap_error_cm"]["rms"] <= 3.0, name
         assert truth["loss_events"] == 0, name
+
+
+def test_backing_up_on_unequal_tyres_steers_by_the_learned_drift() -> None:
+    """The follower's tyres differ (its encoders miss a curve of a few °/m). Backing up,
+    the lateral law's P term alone answered that drift with a steady offset, and the
+    unstable zero dynamics of reversing grew it: on this draw (rangers calibrated first,
+    as an operator would) the follower erred 3.0 cm RMS. Steering by the filter's
+    learned curvature of each robot, it holds 0.8 cm."""
+    from emir_console.calibrate import simulated_calibration
+
+    course, formation, seed, vary, gap, lateral, heading, turn = DRAWS[6]
+    assert (course, formation) == ("reverse", "behind")
+    summary = run_simulated(
+        RunOptions(
+            script=load_script(str(COURSES / f"{course}.csv")),
+            formation=FormationMode(formation),
+            seed=seed,
+            mapping=LeaderMapping(turn_limit_pct=turn),
+            world={
+                "vary_seed": vary,
+                "start_gap_error_cm": gap,
+                "start_lateral_error_cm": lateral,
+                "start_heading_error_deg": heading,
+            },
+            calibration=simulated_calibration(
+                ("red", "blue"), FormationMode.BEHIND, seed=seed, vary_seed=vary
+            ),
+        )
+    )
+    truth = summary["followers"]["blue"]["truth"]
+    assert summary["collisions"] == 0
+    assert truth["loss_events"] == 0
+    assert truth["gap_error_cm"]["rms"] < 1.5

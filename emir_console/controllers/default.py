@@ -151,6 +151,14 @@ class DefaultConfig:
     slow_edge_margin_cm: float = 1.0
     """Slow down when a ray's hit is estimated within this of the plate's edge."""
     min_leader_scale: float = 0.7
+    curvature_feedforward: bool = True
+    """Steer by the filter's estimate of each robot's unseen curvature (a tyre mismatch
+    the counters miss): the follower's own is taken off its rotation command, the
+    leader's added to the leader's turn rate (``steering_curvatures_per_cm``). Without
+    it the lateral law's P term alone answered a constant drift, and the follower rode
+    off the plate's centre; backing up the drift made the worst runs (calibrated sweep,
+    216 draws: worst RMS gap 3.55 → 2.73 cm, runs over 3 cm 3 → 0; see
+    benchmarks/formation_notes.md)."""
     start_aligned_sigma_deg: float | None = 1.5
     """Behind: the followers are placed in formation, parallel to their predecessor within
     this (None: no such assumption); see ``LeaderPoseFilter.initialize``."""
@@ -527,6 +535,11 @@ class DefaultController:
         assert flt is not None
         v_l = inputs.leader_command[0] * cfg.cm_s_per_pct
         w_l = inputs.leader_command[1] * cfg.rad_s_per_pct
+        # Each robot's unseen curvature: the leader turns by its own as well as by its
+        # command, and the follower's command must leave room for its own (below).
+        k_f, k_l = flt.steering_curvatures_per_cm() if cfg.curvature_feedforward else (0, 0)
+        w_l += k_l * v_l
+        drift_f = k_f * self._own.last_command[0] * cfg.cm_s_per_pct  # rad/s, unasked
         x, y, psi = self._relative_at(inputs.now_s + cfg.lead_s, inputs.now_s)
         gap_cm = flt.gap_cm((x, y, psi))
         if not math.isfinite(gap_cm):
@@ -592,8 +605,9 @@ class DefaultController:
             angle_p = heading_gain * heading_error
             speed_error = x - ref_x  # along-track slip: leader ahead → speed up
             along_rate, lateral_arm, turn_scale = v_l * math.cos(psi), y, 1.0
-        rot_pct = clamp(w_cmd / cfg.rad_s_per_pct, cfg.max_rotation_pct)
-        w_cmd = rot_pct * cfg.rad_s_per_pct
+        # w_cmd is the turn rate wanted; the robot adds its unseen drift to what it is sent.
+        rot_pct = clamp((w_cmd - drift_f) / cfg.rad_s_per_pct, cfg.max_rotation_pct)
+        w_cmd = rot_pct * cfg.rad_s_per_pct + drift_f
         feed_pct = (along_rate + w_cmd * lateral_arm) / cfg.cm_s_per_pct
         distance = self._speed_terms(speed_error, feed_pct, inputs.dt_s)
         speed = round(clamp(distance.output, cfg.max_speed_pct))

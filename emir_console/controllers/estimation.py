@@ -551,6 +551,18 @@ class LeaderPoseFilter:
             return False
         return statistics.median(self.nis) > self.noise.divergence_median_nis
 
+    def steering_curvatures_per_cm(self) -> tuple[float, float]:
+        """The follower's and the leader's unseen curvature (rad/cm) to steer by: each
+        state shrunk by k² / (k² + σ²), so a state the readings have not yet pinned
+        down (the prior, a nominal plant's noise) steers by little, a learned one by
+        nearly all of it. Without the states: (0, 0)."""
+        if not self.noise.curvature_states:
+            return 0.0, 0.0
+        shrunk = []
+        for k, var in zip(self.curvature_per_cm, (self.cov[4, 4], self.cov[5, 5]), strict=True):
+            shrunk.append(k**3 / (k**2 + float(var)) if k else 0.0)
+        return shrunk[0], shrunk[1]
+
     def std(self) -> tuple[float, float, float]:
         """Standard deviations of x_cm, y_cm, heading_deg."""
         d = np.sqrt(np.clip(np.diag(self.cov)[:3], 0.0, None))

@@ -233,6 +233,11 @@ class RobotOdometry:
         self._model_t = t_s
         self._command = cmd
 
+    @property
+    def last_command(self) -> tuple[int, int]:
+        """The (speed %, rotation %) last sent (see :meth:`command`)."""
+        return self._command
+
     # -- packets ----------------------------------------------------------------
 
     def observe(
