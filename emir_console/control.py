@@ -445,6 +445,7 @@ class ControlLoop:
                         joystick_y=predecessor[0],
                         leader_telemetry_age_s=ages[k - 1],
                         head_command=None if k == 1 else (commands[0] or (0, 0)),
+                        rangers_calibrated=self.links[k].name in self._calibrated,
                     )
                 )
                 cmd = (result.speed_pct, result.rotation_pct)

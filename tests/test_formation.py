@@ -216,14 +216,21 @@ def test_default_feeds_forward_the_leader_rotation_beside():
     assert cmds[-1].speed_pct < 40
 
 
-def test_default_filters_noise_far_better_than_the_thesis():
+@pytest.mark.parametrize(("calibrated", "bearing_ratio"), [(True, 0.35), (False, 0.4)])
+def test_default_filters_noise_far_better_than_the_thesis(calibrated, bearing_ratio):
+    """Uncalibrated, the pair's differential bias has a wide prior (two Sharps' own
+    errors): the tilt is less certain, and the heading a little noisier (measured: a
+    std of 2.03° against 1.77° calibrated, the thesis's 5.53°)."""
+    config = DefaultConfig()
+    if calibrated:  # the loop says so through FollowerInputs.rangers_calibrated
+        config = dataclasses.replace(config, uncalibrated_noise=config.noise)
     rng = np.random.default_rng(7)
     pairs = [tuple(int(v) for v in np.rint(17 + rng.normal(0, 1.0, 2))) for _ in range(100)]
-    default = run_pairs(DefaultController(), pairs, leader=(40, 0))
+    default = run_pairs(DefaultController(config), pairs, leader=(40, 0))
     thesis = run_pairs(ThesisController(), pairs, leader=(40, 0))
     d_bearing = np.std([c.terms.relative_heading_deg for c in default[10:]])
     t_bearing = np.std([c.terms.relative_heading_deg for c in thesis[10:]])
-    assert d_bearing < 0.35 * t_bearing
+    assert d_bearing < bearing_ratio * t_bearing
     assert np.std([c.terms.gap_cm for c in default[10:]]) < 0.5
     d_rot = np.std([c.rotation_pct for c in default[10:]])
     t_rot = np.std([c.rotation_pct for c in thesis[10:]])
@@ -359,7 +366,11 @@ def true_range(f: Unicycle, lead: Unicycle, ray, face) -> float | None:
     return rng if rng > 0 and abs(along) <= face[2] else None
 
 
-def closed_loop(name: str, mode: FormationMode, course, seed: int = 1) -> dict[str, float]:
+def closed_loop(
+    name: str, mode: FormationMode, course, seed: int = 1, calibrated: bool = True
+) -> dict[str, float]:
+    """A unicycle pair with unbiased rangers: what calibrated rangers read, so the loop
+    says ``rangers_calibrated`` unless told otherwise."""
     rng = np.random.default_rng(seed)
     if mode is BEHIND:
         follower = Unicycle(-(LENGTH_CM + 17.0), 0.0)
@@ -381,7 +392,8 @@ def closed_loop(name: str, mode: FormationMode, course, seed: int = 1) -> dict[s
             errors.append(sum(true) / 2 - 17.0)
         leader.cmd = (round(v * scale), round(r * scale))
         tel = status(seen[0], seen[1], mode)
-        out = ctl.step(FollowerInputs(t, dt, mode, tel, 0.05, True, leader.cmd, None, v))
+        step = FollowerInputs(t, dt, mode, tel, 0.05, True, leader.cmd, None, v)
+        out = ctl.step(dataclasses.replace(step, rangers_calibrated=calibrated))
         scale = out.leader_speed_scale
         follower.cmd = (out.speed_pct, out.rotation_pct)
         for _ in range(10):
@@ -402,6 +414,15 @@ def test_default_holds_17_cm_on_a_straight_then_gentle_curve(mode):
     # differ) costs a brief touch of the flank's front edge in the curve: 2 steps of
     # 120 with one ray past it, the other on it (measured); never a loss.
     assert result["missed"] <= (0 if mode is BEHIND else 2)
+
+
+def test_behind_an_uncalibrated_prior_costs_unbiased_rangers_little():
+    """The loop not told of a calibration takes the pair's bias as wide (two Sharps'
+    own errors). On rangers with no bias that costs a little: measured, 4 steps of 120
+    with one ray past the plate's edge (0 with the calibrated prior), the gap as held."""
+    result = closed_loop("default", BEHIND, STRAIGHT_THEN_CURVE, calibrated=False)
+    assert result["rms_gap_cm"] < 2.0
+    assert result["missed"] <= 6
 
 
 def test_thesis_holds_its_dead_band_on_a_straight_line():
@@ -649,3 +670,22 @@ def test_an_estimate_whose_rays_miss_the_leader_never_floors_the_throttle() -> N
     cmd = ctl.step(inputs(status(17, 17), t=0.8))
     assert cmd.terms.gap_cm is not None and math.isfinite(cmd.terms.gap_cm)
     assert abs(cmd.speed_pct) <= 15
+
+
+def test_behind_the_pair_bias_prior_follows_the_rangers_calibration():
+    """Calibrated rangers read alike at the reference gap: a tight prior on the pair's
+    differential bias. Uncalibrated, two Sharps' own errors read up to 3 cm apart, and
+    the tight prior took that false tilt for the heading (robustness sweep, world
+    plants: worst RMS gap 4.79 cm behind, backing up on it)."""
+
+    def bias_sigma(mode, calibrated):
+        ctl = DefaultController()
+        tel = status(17, 17, mode)
+        ctl.step(dataclasses.replace(inputs(tel, mode=mode), rangers_calibrated=calibrated))
+        return ctl._filter.noise.pair_bias_sigma_cm
+
+    config = DefaultConfig()
+    assert bias_sigma(BEHIND, True) == config.noise.pair_bias_sigma_cm == 0.5
+    assert bias_sigma(BEHIND, False) == config.uncalibrated_noise.pair_bias_sigma_cm == 2.0
+    # beside keeps its own (a wider one let the bias soak up the edges' corrections)
+    assert bias_sigma(BESIDE, True) == bias_sigma(BESIDE, False) == 1.0

@@ -70,6 +70,16 @@ class DefaultConfig:
     range_min_cm: int = 10
     range_max_cm: int = 80
     noise: FilterNoise = field(default_factory=FilterNoise)
+    """Behind, rangers calibrated (``FollowerInputs.rangers_calibrated``): after the
+    calibration the pair's differential bias at the reference gap is whole-cm rounding
+    and what the fit left, 0.5 cm (2° of false tilt)."""
+    uncalibrated_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=2.0)  # noqa: RUF009 - frozen
+    """Behind, rangers not calibrated: two Sharps' own gain (±8 %) and offset (±1.5 cm)
+    errors read up to 3 cm apart at 17 cm (σ ≈ 1.7 cm, 7° of false tilt). With the
+    calibrated prior the filter took such a tilt for the heading and backed up on it
+    (robustness sweep, world plants, behind: worst RMS gap 4.79 → 2.88 cm, runs over
+    3 cm 4 → 0; the nominal courses' behind gap and bearing better on five of six
+    rows over six seeds; see benchmarks/formation_notes.md)."""
     beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0)  # noqa: RUF009 - frozen
     """Beside, the flank pair's tilt bias is estimated with a small prior (1 cm ≈ 4°):
     two Sharps' gain and offset errors can read 2.5–3.5 cm apart (10–14° of false tilt,
@@ -340,7 +350,10 @@ class DefaultController:
         if inputs.mode is not self._mode:
             self.reset()
             self._mode = inputs.mode
-            noise = cfg.noise if inputs.mode is FormationMode.BEHIND else cfg.beside_noise
+            if inputs.mode is FormationMode.BEHIND:
+                noise = cfg.noise if inputs.rangers_calibrated else cfg.uncalibrated_noise
+            else:
+                noise = cfg.beside_noise
             if inputs.mode is FormationMode.BESIDE and inputs.head_command is not None:
                 noise = cfg.chain_beside_noise
             self._filter = LeaderPoseFilter(cfg.geometry(inputs.mode), noise)

@@ -137,6 +137,9 @@ class FollowerInputs:
     head_command: tuple[int, int] | None = None
     """(speed_pct, rotation_pct) sent to the chain's leader this step; None: the
     predecessor is the chain's leader (``leader_command``)."""
+    rangers_calibrated: bool = False
+    """The follower's readings arrive corrected by its ranger calibration
+    (``emir-console calibrate``): its pair's differential bias is small."""
 
 
 @dataclass(frozen=True)
