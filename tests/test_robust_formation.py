@@ -36,6 +36,10 @@ DRAWS = [
     # Flank rays whose gains differ read a false tilt: with the side-gap integral held
     # inside the heading bound this follower sat 6 cm too close for the whole S-curve.
     ("s_curve", "beside", 20458, 520609, -3.7, 3.5, -2.9, 10),
+    # Uncalibrated rangers whose pair reads a false tilt, on a follower whose tyres
+    # differ: with a tight prior on the pair's bias it backed up on a heading 10° wrong
+    # and erred 4.1 cm RMS (robustness seed 0, draw 118).
+    ("reverse", "behind", 94485, 141985, 0.4, 4.8, 5.1, 10),
 ]
 
 

@@ -551,6 +551,7 @@ class DefaultController:
         # Each robot's unseen curvature: the leader turns by its own as well as by its
         # command, and the follower's command must leave room for its own (below).
         k_f, k_l = flt.steering_curvatures_per_cm() if cfg.curvature_feedforward else (0, 0)
+        w_l_asked = w_l  # what the leader was sent (the turn scale shapes that)
         w_l += k_l * v_l
         drift_f = k_f * self._own.last_command[0] * cfg.cm_s_per_pct  # rad/s, unasked
         x, y, psi = self._relative_at(inputs.now_s + cfg.lead_s, inputs.now_s)
@@ -589,7 +590,7 @@ class DefaultController:
             w_cmd = (1 - backing) * w_pursuit + backing * w_back
             # Backing up, ask the leader for an arc the follower can hold (reversing.py).
             kappa = reversing.feasible_curvature_per_cm(ref_x + fx, ref_x, cfg.reverse)
-            turn_scale = self._turn.update(v_l, w_l, cfg.rad_s_per_pct, kappa, backing)
+            turn_scale = self._turn.update(v_l, w_l_asked, cfg.rad_s_per_pct, kappa, backing)
             angle_error_deg = math.degrees(math.atan2(qy, qx))
             angle_p = (1 - backing) * cfg.lateral_gain_per_s * qy / look_cm
             speed_error = gap_error
