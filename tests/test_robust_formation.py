@@ -50,18 +50,13 @@ def asked_path_m(rows, full_speed_mps: float) -> float:
     )
 
 
-@pytest.mark.parametrize(
-    ("course", "formation", "seed", "vary", "gap", "lateral", "heading", "turn"),
-    DRAWS,
-    ids=[f"{d[0]}-{d[1]}" for d in DRAWS],
-)
-def test_hard_course_on_a_varied_plant_holds_the_formation(
-    course, formation, seed, vary, gap, lateral, heading, turn
-) -> None:
-    rows = load_script(str(COURSES / f"{course}.csv"))
-    summary = run_simulated(
+def run_draw(draw, calibration=None) -> dict:
+    """One draw of DRAWS through the real loop on the virtual clock (``calibration``:
+    the robots' ranger corrections, as ``run --calibrate`` measures them)."""
+    course, formation, seed, vary, gap, lateral, heading, turn = draw
+    return run_simulated(
         RunOptions(
-            script=rows,
+            script=load_script(str(COURSES / f"{course}.csv")),
             formation=FormationMode(formation),
             seed=seed,
             mapping=LeaderMapping(turn_limit_pct=turn),
@@ -71,8 +66,21 @@ def test_hard_course_on_a_varied_plant_holds_the_formation(
                 "start_lateral_error_cm": lateral,
                 "start_heading_error_deg": heading,
             },
+            calibration=calibration or {},
         )
     )
+
+
+@pytest.mark.parametrize(
+    ("course", "formation", "seed", "vary", "gap", "lateral", "heading", "turn"),
+    DRAWS,
+    ids=[f"{d[0]}-{d[1]}" for d in DRAWS],
+)
+def test_hard_course_on_a_varied_plant_holds_the_formation(
+    course, formation, seed, vary, gap, lateral, heading, turn
+) -> None:
+    rows = load_script(str(COURSES / f"{course}.csv"))
+    summary = run_draw((course, formation, seed, vary, gap, lateral, heading, turn))
     truth = summary["followers"]["blue"]["truth"]
     assert summary["collisions"] == 0
     assert truth["loss_events"] == 0
@@ -134,25 +142,13 @@ def test_backing_up_on_unequal_tyres_steers_by_the_learned_drift() -> None:
     learned curvature of each robot, it holds 0.8 cm."""
     from emir_console.calibrate import simulated_calibration
 
-    course, formation, seed, vary, gap, lateral, heading, turn = DRAWS[6]
+    draw = DRAWS[6]
+    course, formation, seed, vary = draw[:4]
     assert (course, formation) == ("reverse", "behind")
-    summary = run_simulated(
-        RunOptions(
-            script=load_script(str(COURSES / f"{course}.csv")),
-            formation=FormationMode(formation),
-            seed=seed,
-            mapping=LeaderMapping(turn_limit_pct=turn),
-            world={
-                "vary_seed": vary,
-                "start_gap_error_cm": gap,
-                "start_lateral_error_cm": lateral,
-                "start_heading_error_deg": heading,
-            },
-            calibration=simulated_calibration(
-                ("red", "blue"), FormationMode.BEHIND, seed=seed, vary_seed=vary
-            ),
-        )
+    calibration = simulated_calibration(
+        ("red", "blue"), FormationMode.BEHIND, seed=seed, vary_seed=vary
     )
+    summary = run_draw(draw, calibration)
     truth = summary["followers"]["blue"]["truth"]
     assert summary["collisions"] == 0
     assert truth["loss_events"] == 0
