@@ -18,6 +18,7 @@ from emir_console.controllers.estimation import (
     beside_geometry,
     max_pair_difference_cm,
 )
+from emir_console.controllers.guard import GuardConfig
 from emir_console.controllers.odometry import (
     OdometryConfig,
     RobotOdometry,
@@ -49,6 +50,9 @@ from emir_console.controllers.types import (
     stopped,
 )
 from emir_console.protocol import Telemetry
+
+_GUARD = GuardConfig()
+"""The guard's defaults: the search keeps clear of what the guard would veto."""
 
 
 @dataclass(frozen=True)
@@ -144,12 +148,12 @@ class DefaultConfig:
     """Not yet locked, with one ray on the leader: turn toward that ray's side."""
     search_rotation_pct: int = 15
     search_time_s: float = 4.0
-    search_clear_rangers: tuple[int, ...] = (0, 1, 2)
-    """Behind, the front rangers (aa, bb, cc) that must read clear of the leader before
-    the search turns: turning, the front corners swing…"""
-    search_clear_cm: float = 13.0
+    search_clear_rangers: tuple[int, ...] = _GUARD.front
+    """Behind, the front rangers (aa, bb, cc: the guard's ``front``) that must read clear
+    of the leader before the search turns: turning, the front corners swing…"""
+    search_clear_cm: float = _GUARD.slow_cm
     """…and nearer than this (the guard's slow zone; its corner veto is at 11 cm) the
-    follower first backs straight off."""
+    follower first backs straight off, rather than wait on a veto."""
     slow_start_cm: float = 3.0
     """Leader slow-down (moderate by design: a leader that crawls "wins" by standing
     still). It starts once the follower lags by more than this (behind, the gap error;
