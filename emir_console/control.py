@@ -78,6 +78,7 @@ from emir_console.snapshot import (
     LoopSnapshot,
     RobotView,
     battery_band,
+    guard_event_message,
 )
 
 __all__ = [
@@ -561,7 +562,7 @@ class ControlLoop:
             # One event when the guard starts acting, not one per step of a flicker.
             quiet = now_s - self._guard_event_s[index] >= GUARD_EVENT_GAP_S
             if not self._guard_was[index] and quiet:
-                self._event(now_s, "warning", f"guard on {name}: {'; '.join(result.actions)}")
+                self._event(now_s, "warning", guard_event_message(name, result.actions))
                 self._guard_event_s[index] = now_s
         self._guard_was[index] = result.actions
         return result

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from emir_console.formation import ControlTerms, FormationMode
@@ -47,6 +48,23 @@ class Event:
     message: str
     seq: int = 0
     """Counts up over the run, so a reader can tell new events from seen ones."""
+
+    @property
+    def guard_robot(self) -> str | None:
+        """The robot a guard event is about (see :func:`guard_event_message`), else None."""
+        if not self.message.startswith(GUARD_EVENT_PREFIX):
+            return None
+        return self.message[len(GUARD_EVENT_PREFIX) :].split(":", 1)[0]
+
+
+GUARD_EVENT_PREFIX = "guard on "
+
+
+def guard_event_message(robot: str, actions: Sequence[str]) -> str:
+    """The event the loop raises when the guard starts acting on ``robot``. Its form is
+    part of the log and the bus (docs/log-format.md, `event`): readers tell guard
+    events, and their robot, by it."""
+    return f"{GUARD_EVENT_PREFIX}{robot}: {'; '.join(actions)}"
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,6 @@ from dataclasses import dataclass
 
 from emir_console.snapshot import Event
 
-GUARD_PREFIX = "guard on "
-
 
 @dataclass(frozen=True)
 class Toast:
@@ -40,9 +38,8 @@ class EventToasts:
         """The toast for ``event``, or None if it is folded into a later one."""
         severity = {"error": "error", "warning": "warning"}.get(event.level, "information")
         timeout_s = 12.0 if severity == "error" else 6.0
-        message = event.message
-        if message.startswith(GUARD_PREFIX):
-            robot = message[len(GUARD_PREFIX) :].split(":", 1)[0]
+        message, robot = event.message, event.guard_robot
+        if robot is not None:
             last = self._guard_shown_s.get(robot)
             # Time going back is a new run (watch: another driver): nothing to fold into.
             if last is not None and 0.0 <= event.t_s - last < self.guard_interval_s:
