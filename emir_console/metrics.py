@@ -26,6 +26,11 @@ median of its last three in-range readings, and a sample is valid only when
 both rangers of the pair are in range, have enough recent readings, and the
 newest reading is within a gate of the ranger's 5-reading median (a Sharp
 spike is not averaged in; it is counted as rejected).
+
+The RMS figures are corrected for the rangers' own noise (:class:`NoiseCorrectedRms`):
+a Sharp's readings at 17 cm wander by a few cm, and squared noise adds to the
+squared error, so a plain RMS reports the rangers' noise as the controller's
+error (a straight run truly at 0.8° of plate angle measured 3.0°).
 """
 
 from __future__ import annotations
@@ -101,6 +106,75 @@ class ErrorStats:
         }
 
 
+NOISE_MIN_TRIPLES = 10
+"""Runs of three consecutive valid samples needed before the noise is estimated (fewer:
+the figure is the uncorrected RMS, and says so with ``noise_rms`` None)."""
+
+
+class NoiseCorrectedRms:
+    """RMS of a signal seen through additive noise, with the noise's share taken out.
+
+    Fed each valid sample's value from the packet's own readings (spike-gated, not
+    median-filtered: the median's output is correlated from one sample to the next,
+    and the correction needs independent noise). For a slowly varying signal with
+    independent noise of any distribution, the second difference
+    ``x[k+1] − 2·x[k] + x[k−1]`` removes the signal (to first order) and has
+    variance 6σ², so ``σ² ≈ mean(second difference²) / 6``, and the signal's mean
+    square is the samples' mean square minus σ². Only runs of consecutive valid
+    samples give second differences: an invalid sample breaks the run.
+    """
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.sum_sq = 0.0
+        self.triples = 0
+        self.sum_d2_sq = 0.0
+        self._run: deque[float] = deque(maxlen=3)
+
+    def add(self, value: float) -> None:
+        self.n += 1
+        self.sum_sq += value * value
+        self._run.append(value)
+        if len(self._run) == 3:
+            a, b, c = self._run
+            self.triples += 1
+            self.sum_d2_sq += (c - 2 * b + a) ** 2
+
+    def gap(self) -> None:
+        """An invalid sample: the next value starts a new run."""
+        self._run.clear()
+
+    @property
+    def noise_var(self) -> float | None:
+        if self.triples < NOISE_MIN_TRIPLES:
+            return None
+        return self.sum_d2_sq / self.triples / 6.0
+
+    @property
+    def raw_rms(self) -> float | None:
+        return math.sqrt(self.sum_sq / self.n) if self.n else None
+
+    @property
+    def rms(self) -> float | None:
+        """Noise-corrected where the noise could be estimated, else the raw RMS."""
+        if not self.n:
+            return None
+        noise = self.noise_var
+        mean_sq = self.sum_sq / self.n
+        return math.sqrt(max(0.0, mean_sq - (noise or 0.0)))
+
+    def as_dict(self, filtered: ErrorStats) -> dict[str, float | None]:
+        """``rms`` corrected; ``max`` of the filtered values; the parts it came from."""
+        noise, raw = self.noise_var, self.raw_rms
+        rms = self.rms
+        return {
+            "rms": None if rms is None else round(rms, 3),
+            "max": filtered.as_dict()["max"],
+            "rms_uncorrected": None if raw is None else round(raw, 3),
+            "noise_rms": None if noise is None else round(math.sqrt(noise), 3),
+        }
+
+
 DEFAULT_PAIRS = SensorPairs()
 
 
@@ -164,6 +238,9 @@ class PairSample:
     valid: bool
     why: str = ""
     """Why not valid: ``spike``, ``settling``, ``off the plate`` or ``out of range``."""
+    raw: tuple[float, float] | None = None
+    """A valid sample's (gap_cm, plate_angle_deg) from this packet's readings alone
+    (they passed the spike gate): what the noise-corrected RMS is taken from."""
 
 
 class _RangerWindow:
@@ -206,8 +283,9 @@ class PairFilter:
         if abs(v2 - v1) > self.spacing_cm * math.tan(math.radians(MAX_PLATE_ANGLE_DEG)):
             return PairSample(None, None, False, "off the plate")
         measured = _gap_and_angle(v1, v2, self.spacing_cm)
-        assert measured is not None  # both values are medians of in-range readings
-        return PairSample(measured[0], measured[1], True)
+        raw = _gap_and_angle(s1, s2, self.spacing_cm)
+        assert measured is not None and raw is not None  # in range, both
+        return PairSample(measured[0], measured[1], True, raw=raw)
 
 
 @dataclass
@@ -218,7 +296,11 @@ class FollowerMetrics:
     reference_gap_cm: float = REFERENCE_GAP_CM
     pairs: SensorPairs = field(default_factory=SensorPairs)
     gap: ErrorStats = field(default_factory=ErrorStats)
+    """Of the filtered values (their ``max`` is the figure's)."""
     plate_angle: ErrorStats = field(default_factory=ErrorStats)
+    gap_rms: NoiseCorrectedRms = field(default_factory=NoiseCorrectedRms)
+    """The gap's RMS figure, corrected for the rangers' noise."""
+    plate_angle_rms: NoiseCorrectedRms = field(default_factory=NoiseCorrectedRms)
     samples: int = 0
     valid: int = 0
     placed: int = 0
@@ -253,6 +335,8 @@ class FollowerMetrics:
             self._mode = mode
             self._filter = PairFilter(self.pairs.spacing_cm)
             self._in_place = None
+            self.gap_rms.gap()
+            self.plate_angle_rms.gap()
         self.samples += 1
         i1, i2 = self.pairs.pair(mode)
         s1, s2 = t.distances_cm[i1], t.distances_cm[i2]
@@ -285,11 +369,16 @@ class FollowerMetrics:
             self._untrusted_run += 1  # counted when the next trusted packet says how
         if not sample.valid:
             self.rejected[sample.why] += 1
+            self.gap_rms.gap()
+            self.plate_angle_rms.gap()
             return sample
         assert sample.gap_cm is not None and sample.plate_angle_deg is not None
+        assert sample.raw is not None
         self.valid += 1
         self.gap.add(sample.gap_cm - self.reference_gap_cm)
         self.plate_angle.add(sample.plate_angle_deg)
+        self.gap_rms.add(sample.raw[0] - self.reference_gap_cm)
+        self.plate_angle_rms.add(sample.raw[1])
         return sample
 
     def _flush_untrusted(self) -> None:
@@ -309,6 +398,8 @@ class FollowerMetrics:
         """The formation was switched off or broke: the next packet starts a new filter."""
         self._flush_untrusted()
         self._filter = None
+        self.gap_rms.gap()
+        self.plate_angle_rms.gap()
         self._loss_run = 0
         self._in_place = None
 
@@ -346,8 +437,8 @@ class FollowerMetrics:
 
     def summary(self) -> dict[str, object]:
         out: dict[str, object] = {
-            "gap_error_cm": self.gap.as_dict(),
-            "plate_angle_deg": self.plate_angle.as_dict(),
+            "gap_error_cm": self.gap_rms.as_dict(self.gap),
+            "plate_angle_deg": self.plate_angle_rms.as_dict(self.plate_angle),
             "bearing_error_deg": None,
             "not_measured": {"bearing_error_deg": BEARING_NOT_MEASURED},
             "in_formation_pct": self.in_formation_pct,
@@ -420,7 +511,7 @@ class RunFigures:
         with self._lock:
             return MeasuredView(
                 latest=metrics.latest,
-                gap_rms_cm=metrics.gap.rms,
+                gap_rms_cm=metrics.gap_rms.rms,
                 in_formation_pct=metrics.in_formation_pct,
                 valid_pct=_pct(metrics.valid, metrics.samples),
                 loss_events=metrics.loss_events,

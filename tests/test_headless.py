@@ -74,8 +74,11 @@ def test_simulated_run_prints_one_json_line_of_figures(tmp_path: Path, capsys) -
     assert summary["vary"] is None  # nominal plants unless --vary
     blue = summary["followers"]["blue"]
     for figure in ("gap_error_cm", "plate_angle_deg"):
-        assert set(blue[figure]) == {"rms", "max"}
+        assert set(blue[figure]) == {"rms", "max", "rms_uncorrected", "noise_rms"}
         assert 0 <= blue[figure]["rms"] <= blue[figure]["max"]
+        # The rangers' noise taken out can only lower the RMS.
+        assert blue[figure]["rms"] <= blue[figure]["rms_uncorrected"]
+        assert blue[figure]["noise_rms"] > 0
     # The rangers cannot see the bearing to the plate's centre: said, not guessed.
     assert blue["bearing_error_deg"] is None
     assert "not measurable" in blue["not_measured"]["bearing_error_deg"]

@@ -15,7 +15,13 @@ from emir_console.calibration import RangerCorrection, RobotCalibration
 from emir_console.formation import FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import parse_script
-from emir_console.metrics import FollowerMetrics, PairFilter, RunFigures
+from emir_console.metrics import (
+    ErrorStats,
+    FollowerMetrics,
+    NoiseCorrectedRms,
+    PairFilter,
+    RunFigures,
+)
 from emir_console.protocol import Mode, Telemetry
 from emir_console.recorded import RecordedRun
 from emir_console.replay import summarise_log
@@ -234,3 +240,51 @@ def test_a_log_without_the_calibration_would_give_other_figures(tmp_path: Path) 
     with_cal = summarise_log(log)["followers"]["blue"]
     without = summarise_log(stripped)["followers"]["blue"]
     assert with_cal["plate_angle_deg"] != without["plate_angle_deg"]
+
+
+def test_the_rms_figures_take_the_rangers_noise_out() -> None:
+    """A straight run truly 2° off, read through whole-cm Sharp noise: the plain RMS of
+    the plate angle is mostly noise; the corrected figure is the plate's."""
+    rng = np.random.default_rng(11)
+    true_angle = 2.0
+    half = 7.0 * math.sin(math.radians(true_angle))
+    metrics = FollowerMetrics("blue")
+    for _ in range(600):
+        s1 = 17.0 - half + rng.normal(0, 0.7)
+        s2 = 17.0 + half + rng.normal(0, 0.7)
+        metrics.add_telemetry(status(round(s1), round(s2)), BEHIND)
+    plate = metrics.summary()["plate_angle_deg"]
+    assert plate["rms_uncorrected"] > 2 * true_angle  # the noise, reported as an error
+    assert plate["rms"] == pytest.approx(true_angle, abs=0.6)
+    # Two rays 14 cm apart, each σ ≈ 0.75 cm with rounding: σ(θ) ≈ 4.3°.
+    assert plate["noise_rms"] == pytest.approx(4.3, abs=0.6)
+    gap = metrics.summary()["gap_error_cm"]
+    assert gap["rms"] < 0.25 < gap["rms_uncorrected"]  # the true gap error is 0
+
+
+def test_noise_correction_keeps_a_moving_signal_and_breaks_at_invalid_samples() -> None:
+    rng = np.random.default_rng(5)
+    stats = NoiseCorrectedRms()
+    truth = []
+    for k in range(2000):
+        value = 10.0 * math.sin(2 * math.pi * k / 200)  # a slow swing, RMS 7.07
+        truth.append(value)
+        stats.add(value + rng.normal(0, 3.0))
+        if k % 50 == 49:
+            stats.gap()
+    true_rms = math.sqrt(sum(v * v for v in truth) / len(truth))
+    assert stats.raw_rms == pytest.approx(math.hypot(true_rms, 3.0), rel=0.05)
+    assert stats.rms == pytest.approx(true_rms, rel=0.05)
+    assert stats.noise_var == pytest.approx(9.0, rel=0.15)
+    # A jump across an invalid sample is not noise: the run restarts there.
+    jumpy = NoiseCorrectedRms()
+    for k in range(40):
+        jumpy.add(0.0 if k < 20 else 30.0)
+        if k == 19:
+            jumpy.gap()
+    assert jumpy.noise_var == 0.0 and jumpy.rms == pytest.approx(30.0 / math.sqrt(2))
+    # Too few runs of three to estimate the noise: the plain RMS, said so.
+    short = NoiseCorrectedRms()
+    for v in (1.0, 2.0, 3.0):
+        short.add(v)
+    assert short.noise_var is None and short.as_dict(ErrorStats())["noise_rms"] is None
