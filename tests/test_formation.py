@@ -551,6 +551,36 @@ def test_beside_only_the_first_follower_estimates_the_robots_unseen_curvature():
     assert filter_of(BEHIND, (30, 0)).noise.curvature_states
 
 
+def test_beside_a_follower_of_a_follower_feeds_forward_part_of_the_heads_speed():
+    """A chain's follower takes a share of its speed feed-forward from the chain's head,
+    the rest from its predecessor's command: fed its predecessor's command alone, each
+    link added its own correction to the swing it was passed, and down a chain of 10
+    beside the swings grew from 37→23 % (follower 1) to +76→−99 % (follower 7)."""
+    share = DefaultConfig().chain_head_speed_share
+    assert 0.0 < share < 1.0
+
+    def speed(predecessor: tuple[int, int], head: tuple[int, int] | None) -> int:
+        """Locked on behind a predecessor at 20 %; the last step's command is ``predecessor``."""
+        ctl = DefaultController()
+        out = None
+        for k in range(6):
+            sent = predecessor if k == 5 else (20, 0)
+            tel = status(17, 17, BESIDE)
+            out = ctl.step(
+                FollowerInputs(
+                    k * 0.2, 0.2, BESIDE, tel, 0.05, True, sent, None, 0, head_command=head
+                )
+            )
+        assert out is not None and out.terms.state is ControlState.TRACKING
+        return out.speed_pct
+
+    # The pair (no head): the leader's command is the whole feed-forward.
+    assert speed((60, 0), None) - speed((20, 0), None) == pytest.approx(40, abs=2)
+    # A predecessor swinging 40 % above the head passes on only (1 − share) of it.
+    swing = speed((60, 0), (20, 0)) - speed((20, 0), (20, 0))
+    assert swing == pytest.approx((1 - share) * 40, abs=2)
+
+
 def test_the_pair_bound_follows_from_the_face_and_the_spacing():
     # cos ψ = 14 / (25 − 2): |s2 − s1| = 14·tan ψ = 18.2 cm; beside 14 / 28: 24.2 cm.
     assert max_pair_difference_cm(behind_geometry(30, 25, 14, 17)) == pytest.approx(18.25, abs=0.01)

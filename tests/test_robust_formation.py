@@ -134,6 +134,27 @@ def test_a_chain_of_ten_behind_holds_its_s_curve() -> None:
         assert truth["loss_events"] == 0, name
 
 
+@pytest.mark.parametrize(("course", "seed"), [("stop_and_go", 3), ("reverse", 4)])
+def test_a_chain_of_ten_beside_holds_its_stops_and_reverses(course: str, seed: int) -> None:
+    """A follower of a follower beside feeds forward part of the head's speed. On its
+    predecessor's command alone the speed swings grew down the chain: on these runs the
+    worst follower erred 3.92 cm with 2 loss events (stop and go) and 3.54 cm with 1
+    (reverse)."""
+    summary = run_simulated(
+        RunOptions(
+            script=load_script(COURSES / f"{course}.csv"),
+            robots=tuple(f"r{k}" for k in range(10)),
+            formation=FormationMode.BESIDE,
+            seed=seed,
+        )
+    )
+    assert summary["collisions"] == 0
+    for name, follower in summary["followers"].items():
+        truth = follower["truth"]
+        assert truth["gap_error_cm"]["rms"] <= 3.0, name
+        assert truth["loss_events"] == 0, name
+
+
 def test_backing_up_on_unequal_tyres_steers_by_the_learned_drift() -> None:
     """The follower's tyres differ (its encoders miss a curve of a few °/m). Backing up,
     the lateral law's P term alone answered that drift with a steady offset, and the

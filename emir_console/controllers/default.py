@@ -110,6 +110,18 @@ class DefaultConfig:
     of a chain passes on its predecessor's yaw through a loop with lag; at 1.5 the
     overshoot compounded link by link (a chain of 10 beside: worst follower 7.2 cm over
     three seeds, 2 collisions; 1.0: 3.0 cm, none; benchmarks/chain.py)."""
+    chain_head_speed_share: float = 0.35
+    """Beside, the share of a follower of a follower's speed feed-forward taken from the
+    chain's head rather than from its predecessor's command. Fed its predecessor's
+    command alone, each link passes on the swing it was given plus its own correction
+    (a neutral string at best: speed swings grew from 37→23 % at the first follower to
+    +76→−99 % at the seventh, chain of 10 beside, stop and go). Any share damps the
+    swing link by link; too large a share leaves a follower blind to its predecessor's
+    own manoeuvres. ``chain.py`` beside, 20 seeds × 6 courses (120 runs, the worst
+    follower's RMS gap; with the turn feed-forward of ``_track``): 0.2: 2 runs over 3 cm
+    (worst 5.24); **0.35: none (worst 2.38 cm, p50 0.85)**; 0.5: 2 over (backing up,
+    13.9 cm). 0 (10 seeds): 4 over, worst 4.95 cm; 0 without that fix, as before, 20
+    seeds: every course failed, 2 collisions."""
     side_gap_gain_per_s: float = 0.6  # beside: rate the side-gap error is closed by heading in
     heading_max_deg: float = 10.0  # beside: largest heading used to close a side gap
     side_gap_ki_per_s2: float = 0.15
@@ -622,11 +634,22 @@ class DefaultController:
             angle_error_deg = math.degrees(heading_error)
             angle_p = heading_gain * heading_error
             speed_error = x - ref_x  # along-track slip: leader ahead → speed up
-            along_rate, lateral_arm, turn_scale = v_l * math.cos(psi), y, 1.0
+            v_along = v_l
+            if inputs.head_command is not None:
+                v_along = v_l + cfg.chain_head_speed_share * (v_dir - v_l)
+            along_rate, lateral_arm, turn_scale = v_along * math.cos(psi), y, 1.0
         # w_cmd is the turn rate wanted; the robot adds its unseen drift to what it is sent.
         rot_pct = clamp((w_cmd - drift_f) / cfg.rad_s_per_pct, cfg.max_rotation_pct)
         w_cmd = rot_pct * cfg.rad_s_per_pct + drift_f
-        feed_pct = (along_rate + w_cmd * lateral_arm) / cfg.cm_s_per_pct
+        # A turn swings the predecessor along the follower's axis by w·arm. Beside, in a
+        # chain, only the predecessor's turn counts: the follower's own heading-in is a
+        # yaw of its frame that it undoes a moment later, and fed forward (its −14 % at a
+        # 42 cm arm is 59 % of speed) it set the chain's tail swinging (chain of 10
+        # beside, 20 seeds: runs over 3 cm 4 → 0; the pair, untouched, keeps its tuning).
+        w_arm = w_cmd
+        if self._mode is FormationMode.BESIDE and inputs.head_command is not None:
+            w_arm = w_l
+        feed_pct = (along_rate + w_arm * lateral_arm) / cfg.cm_s_per_pct
         distance = self._speed_terms(speed_error, feed_pct, inputs.dt_s)
         speed = round(clamp(distance.output, cfg.max_speed_pct))
         rotation = round(rot_pct)
