@@ -551,6 +551,28 @@ def test_beside_only_the_first_follower_estimates_the_robots_unseen_curvature():
     assert filter_of(BEHIND, (30, 0)).noise.curvature_states
 
 
+def test_beside_squaring_up_to_a_leader_standing_still_does_not_drive_off():
+    """The pair reads a 16° tilt (two uncalibrated Sharps 4 cm apart do) while the leader
+    stands still. The follower turns to square up; its own turn swings the leader along
+    its axis, and answered in full by the speed feed-forward that turn drove it 47 %
+    backward (a varied plant then ended 31 cm off its place, stop and go)."""
+    ctl = DefaultController()
+    cmds = [
+        ctl.step(
+            FollowerInputs(
+                k * 0.2, 0.2, BESIDE, status(15, 19, BESIDE), 0.05, True, (0, 0), None, 0
+            )
+        )
+        for k in range(6)
+    ]
+    turning = [c for c in cmds if c.rotation_pct]
+    assert len(turning) >= 3  # it squares up…
+    assert all(abs(c.speed_pct) <= 12 for c in turning)  # …without driving off
+    # Driving, the leader's own turn is still answered in full (the concentric circle).
+    moving = run_pairs(DefaultController(), [(17, 17)] * 4, mode=BESIDE, leader=(40, 8))
+    assert moving[-1].speed_pct < 40
+
+
 def test_beside_a_follower_of_a_follower_feeds_forward_part_of_the_heads_speed():
     """A chain's follower takes a share of its speed feed-forward from the chain's head,
     the rest from its predecessor's command: fed its predecessor's command alone, each

@@ -134,6 +134,33 @@ def test_a_chain_of_ten_behind_holds_its_s_curve() -> None:
         assert truth["loss_events"] == 0, name
 
 
+@pytest.mark.parametrize(
+    ("course", "seed", "vary", "limit_cm"),
+    [("stop_and_go", 6, 1006, 6.0), ("reverse", 6, 1006, 3.0), ("stop_and_go", 5, 1005, 3.0)],
+)
+def test_beside_on_uncalibrated_rangers_that_read_a_false_tilt(
+    course: str, seed: int, vary: int, limit_cm: float
+) -> None:
+    """Beside, with rangers uncalibrated: the follower's side pair reads 4.4 cm apart at
+    17 cm on plant 1006 (2.8 on 1005), a false tilt of 16°. Squaring up to it, the
+    follower answered its own turn with the speed feed-forward in full, and drove off
+    its place: RMS gap 30.97 cm (stop and go), 4.51 cm (reverse) and 3.45 cm (1005).
+    The first still errs 4.3 cm (the tilt is the plant's; ``calibrate`` removes it)."""
+    summary = run_simulated(
+        RunOptions(
+            script=load_script(COURSES / f"{course}.csv"),
+            robots=("r0", "r1"),
+            formation=FormationMode.BESIDE,
+            seed=seed,
+            world={"vary_seed": vary},
+        )
+    )
+    truth = summary["followers"]["r1"]["truth"]
+    assert summary["collisions"] == 0
+    assert truth["loss_events"] == 0
+    assert truth["gap_error_cm"]["rms"] <= limit_cm
+
+
 @pytest.mark.parametrize(("course", "seed"), [("stop_and_go", 3), ("reverse", 4)])
 def test_a_chain_of_ten_beside_holds_its_stops_and_reverses(course: str, seed: int) -> None:
     """A follower of a follower beside feeds forward part of the head's speed. On its

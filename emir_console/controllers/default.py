@@ -110,6 +110,16 @@ class DefaultConfig:
     of a chain passes on its predecessor's yaw through a loop with lag; at 1.5 the
     overshoot compounded link by link (a chain of 10 beside: worst follower 7.2 cm over
     three seeds, 2 collisions; 1.0: 3.0 cm, none; benchmarks/chain.py)."""
+    beside_own_turn_share: float = 0.5
+    """Beside, the share of the follower's own heading correction (its turn beyond the
+    leader's) that the speed feed-forward answers at the lateral arm, times the
+    direction-of-travel blend (none standing still). A follower of a follower answers
+    none of it. Measured, the pair beside (robustness sweep's half, world plants, 108
+    draws; then 120 runs of the standard courses on other plants, ``--vary`` 1000–1019):
+    1 (the whole correction, at any speed): 4 runs over 3 cm, worst 4.08 cm, 1 short of
+    path; 8 over, worst 30.97 cm. **0.5: 0 over, worst 2.88 cm, 0 short; 2 over, worst
+    4.34 cm.** 0.6: 1 over, 3.09; 4 over, 5.26. 0: 3 over, worst 4.63 cm, 3 short; 1
+    over, 3.09. Calibrated, 0.5 raised the worst run 2.73 → 3.00 cm (draw 121, circle)."""
     chain_head_speed_share: float = 0.35
     """Beside, the share of a follower of a follower's speed feed-forward taken from the
     chain's head rather than from its predecessor's command. Fed its predecessor's
@@ -641,14 +651,16 @@ class DefaultController:
         # w_cmd is the turn rate wanted; the robot adds its unseen drift to what it is sent.
         rot_pct = clamp((w_cmd - drift_f) / cfg.rad_s_per_pct, cfg.max_rotation_pct)
         w_cmd = rot_pct * cfg.rad_s_per_pct + drift_f
-        # A turn swings the predecessor along the follower's axis by w·arm. Beside, in a
-        # chain, only the predecessor's turn counts: the follower's own heading-in is a
-        # yaw of its frame that it undoes a moment later, and fed forward (its −14 % at a
-        # 42 cm arm is 59 % of speed) it set the chain's tail swinging (chain of 10
-        # beside, 20 seeds: runs over 3 cm 4 → 0; the pair, untouched, keeps its tuning).
+        # A turn swings the leader along the follower's axis by w·arm, and the speed
+        # feed-forward answers it. Beside, that is right for the leader's turn (the
+        # follower rides a concentric circle), but the follower's own heading correction
+        # is a yaw of its frame that it undoes a moment later: fed forward in full (its
+        # −14 % of turn at the 42 cm arm is 59 % of speed), a follower squaring up to a
+        # leader standing still drove off at −57 %, and set a chain's tail swinging.
         w_arm = w_cmd
-        if self._mode is FormationMode.BESIDE and inputs.head_command is not None:
-            w_arm = w_l
+        if self._mode is FormationMode.BESIDE:
+            own = 0.0 if inputs.head_command is not None else cfg.beside_own_turn_share
+            w_arm = w_l + own * abs(blend) * (w_cmd - w_l)
         feed_pct = (along_rate + w_arm * lateral_arm) / cfg.cm_s_per_pct
         distance = self._speed_terms(speed_error, feed_pct, inputs.dt_s)
         speed = round(clamp(distance.output, cfg.max_speed_pct))
