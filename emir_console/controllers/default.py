@@ -131,7 +131,9 @@ class DefaultConfig:
     follower's RMS gap; with the turn feed-forward of ``_track``): 0.2: 2 runs over 3 cm
     (worst 5.24); **0.35: none (worst 2.38 cm, p50 0.85)**; 0.5: 2 over (backing up,
     13.9 cm). 0 (10 seeds): 4 over, worst 4.95 cm; 0 without that fix, as before, 20
-    seeds: every course failed, 2 collisions."""
+    seeds: every course failed, 8 collisions. These were measured before the first
+    follower's own-turn share (``beside_own_turn_share``); with it, 0.35 leaves 3 runs
+    over 3 cm, all backing up (worst 7.72 cm, 4 loss events; p50 1.02)."""
     side_gap_gain_per_s: float = 0.6  # beside: rate the side-gap error is closed by heading in
     heading_max_deg: float = 10.0  # beside: largest heading used to close a side gap
     side_gap_ki_per_s2: float = 0.15
