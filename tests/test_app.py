@@ -644,7 +644,21 @@ async def test_ten_robots_each_get_a_row_on_screen_and_quit_stops_them_all(tmp_p
             assert formation.row  # one line per follower: nine fit beside the plots
             shown = formation.render().plain
             assert all(name in shown for name in names[1:])
-            before = await drive_the_leader(pilot, session, "b", "up", "up")
+            # Ten simulated robots on real links share two cores with the test runner:
+            # under load a link can go "reconnecting", and the formation breaks with every
+            # robot stopped, as it must (seen once in three CI runs). The operator then
+            # re-arms; so does the test, twice at most. Quitting is what is tested here.
+            before = None
+            for _attempt in range(3):
+                try:
+                    before = await drive_the_leader(pilot, session, "b", "up", "up")
+                    break
+                except AssertionError:
+                    snap = session.loop.snapshot
+                    if snap is None or snap.broken is None:
+                        raise
+                    await pilot.press("space")  # stop, as an operator would, then re-arm
+            assert before is not None, _why_still(session)
             await pilot.press("q")
         assert wait_for(
             lambda: all(n > before[name] for name, n in stops_received(session).items())
