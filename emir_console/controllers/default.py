@@ -219,6 +219,17 @@ class DefaultConfig:
         """Spin rate per % of rotation command (r = 100 % ≈ 156 °/s by default)."""
         return spin_rate_per_pct(self.wheel_speed_mps_at_100, self.track_m)
 
+    def filter_noise(
+        self, mode: FormationMode, *, calibrated: bool, follows_a_follower: bool
+    ) -> FilterNoise:
+        """The estimator's noise for a formation: behind, by the rangers' calibration;
+        beside, the flank prior, without curvature states for a follower of a follower."""
+        if mode is FormationMode.BEHIND:
+            return self.noise if calibrated else self.uncalibrated_noise
+        if mode is FormationMode.BESIDE and follows_a_follower:
+            return self.chain_beside_noise
+        return self.beside_noise
+
     def geometry(self, mode: FormationMode) -> PairGeometry:
         """The sensing geometry of ``mode``."""
         build = behind_geometry if mode is FormationMode.BEHIND else beside_geometry
@@ -378,12 +389,11 @@ class DefaultController:
         if inputs.mode is not self._mode:
             self.reset()
             self._mode = inputs.mode
-            if inputs.mode is FormationMode.BEHIND:
-                noise = cfg.noise if inputs.rangers_calibrated else cfg.uncalibrated_noise
-            else:
-                noise = cfg.beside_noise
-            if inputs.mode is FormationMode.BESIDE and inputs.head_command is not None:
-                noise = cfg.chain_beside_noise
+            noise = cfg.filter_noise(
+                inputs.mode,
+                calibrated=inputs.rangers_calibrated,
+                follows_a_follower=inputs.head_command is not None,
+            )
             self._filter = LeaderPoseFilter(cfg.geometry(inputs.mode), noise)
         flt = self._filter
         assert flt is not None
