@@ -140,7 +140,7 @@ class NoiseCorrectedRms:
             self.triples += 1
             self.sum_d2_sq += (c - 2 * b + a) ** 2
 
-    def gap(self) -> None:
+    def break_run(self) -> None:
         """An invalid sample: the next value starts a new run."""
         self._run.clear()
 
@@ -335,8 +335,7 @@ class FollowerMetrics:
             self._mode = mode
             self._filter = PairFilter(self.pairs.spacing_cm)
             self._in_place = None
-            self.gap_rms.gap()
-            self.plate_angle_rms.gap()
+            self._break_runs()
         self.samples += 1
         i1, i2 = self.pairs.pair(mode)
         s1, s2 = t.distances_cm[i1], t.distances_cm[i2]
@@ -369,8 +368,7 @@ class FollowerMetrics:
             self._untrusted_run += 1  # counted when the next trusted packet says how
         if not sample.valid:
             self.rejected[sample.why] += 1
-            self.gap_rms.gap()
-            self.plate_angle_rms.gap()
+            self._break_runs()
             return sample
         assert sample.gap_cm is not None and sample.plate_angle_deg is not None
         assert sample.raw is not None
@@ -380,6 +378,11 @@ class FollowerMetrics:
         self.gap_rms.add(sample.raw[0] - self.reference_gap_cm)
         self.plate_angle_rms.add(sample.raw[1])
         return sample
+
+    def _break_runs(self) -> None:
+        """No valid sample here: the noise estimate's runs of three start afresh."""
+        self.gap_rms.break_run()
+        self.plate_angle_rms.break_run()
 
     def _flush_untrusted(self) -> None:
         """Untrusted packets with no trusted one after them keep the last state."""
@@ -398,8 +401,7 @@ class FollowerMetrics:
         """The formation was switched off or broke: the next packet starts a new filter."""
         self._flush_untrusted()
         self._filter = None
-        self.gap_rms.gap()
-        self.plate_angle_rms.gap()
+        self._break_runs()
         self._loss_run = 0
         self._in_place = None
 

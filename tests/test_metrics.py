@@ -271,7 +271,7 @@ def test_noise_correction_keeps_a_moving_signal_and_breaks_at_invalid_samples() 
         truth.append(value)
         stats.add(value + rng.normal(0, 3.0))
         if k % 50 == 49:
-            stats.gap()
+            stats.break_run()
     true_rms = math.sqrt(sum(v * v for v in truth) / len(truth))
     assert stats.raw_rms == pytest.approx(math.hypot(true_rms, 3.0), rel=0.05)
     assert stats.rms == pytest.approx(true_rms, rel=0.05)
@@ -281,7 +281,7 @@ def test_noise_correction_keeps_a_moving_signal_and_breaks_at_invalid_samples() 
     for k in range(40):
         jumpy.add(0.0 if k < 20 else 30.0)
         if k == 19:
-            jumpy.gap()
+            jumpy.break_run()
     assert jumpy.noise_var == 0.0 and jumpy.rms == pytest.approx(30.0 / math.sqrt(2))
     # Too few runs of three to estimate the noise: the plain RMS, said so.
     short = NoiseCorrectedRms()
