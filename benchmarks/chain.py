@@ -23,8 +23,10 @@ from emir_console.formation import FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import load_script
 
-COURSES = ("straight", "stop_and_go", "gentle_curve", "s_curve", "sharp_turn", "reverse")
-COURSES_DIR = Path(__file__).resolve().parent / "courses"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from formation import COURSES, COURSES_DIR  # the standard courses: one list
+
 TARGET_RMS_CM = 3.0
 
 
