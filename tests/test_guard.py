@@ -74,35 +74,6 @@ def test_one_spiked_reading_does_not_stop_the_follower() -> None:
     assert twice[-1].speed_pct == 0
 
 
-def test_a_dip_after_a_flicker_is_no_closing_speed() -> None:
-    """18 → 17 → 8 cm: the 1 cm flicker before is no pace for a 9 cm dip to keep. Read as
-    a leader closing at 40 cm/s, it braked a follower to 0 for a step (robustness sweep,
-    about once a run). A ranger that closes at a steady pace is still slowed."""
-    dip = feed(Guard(), [{"bb": 18, "cc": 17}, {"bb": 17, "cc": 17}, {"bb": 8, "cc": 17}])
-    assert [r.speed_pct for r in dip] == [50, 50, 50]
-    steady = feed(Guard(), [{"bb": 27, "cc": 40}, {"bb": 23, "cc": 40}, {"bb": 19, "cc": 40}])
-    assert steady[-1].speed_pct < 50 and "bb closing" in steady[-1].actions[0]
-    # nor does a jump up first make a base for a closing speed (19 → 29 → 15)
-    back = feed(Guard(), [{"bb": 19, "cc": 19}, {"bb": 29, "cc": 19}, {"bb": 15, "cc": 19}])
-    assert back[-1].speed_pct == 50
-
-
-def test_a_spike_counts_only_as_near_as_a_second_source_bears_out() -> None:
-    """Riding at 14 cm, bb spikes to 7: its previous 14 is no agreement that 7 is true.
-    Nor is bb at 13 for aa spiking to 9. Both robots near, or one ranger near twice,
-    still count in full."""
-    spike = feed(Guard(), [{"bb": 14, "cc": 16}, {"bb": 7, "cc": 16}, {"bb": 14, "cc": 16}])
-    assert [r.speed_pct for r in spike] == [50, 50, 50]
-    corner = feed(Guard(), [{"bb": 13, "cc": 18}, {"aa": 9, "bb": 13, "cc": 18}])
-    # (aa near something bb does not see as near is still no reason to surge)
-    assert corner[-1].speed_pct > 0
-    assert not any(a.startswith(("slow", "stop")) for a in corner[-1].actions)
-    both = feed(Guard(), [{"bb": 14, "cc": 14}, {"bb": 11, "cc": 11}])
-    assert both[-1].speed_pct == 0
-    twice = feed(Guard(), [{"bb": 14, "cc": 16}, {"bb": 12, "cc": 16}, {"bb": 12, "cc": 16}])
-    assert twice[1].speed_pct == 50 and twice[2].speed_pct < 50
-
-
 def test_fold_back_a_near_reading_that_jumps_far_stays_a_hazard() -> None:
     """Closer than ~7 cm a Sharp reads farther: 11 → 40 cm in 0.2 s is fold-back, not a
     leader driving off at 145 cm/s; the ranger stays latched until that could be true."""

@@ -42,13 +42,6 @@ DRAWS = [
     ("reverse", "behind", 94485, 141985, 0.4, 4.8, 5.1, 10),
 ]
 
-PATH_FLOOR = {94485: 0.75}
-"""Per draw (by seed), a leader-path floor below issue 9's 80 %. Draw 118 sits on the
-edge of that open target (backing up, reverse behind is the one cell still short: 2 of
-216 sweep runs at 79 %): 82.6 % of its path while the guard took a lone ff spike for a
-closing obstacle at 9.6 s, 78.9 % once it no longer did. It is pinned here for its
-gap; a leader held back for seconds on the way still fails the floor."""
-
 
 def asked_path_m(rows, full_speed_mps: float) -> float:
     """What the script asks of the leader: Σ |Y| % · duration at its plant's top speed."""
@@ -94,8 +87,7 @@ def test_hard_course_on_a_varied_plant_holds_the_formation(
     assert truth["gap_error_cm"]["rms"] < 3.0
     # shaping is allowed, standing still is not
     leader = vary_params(vary, ("red", "blue"))["red"]
-    floor = PATH_FLOOR.get(seed, 0.8)
-    assert summary["leader_path_m"] >= floor * asked_path_m(rows, leader.full_speed_mps)
+    assert summary["leader_path_m"] >= 0.8 * asked_path_m(rows, leader.full_speed_mps)
 
 
 @pytest.mark.parametrize(

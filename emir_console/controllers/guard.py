@@ -86,9 +86,6 @@ class GuardConfig:
     """Within this, forward speed may not surge…"""
     near_rise_pct: float = 12.0
     """…above the robot's reported speed by more than this (per step)."""
-    confirm_slack_cm: float = 1.0
-    """A ranger's previous sample confirms a near reading up to this much farther (an
-    object closing in: 12 then 11 cm is near twice)."""
     time_to_contact_s: float = 0.6
     """Closing faster than (distance − stop_cm) / this: speed scaled by the time left."""
     closing_noise_cm_s: float = 4.0
@@ -97,10 +94,6 @@ class GuardConfig:
     """Faster than two robots can close on each other (2 × 30 cm/s + 10 %, and
     margin): a reading that shrinks faster than this jumped (a spike, or something
     swept into the beam) — no closing speed; the zones still judge how near it is."""
-    closing_agree: float = 1 / 3
-    """A closing speed is confirmed by the ranger's own previous pair of samples, or a
-    second ranger, closing at least this share as fast (a real approach keeps its pace
-    from one 5 Hz sample to the next, within the robots' acceleration)."""
     max_recede_cm_s: float = 35.0
     """Faster than any robot drives away (30 cm/s + 10 %): a near reading that grows
     faster than this since it was near is fold-back, not an object receding."""
@@ -137,9 +130,8 @@ class _Ranger:
     last_t_s: float | None = None
     prev_cm: int | None = None
     prev_t_s: float | None = None
-    closed_before_cm_s: float | None = None
-    """How fast the previous pair of samples showed this ranger closing in (None:
-    unknown or a jump; ≤ 0: it was not closing)."""
+    closed_before: bool = False
+    """The previous pair of samples showed this ranger closing in too."""
     latched: bool = False
     """Seen at or below fold_cm; near until it recedes continuously."""
     latched_cm: float = 0.0
@@ -169,7 +161,8 @@ class Guard:
     def _observe(self, now_s: float, tel: Telemetry) -> None:
         cfg = self.config
         for i, ranger in enumerate(self._rangers):
-            ranger.closed_before_cm_s = self._closing_cm_s(ranger)
+            closing = self._closing_cm_s(ranger)
+            ranger.closed_before = closing is not None and closing > 0
             ranger.prev_cm, ranger.prev_t_s = ranger.last_cm, ranger.last_t_s
             ranger.last_cm, ranger.last_t_s = tel.distances_cm[i], now_s
         for group in (cfg.front, cfg.rear, cfg.right):
@@ -202,41 +195,27 @@ class Guard:
             return None
         return float(max(reading, 0))
 
-    def _supported_cm(self, index: int, group: tuple[int, ...]) -> float | None:
-        """How near ranger ``index``'s reading is, as far as a second source bears it out.
-
-        As Nav2's ``min_points``: a reading counts only as near as its own previous
-        sample (less ``confirm_slack_cm``: an object closing in), or another ranger of
-        the same zone now, agrees it is — the larger of the reading and the nearer of
-        those two. One spike (14 → 7 → 14 cm) then counts
-        as 14, not 7; an object that stays near, or that two rangers see, counts in
-        full. (Taken at its face value, with any near second opinion, a lone 7 on a
-        follower riding at 14 cm braked it to 0 for a step; so did aa spiking to 9 next
-        to bb at 13.) None: the ranger reads nothing.
-        """
-        ranger = self._rangers[index]
-        if ranger.last_cm is None:
-            return None
-        now = self._near_value(ranger.last_cm)
-        if now is None:
-            return None
-        evidence = []
-        if ranger.prev_cm is not None:
-            before = self._near_value(ranger.prev_cm)
-            if before is not None:
-                evidence.append(before - self.config.confirm_slack_cm)
-        for other in group:
-            if other != index and self._rangers[other].last_cm is not None:
-                evidence.append(self._near_value(self._rangers[other].last_cm))  # type: ignore[arg-type]
-        seen = [e for e in evidence if e is not None]
-        if not seen:
-            return None
-        return max(now, min(seen))
-
     def _confirmed(self, index: int, group: tuple[int, ...], limit_cm: float) -> bool:
         """Ranger ``index`` reads at or below ``limit_cm``, and a second source agrees."""
-        supported = self._supported_cm(index, group)
-        return supported is not None and supported <= limit_cm
+        ranger = self._rangers[index]
+        if ranger.last_cm is None:
+            return False
+        now = self._near_value(ranger.last_cm)
+        if now is None or now > limit_cm:
+            return False
+        # Its own previous sample near as well (an object closing in), or a second
+        # ranger in the same zone now: not one spike.
+        if ranger.prev_cm is not None:
+            before = self._near_value(ranger.prev_cm)
+            if before is not None and before <= max(limit_cm + 1.0, self.config.slow_cm):
+                return True
+        for other in group:
+            if other == index or self._rangers[other].last_cm is None:
+                continue
+            value = self._near_value(self._rangers[other].last_cm)  # type: ignore[arg-type]
+            if value is not None and value <= limit_cm:
+                return True
+        return False
 
     def _limit(self, group: tuple[int, ...]) -> tuple[float, str | None]:
         """The largest fraction (0…1) of speed allowed toward ``group``, and why."""
@@ -252,11 +231,10 @@ class Guard:
             d = self._near_value(ranger.last_cm)
             if d is None:
                 continue
-            near = self._supported_cm(i, group)
-            if near is not None and near <= cfg.stop_cm:
+            if d <= cfg.stop_cm and self._confirmed(i, group, cfg.stop_cm):
                 return 0.0, f"stop: {name} reads {ranger.last_cm} cm"
-            if near is not None and near < cfg.slow_cm:
-                s = max(0.0, (near - cfg.stop_cm) / (cfg.slow_cm - cfg.stop_cm))
+            if d < cfg.slow_cm and self._confirmed(i, group, cfg.slow_cm):
+                s = max(0.0, (d - cfg.stop_cm) / (cfg.slow_cm - cfg.stop_cm))
                 if s < scale:
                     scale, why = s, f"slow {s:.0%}: {name} reads {ranger.last_cm} cm"
             closing = self._closing_cm_s(ranger)
@@ -264,7 +242,7 @@ class Guard:
                 closing is not None
                 and closing > 0
                 and d < cfg.range_max_cm
-                and self._closing_confirmed(i, group, closing)
+                and self._closing_confirmed(i, group)
             ):
                 time_left = (d - cfg.stop_cm) / closing
                 if time_left < cfg.time_to_contact_s:
@@ -274,26 +252,17 @@ class Guard:
                         why = f"slow {s:.0%}: {name} closing {closing:.0f} cm/s at {d:.0f} cm"
         return scale, why
 
-    def _closing_confirmed(self, index: int, group: tuple[int, ...], closing: float) -> bool:
-        """Closing in at ``closing`` cm/s is real when the same ranger closed at a like
-        speed over the sample pair before, or a second ranger closes in alike now.
-
-        One spike alone is a jump, then a jump back. "Like" is at least
-        ``closing_agree`` of the speed: a reading that dips 9 cm in one sample after a
-        1 cm flicker (17.8 → 16.8 → 8) is a spike, not a leader closing at 40 cm/s. Taken
-        as one, it braked a follower to 0 for a step and cost it 2-3 cm of gap, about
-        once a run (robustness sweep: 112 of the default's 300 guard steps)."""
-        cfg = self.config
-        floor = max(cfg.closing_agree * closing, 0.0)
-        before = self._rangers[index].closed_before_cm_s
-        if before is not None and before > 0 and before >= floor:
+    def _closing_confirmed(self, index: int, group: tuple[int, ...]) -> bool:
+        """Closing in is real when it went on over two sample pairs, or a second ranger
+        closes in too (one spike alone is a jump, then a jump back)."""
+        if self._rangers[index].closed_before:
             return True
         for other in group:
             if other != index:
-                second = self._closing_cm_s(self._rangers[other])
+                closing = self._closing_cm_s(self._rangers[other])
                 # A second ranger's whole-cm flicker is no confirmation: it must close
                 # by more than the noise allowance again (2 cm in a 5 Hz step).
-                if second is not None and second > max(cfg.closing_noise_cm_s, floor):
+                if closing is not None and closing > self.config.closing_noise_cm_s:
                     return True
         return False
 
