@@ -392,7 +392,7 @@ class DefaultController:
             noise = cfg.filter_noise(
                 inputs.mode,
                 calibrated=inputs.rangers_calibrated,
-                follows_a_follower=inputs.head_command is not None,
+                follows_a_follower=inputs.follows_a_follower,
             )
             self._filter = LeaderPoseFilter(cfg.geometry(inputs.mode), noise)
         flt = self._filter
@@ -650,14 +650,14 @@ class DefaultController:
             psi_des = blend * (side_p + side_i)
             heading_error = psi - psi_des
             heading_gain = cfg.heading_gain_per_s
-            if inputs.head_command is not None:
+            if inputs.follows_a_follower:
                 heading_gain = cfg.chain_heading_gain_per_s
             w_cmd = w_l + heading_gain * heading_error
             angle_error_deg = math.degrees(heading_error)
             angle_p = heading_gain * heading_error
             speed_error = x - ref_x  # along-track slip: leader ahead → speed up
             v_along = v_l
-            if inputs.head_command is not None:
+            if inputs.follows_a_follower:
                 v_along = v_l + cfg.chain_head_speed_share * (v_dir - v_l)
             along_rate, lateral_arm, turn_scale = v_along * math.cos(psi), y, 1.0
         # w_cmd is the turn rate wanted; the robot adds its unseen drift to what it is sent.
@@ -671,7 +671,7 @@ class DefaultController:
         # leader standing still drove off at −57 %, and set a chain's tail swinging.
         w_arm = w_cmd
         if self._mode is FormationMode.BESIDE:
-            own = 0.0 if inputs.head_command is not None else cfg.beside_own_turn_share
+            own = 0.0 if inputs.follows_a_follower else cfg.beside_own_turn_share
             w_arm = w_l + own * abs(blend) * (w_cmd - w_l)
         feed_pct = (along_rate + w_arm * lateral_arm) / cfg.cm_s_per_pct
         distance = self._speed_terms(speed_error, feed_pct, inputs.dt_s)

@@ -141,6 +141,11 @@ class FollowerInputs:
     """The follower's readings arrive corrected by its ranger calibration
     (``emir-console calibrate``): its pair's differential bias is small."""
 
+    @property
+    def follows_a_follower(self) -> bool:
+        """The predecessor is itself a follower (a chain of three or more)."""
+        return self.head_command is not None
+
 
 @dataclass(frozen=True)
 class FollowerCommand:
