@@ -71,13 +71,13 @@ MARK_START = "<!-- measurement:start -->"
 MARK_END = "<!-- measurement:end -->"
 
 
-def tasks() -> list[tuple[str, str, str, int, int | None]]:
+def tasks(vary_seeds: Sequence[int] = VARY_SEEDS) -> list[tuple[str, str, str, int, int | None]]:
     out: list[tuple[str, str, str, int, int | None]] = []
     for course in COURSES:
         for formation in FORMATIONS:
             for seed in NOMINAL_SEEDS:
                 out.append(("nominal", course, formation, seed, None))
-            for k, vary in enumerate(VARY_SEEDS):
+            for k, vary in enumerate(vary_seeds):
                 out.append(("varied, as measured", course, formation, 100 + k, vary))
                 out.append(("varied, calibrated", course, formation, 100 + k, vary))
     return out
@@ -237,7 +237,9 @@ def worst_runs(records: Sequence[dict[str, Any]], n: int = 6) -> list[str]:
     return lines
 
 
-def report(records: Sequence[dict[str, Any]], wall_s: float) -> tuple[list[str], list[str]]:
+def report(
+    records: Sequence[dict[str, Any]], wall_s: float, vary_seeds: Sequence[int] = VARY_SEEDS
+) -> tuple[list[str], list[str]]:
     checks = verdicts(records)
     rejected: dict[str, int] = {}
     for r in records:
@@ -256,7 +258,7 @@ def report(records: Sequence[dict[str, Any]], wall_s: float) -> tuple[list[str],
         f"`python benchmarks/measurement.py` — {len(records)} runs, {wall_s:.0f} s,"
         f" {datetime.date.today().isoformat()}. Every course in `benchmarks/courses/`,"
         f" both formations; nominal plants (seeds {', '.join(map(str, NOMINAL_SEEDS))}),"
-        f" varied plants (`--vary` {', '.join(map(str, VARY_SEEDS))}) as measured and"
+        f" varied plants (`--vary` {', '.join(map(str, vary_seeds))}) as measured and"
         " calibrated first (`--calibrate`). Definitions: docs/log-format.md.",
         "",
         *[f"- **{'PASS' if ok else 'FAIL'}** {text}" for ok, text in checks],
@@ -280,16 +282,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks.md")
     parser.add_argument("--no-out", action="store_true", help="leave the report alone")
     parser.add_argument("--json", type=Path, help="write every run's record here")
+    parser.add_argument(
+        "--vary-seeds",
+        default=",".join(map(str, VARY_SEEDS)),
+        help="plant-variation seeds, comma-separated (default %(default)s; others are"
+        " plants the figures were not tuned on)",
+    )
     args = parser.parse_args(argv)
     started = time.perf_counter()
-    todo = tasks()
+    try:
+        vary_seeds = tuple(int(v) for v in args.vary_seeds.split(","))
+    except ValueError:
+        parser.error(f"--vary-seeds {args.vary_seeds!r}: whole numbers, e.g. 11,33,58,207")
+    todo = tasks(vary_seeds)
     if args.jobs <= 1:
         records = [run_one(t) for t in todo]
     else:
         with multiprocessing.Pool(args.jobs) as pool:
             records = pool.map(run_one, todo, chunksize=2)
     wall_s = time.perf_counter() - started
-    term, md = report(records, wall_s)
+    term, md = report(records, wall_s, vary_seeds)
     print("\n".join(term))
     for line in group_rows(records):
         print(line)

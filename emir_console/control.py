@@ -215,6 +215,7 @@ class ControlLoop:
             self.config.calibration,
             self.config.sensors,
             lock=threading.Lock(),
+            flip_rotation=self.config.flip_rotation,
         )
         """The measured formation figures, fed every status packet while the formation is on."""
         for link in self.links:

@@ -27,6 +27,15 @@ both rangers of the pair are in range, have enough recent readings, and the
 newest reading is within a gate of the ranger's 5-reading median (a Sharp
 spike is not averaged in; it is counted as rejected).
 
+One beam past the plate's corner reads the leader's side, and its reading can
+be what the plate would give (a follower 7 cm to one side on a curve read a
+plausible gap at the plate angle of the wrong sign). The pair alone cannot
+tell; the two robots' own headings can (:class:`HeadingCheck`): the change of
+the plate angle must agree with the change of the leader's azimuth relative to
+the follower's. Where both azimuths move, a sample that disagrees by more than
+``HEADING_GATE_DEG`` is off the plate, and a steeply turned plate that agrees is
+accepted up to ``MAX_PLATE_ANGLE_CHECKED_DEG``.
+
 The RMS figures are corrected for the rangers' own noise (:class:`NoiseCorrectedRms`):
 a Sharp's readings at 17 cm wander by a few cm, and squared noise adds to the
 squared error, so a plain RMS reports the rangers' noise as the controller's
@@ -39,7 +48,7 @@ import contextlib
 import math
 import statistics
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from emir_console.calibration import RobotCalibration
@@ -71,6 +80,30 @@ one ray has passed its edge. The governor's tightest turn behind (R ≈ 1.14 m) 
 plate at 24° in formation; at 35° a follower backing up with a beam on the leader's
 side read the plate 31° the wrong way, and its measured gap erred 1.2 cm against truth
 (measurement.py, reverse behind, vary 207)."""
+MAX_PLATE_ANGLE_CHECKED_DEG = 45.0
+"""The plate-angle limit where the robots' headings confirm the angle (a follower
+backing up behind sat in formation with its leader's plate turned 34°)."""
+HEADING_GATE_DEG = 10.0
+"""A plate angle further than this from the one the two robots' azimuths imply (after
+the tracked offset) is not the plate's: one beam reads the leader's side. The azimuth's
+2° steps and the filtered plate angle's noise (a few degrees at 1 cm steps) stay inside
+it; a beam on the side read 17–21° off."""
+HEADING_OFFSET_GAIN = 0.3
+"""Per agreeing sample, the share of its disagreement the offset between plate angle and
+azimuth difference takes up…"""
+HEADING_OFFSET_SLEW_DEG = 1.0
+"""…but at most this many degrees per sample (10°/s at 10 Hz). The azimuths drift apart
+by up to 4–5°/s at speed (an unseen wheel mismatch of 4 %: the encoders' heading is not
+the ground's), which the offset follows; a beam sliding onto the leader's side moves the
+plate angle at 25°/s, which it does not."""
+HEADING_INIT_SAMPLES = 5
+"""Valid samples whose median residual starts the offset (one noisy sample does not)."""
+HEADING_REINIT_SAMPLES = 20
+"""Disagreeing samples in a row after which the offset is taken afresh (a bad start,
+or an azimuth zeroed mid-run, is 2 s of samples called off the plate, not a run)."""
+AZIMUTH_LIVE_DEG = 4.0
+"""A robot's azimuth is used once it has moved this far from its first reading: a
+firmware that leaves the field at 0 (the manual's table calls it reserved) never is."""
 UNTRUSTED = ("spike", "settling")
 """Samples that say nothing about the formation: left out of the gap and plate angle,
 and counted in time in formation in the state the next trusted sample shows. The other invalid ones
@@ -266,21 +299,75 @@ class _RangerWindow:
         return statistics.median(recent[-MEDIAN_OF:]), ""
 
 
+def _wrap_deg(angle_deg: float) -> float:
+    return (angle_deg + 180.0) % 360.0 - 180.0
+
+
+class HeadingCheck:
+    """Does a plate angle agree with the robots' own headings?
+
+    The plate angle is the leader's heading relative to the follower's, seen by the
+    rangers; the difference of the two robots' azimuths is the same angle from their
+    encoders, off by a start offset and a slow drift (a wheel mismatch the encoders
+    do not see). The offset is tracked from the samples that agree, so only the
+    fast disagreement is judged: a beam that slid off the plate's corner onto the
+    leader's side moves the plate angle by 15–20° in half a second while the
+    headings say the robots did not turn.
+    """
+
+    def __init__(self) -> None:
+        self.offset_deg: float | None = None
+        self._recent: deque[float] = deque(maxlen=HEADING_INIT_SAMPLES)
+        self._misfits = 0
+
+    def verdict(self, plate_angle_deg: float, relative_heading_deg: float | None) -> bool | None:
+        """True: agrees; False: does not (off the plate); None: cannot say yet."""
+        if relative_heading_deg is None:
+            return None
+        residual = _wrap_deg(plate_angle_deg - relative_heading_deg)
+        if self.offset_deg is None:
+            if abs(plate_angle_deg) <= MAX_PLATE_ANGLE_DEG:
+                self._recent.append(residual)
+                if len(self._recent) == HEADING_INIT_SAMPLES:
+                    self.offset_deg = statistics.median(self._recent)
+            return None
+        self._recent.append(residual)
+        error = _wrap_deg(residual - self.offset_deg)
+        if abs(error) <= HEADING_GATE_DEG:
+            step = HEADING_OFFSET_GAIN * error
+            step = max(-HEADING_OFFSET_SLEW_DEG, min(HEADING_OFFSET_SLEW_DEG, step))
+            self.offset_deg = _wrap_deg(self.offset_deg + step)
+            self._misfits = 0
+            return True
+        self._misfits += 1
+        if self._misfits >= HEADING_REINIT_SAMPLES:
+            # Disagreeing this long is a wrong offset, not a beam on the leader's side.
+            self.offset_deg = statistics.median(self._recent)
+            self._misfits = 0
+        return False
+
+
 class PairFilter:
     """Filters one follower's formation pair, packet by packet."""
 
     def __init__(self, spacing_cm: float) -> None:
         self.spacing_cm = spacing_cm
         self._windows = (_RangerWindow(), _RangerWindow())
+        self.heading = HeadingCheck()
 
-    def add(self, s1: float, s2: float) -> PairSample:
+    def add(self, s1: float, s2: float, relative_heading_deg: float | None = None) -> PairSample:
+        """One packet's pair; ``relative_heading_deg`` is the leader's azimuth less the
+        follower's, where both are known to move (None: the plate angle is unchecked)."""
         (v1, why1), (v2, why2) = self._windows[0].add(s1), self._windows[1].add(s2)
         if v1 is None or v2 is None:
             # The worst reason names the sample: a spike beats settling beats out of range.
             reasons = {why1, why2}
             why = next(w for w in ("spike", "settling", "out of range") if w in reasons)
             return PairSample(None, None, False, why)
-        if abs(v2 - v1) > self.spacing_cm * math.tan(math.radians(MAX_PLATE_ANGLE_DEG)):
+        plate_angle_deg = math.degrees(math.atan2(v2 - v1, self.spacing_cm))
+        agrees = self.heading.verdict(plate_angle_deg, relative_heading_deg)
+        limit_deg = MAX_PLATE_ANGLE_CHECKED_DEG if agrees else MAX_PLATE_ANGLE_DEG
+        if agrees is False or abs(plate_angle_deg) > limit_deg:
             return PairSample(None, None, False, "off the plate")
         measured = _gap_and_angle(v1, v2, self.spacing_cm)
         raw = _gap_and_angle(s1, s2, self.spacing_cm)
@@ -327,8 +414,12 @@ class FollowerMetrics:
     truth_loss_events: int = 0
     _truth_lost: bool = False
 
-    def add_telemetry(self, t: Telemetry, mode: FormationMode) -> PairSample:
-        """One status packet (calibrated, if the robot is) received while ``mode`` was on."""
+    def add_telemetry(
+        self, t: Telemetry, mode: FormationMode, relative_heading_deg: float | None = None
+    ) -> PairSample:
+        """One status packet (calibrated, if the robot is) received while ``mode`` was on;
+        ``relative_heading_deg``: the predecessor's azimuth less this robot's, where both
+        move (see :class:`HeadingCheck`)."""
         if mode is not self._mode or self._filter is None:
             # A new formation uses another pair: its filter starts afresh.
             self._flush_untrusted()
@@ -345,7 +436,7 @@ class FollowerMetrics:
         self._loss_run = self._loss_run + 1 if losing else 0
         if self._loss_run == LOSS_MIN_SAMPLES:
             self.loss_events += 1
-        sample = self._filter.add(s1, s2)
+        sample = self._filter.add(s1, s2, relative_heading_deg)
         self.latest = sample
         if sample.why not in UNTRUSTED:
             # This packet says where the follower is.
@@ -465,7 +556,10 @@ class RunFigures:
     """Every follower's figures, fed status packets as they arrive.
 
     ``calibration`` corrects the packets first, exactly as the control loop
-    corrects what its controllers see. ``lock`` guards every call when packets
+    corrects what its controllers see; ``flip_rotation`` names the robots whose
+    azimuth turns the other way (as the loop turns them back). Follower k's
+    predecessor is robot k − 1: its latest azimuth, less the follower's, checks
+    the follower's plate angle. ``lock`` guards every call when packets
     come from reader threads while a UI reads the figures (the control loop
     passes a ``threading.Lock``; this module stays free of threads).
     """
@@ -476,9 +570,14 @@ class RunFigures:
         calibration: Mapping[str, RobotCalibration] | None = None,
         pairs: SensorPairs | None = None,
         lock: contextlib.AbstractContextManager[object] | None = None,
+        flip_rotation: Collection[str] = (),
     ) -> None:
         self.robots = list(robots)
         self.calibration = dict(calibration or {})
+        self.flip_rotation = frozenset(flip_rotation)
+        self._azimuth_deg: dict[str, float] = {}
+        self._azimuth_first_deg: dict[str, float] = {}
+        self._azimuth_live: set[str] = set()
         pairs = pairs or SensorPairs()
         self.followers = {name: FollowerMetrics(name, pairs=pairs) for name in self.robots[1:]}
         self._lock = lock if lock is not None else contextlib.nullcontext()
@@ -487,17 +586,33 @@ class RunFigures:
         self, robot: str, t: Telemetry, formation: FormationMode, broken: bool = False
     ) -> PairSample | None:
         """A status packet from ``robot`` (as sent) while ``formation`` was on, or not."""
-        metrics = self.followers.get(robot)
-        if metrics is None:
-            return None
         with self._lock:
+            self._note_azimuth(robot, t.azimuth_deg)
+            metrics = self.followers.get(robot)
+            if metrics is None:
+                return None
             if formation is FormationMode.OFF or broken:
                 metrics.formation_off()
                 return None
             calibration = self.calibration.get(robot)
             if calibration is not None:
                 t = calibration.correct(t)
-            return metrics.add_telemetry(t, formation)
+            return metrics.add_telemetry(t, formation, self._relative_heading(robot))
+
+    def _note_azimuth(self, robot: str, azimuth_deg: float) -> None:
+        if robot in self.flip_rotation:
+            azimuth_deg = (360.0 - azimuth_deg) % 360.0
+        self._azimuth_deg[robot] = azimuth_deg
+        first = self._azimuth_first_deg.setdefault(robot, azimuth_deg)
+        if abs(_wrap_deg(azimuth_deg - first)) >= AZIMUTH_LIVE_DEG:
+            self._azimuth_live.add(robot)
+
+    def _relative_heading(self, follower: str) -> float | None:
+        """The predecessor's azimuth less the follower's, once both have moved."""
+        predecessor = self.robots[self.robots.index(follower) - 1]
+        if not {follower, predecessor} <= self._azimuth_live:
+            return None
+        return _wrap_deg(self._azimuth_deg[predecessor] - self._azimuth_deg[follower])
 
     def add_truth(self, robot: str, truth: TruthSample) -> None:
         metrics = self.followers.get(robot)

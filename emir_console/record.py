@@ -269,6 +269,14 @@ def pose_is_complete(record: dict[str, Any]) -> bool:
     )
 
 
+def header_flip_rotation(header: dict[str, Any], path: str | Path) -> tuple[str, ...]:
+    """The robots whose rotation (and azimuth) the logged run turned back."""
+    names = (header.get("config") or {}).get("flip_rotation") or []
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise LogError(f"{path}:1: the header's flip_rotation must be a list of robot names")
+    return tuple(names)
+
+
 def header_calibration(header: dict[str, Any], path: str | Path) -> dict[str, RobotCalibration]:
     """The ranger calibration a logged run used (its header's config), validated."""
     tables = (header.get("config") or {}).get("calibration") or {}

@@ -21,7 +21,13 @@ from emir_console.joystick import JoystickReading
 from emir_console.link_types import LinkState, LinkStats
 from emir_console.metrics import MeasuredView, RunFigures
 from emir_console.protocol import PacketError, Telemetry, decode_packet
-from emir_console.record import LogError, header_calibration, read_header, read_log
+from emir_console.record import (
+    LogError,
+    header_calibration,
+    header_flip_rotation,
+    read_header,
+    read_log,
+)
 from emir_console.snapshot import Event, LoopSnapshot, RobotView, battery_band
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
@@ -77,7 +83,9 @@ class RecordedRun:
         run = cls(path, robots, str(header.get("source", "")))
         run.telemetry = {name: ([], []) for name in robots}
         run.calibration = header_calibration(header, path)
-        figures = run.figures = RunFigures(robots, run.calibration)
+        figures = run.figures = RunFigures(
+            robots, run.calibration, flip_rotation=header_flip_rotation(header, path)
+        )
         formation, broken = FormationMode.OFF, False
         for number, record in enumerate(records, start=2):
             kind, t = record["type"], record.get("t")

@@ -8,7 +8,7 @@ from typing import Any
 from emir_console.formation import FormationMode
 from emir_console.metrics import RunFigures, TruthSample
 from emir_console.protocol import PacketError, Telemetry, decode_packet
-from emir_console.record import LogError, header_calibration, read_log
+from emir_console.record import LogError, header_calibration, header_flip_rotation, read_log
 
 
 def summarise_log(path: str | Path) -> dict[str, Any]:
@@ -18,7 +18,11 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
     if header is None or header.get("type") != "header":
         raise LogError(f"{str(path)!r}: no header line; not an emir-console log")
     robots = [str(r) for r in header.get("robots", [])]
-    figures = RunFigures(robots, header_calibration(header, path))
+    figures = RunFigures(
+        robots,
+        header_calibration(header, path),
+        flip_rotation=header_flip_rotation(header, path),
+    )
     formation = FormationMode.OFF
     broken = None
     steps = 0
@@ -42,7 +46,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
             broken = record.get("broken")
         elif kind == "telemetry":
             robot = str(record.get("robot"))
-            if robot not in figures.followers:
+            if robot not in figures.robots:
                 continue
             try:
                 frame = decode_packet(record["raw"], verify_checksum=False)

@@ -261,6 +261,8 @@ class Session:
                     "turn_limit_pct": self.options.mapping.turn_limit_pct,
                     # A replay corrects the logged raw packets as the loop did.
                     "calibration": calibrations_record(self.options.calibration),
+                    # …and turns back the azimuths of robots that turn the other way.
+                    "flip_rotation": list(self.options.flip_rotation),
                 },
             )
             return path

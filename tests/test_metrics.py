@@ -29,7 +29,9 @@ from emir_console.replay import summarise_log
 BEHIND = FormationMode.BEHIND
 
 
-def status(bb: float, cc: float, dd: float = 80, ee: float = 80) -> Telemetry:
+def status(
+    bb: float, cc: float, dd: float = 80, ee: float = 80, azimuth_deg: float = 0.0
+) -> Telemetry:
     return Telemetry(
         distances_cm=(80, bb, cc, dd, ee, 80),
         battery_v=12.3,
@@ -39,7 +41,7 @@ def status(bb: float, cc: float, dd: float = 80, ee: float = 80) -> Telemetry:
         right_pwm_pct=0,
         mode=Mode.MOVE,
         digital_inputs=0,
-        azimuth_deg=0.0,
+        azimuth_deg=azimuth_deg % 360.0,
     )
 
 
@@ -109,6 +111,90 @@ def test_a_ray_past_the_plates_edge_is_not_read_as_a_turned_plate() -> None:
     for _ in range(3):
         sample = f.add(17, 22)  # 19.7°: a turned plate
     assert sample.valid and sample.plate_angle_deg == pytest.approx(19.65, abs=0.01)
+
+
+def plate_readings(plate_angle_deg: float, gap_cm: float = 17.0) -> tuple[int, int]:
+    """The (bb, cc) whole-cm readings of a plate turned by this much at this gap."""
+    half = 7.0 * math.tan(math.radians(plate_angle_deg))
+    return round(gap_cm - half), round(gap_cm + half)
+
+
+def curve_with_drifting_azimuths(figures: RunFigures, seconds: float, drift_deg_s: float):
+    """A follower trailing its leader round a curve at 10 Hz: the leader turned 12°
+    relative, both azimuths turning at 20°/s, the follower's encoders drifting from the
+    ground by ``drift_deg_s`` (an unseen wheel mismatch). Yields each packet's sample."""
+    for k in range(int(seconds * 10)):
+        t = k / 10
+        leader_az = 20.0 * t + 12.0
+        follower_az = 20.0 * t - drift_deg_s * t
+        figures.add_status("red", status(80, 80, azimuth_deg=leader_az), BEHIND)
+        bb, cc = plate_readings(12.0)
+        yield figures.add_status("blue", status(bb, cc, azimuth_deg=follower_az), BEHIND)
+
+
+def test_a_plate_angle_the_headings_agree_with_is_kept_through_encoder_drift() -> None:
+    figures = RunFigures(["red", "blue"])
+    samples = list(curve_with_drifting_azimuths(figures, 20.0, drift_deg_s=4.0))
+    # 80° of drift over the run: the offset follows it; nothing is called off the plate.
+    assert figures.followers["blue"].rejected["off the plate"] == 0
+    assert all(s.valid for s in samples[3:])
+
+
+def test_a_beam_slid_onto_the_leaders_side_is_off_the_plate_by_the_headings() -> None:
+    """A follower 7 cm to one side on a curve: bb slides past the plate's corner onto
+    the leader's side and reads 19 cm, not 15. The pair then reads a plausible gap and a
+    plate turned −5° where the leader is turned +12°; the rangers alone cannot tell, but
+    the robots' azimuths say nothing turned."""
+    figures = RunFigures(["red", "blue"])
+    list(curve_with_drifting_azimuths(figures, 5.0, drift_deg_s=0.6))
+    cc = plate_readings(12.0)[1]
+    whys = []
+    for k in range(12):
+        t = 5.0 + k / 10
+        figures.add_status("red", status(80, 80, azimuth_deg=20.0 * t + 12.0), BEHIND)
+        sample = figures.add_status("blue", status(19, cc, azimuth_deg=19.4 * t), BEHIND)
+        whys.append(sample.why)
+    # The jump first looks like a spike (counted as what follows), then off the plate.
+    assert whys[-8:] == ["off the plate"] * 8
+    # Without azimuths (a firmware that leaves kk at 0) the same readings pass as a plate.
+    blind = FollowerMetrics("blue")
+    for _ in range(50):
+        blind.add_telemetry(status(*plate_readings(12.0)), BEHIND)
+    for _ in range(12):
+        sample = blind.add_telemetry(status(19, cc), BEHIND)
+    assert sample.valid and sample.plate_angle_deg == pytest.approx(-4.09, abs=0.01)
+
+
+def test_a_flipped_robots_azimuth_is_turned_back_before_the_check() -> None:
+    """A robot whose rotation is flipped reports its azimuth the other way round: turned
+    back (as the loop turns it back), the side-slid beam is still caught."""
+    figures = RunFigures(["red", "blue"], flip_rotation=["blue"])
+    cc = plate_readings(12.0)[1]
+    whys = []
+    for k in range(62):
+        t = k / 10
+        figures.add_status("red", status(80, 80, azimuth_deg=20.0 * t + 12.0), BEHIND)
+        bb = plate_readings(12.0)[0] if k < 50 else 19
+        sample = figures.add_status("blue", status(bb, cc, azimuth_deg=-20.0 * t), BEHIND)
+        whys.append(sample.why)
+    # Taken as it came, the follower would seem to turn against its leader at 40°/s and
+    # every sample would be off the plate: turned back, only the slid beam's are.
+    assert set(whys[10:50]) == {""}
+    assert whys[-8:] == ["off the plate"] * 8
+
+
+def test_a_steep_plate_the_headings_confirm_is_kept_past_the_unchecked_limit() -> None:
+    """Backing up, a follower sat in formation with its leader's plate turned 34°: past
+    the 30° that two readings alone are trusted to, but its azimuths confirm it."""
+    checked, unchecked = RunFigures(["red", "blue"]), RunFigures(["red", "blue"])
+    for k in range(40):
+        relative = min(34.0, k)  # the leader turns away over 3.4 s, then holds
+        bb, cc = plate_readings(relative)
+        checked.add_status("red", status(80, 80, azimuth_deg=relative + 2 * k), BEHIND)
+        last = checked.add_status("blue", status(bb, cc, azimuth_deg=2 * k), BEHIND)
+        unchecked.add_status("blue", status(bb, cc), BEHIND)
+    assert last.valid and last.plate_angle_deg == pytest.approx(34.0, abs=2.0)  # whole cm
+    assert unchecked.followers["blue"].latest.why == "off the plate"
 
 
 def test_time_in_formation_lags_the_truth_symmetrically() -> None:

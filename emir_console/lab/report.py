@@ -38,6 +38,7 @@ from emir_console.protocol import PacketError, Telemetry, decode_packet
 from emir_console.record import (
     LogError,
     header_calibration,
+    header_flip_rotation,
     pose_is_complete,
     read_header,
     read_log,
@@ -86,7 +87,11 @@ class RunSeries:
         records = iter(records)
         header, robots = read_header(records, path)
         run = cls(robots, header)
-        figures = RunFigures(robots, header_calibration(header, path))
+        figures = RunFigures(
+            robots,
+            header_calibration(header, path),
+            flip_rotation=header_flip_rotation(header, path),
+        )
         formation, broken = FormationMode.OFF, False
         off_since: float | None = None
         last_t = 0.0
