@@ -6,7 +6,7 @@ from what happened: every course in ``benchmarks/courses/`` (the six standard on
 and the hard ones), both formations, on
 
 * **nominal** plants (three simulator seeds),
-* **varied** plants (``--vary``, four seeds), measured as they are, and
+* **varied** plants (``--vary``, ten seeds), measured as they are, and
 * the same varied plants **calibrated** first (``run --calibrate``: the rangers
   measured at the reference gap, the corrections used by the controllers and the
   figures alike).
@@ -61,8 +61,10 @@ from emir_console.joystick import LeaderMapping
 FORMATIONS = ("behind", "beside")
 ROBOTS = ("red", "blue")
 NOMINAL_SEEDS = (1, 2, 3)
-VARY_SEEDS = (11, 33, 58, 207)
-"""Plant-variation seeds; each runs with simulator seed 100 + its index."""
+VARY_SEEDS = (11, 33, 58, 207, 5, 71, 123, 314, 901, 2027)
+"""Plant-variation seeds; each runs with simulator seed 100 + its index. The figures were
+tuned on the first four (sessions 8–12); the other six were added once the heading check
+had been tuned, to show what the first four hid."""
 GROUPS = ("nominal", "varied, as measured", "varied, calibrated")
 TARGET_GAP_CM = 0.5
 TARGET_PLATE_DEG = 2.0
