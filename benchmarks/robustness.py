@@ -13,7 +13,7 @@ The figures are ground truth from the simulator, through
 :func:`emir_console.headless.run_simulated` on the virtual clock. The targets
 (PASS/FAIL) apply to the default controller with the guard on, in every run.
 
-Run: ``python benchmarks/robustness.py [--quick] [--runs 216] [--seed 0] [--jobs 2]
+Run: ``python benchmarks/robustness.py [--quick] [--runs 648] [--seed 0] [--jobs 2]
 [--out docs/benchmarks.md] [--json FILE] [--nominal-plants]``; one run:
 ``python benchmarks/robustness.py --rerun INDEX [--seed 0] [--controller thesis] [--no-guard]``
 (``--rerun`` prints that run's record as JSON; ``--no-out`` leaves the report alone).
@@ -69,7 +69,10 @@ START_GAP_CM = 5.0
 START_LATERAL_CM = 5.0
 START_HEADING_DEG = 15.0
 """Start offsets are drawn uniformly within ± these."""
-DEFAULT_RUNS = 12 * len(CELLS)
+DEFAULT_RUNS = 36 * len(CELLS)
+"""648 draws. The controller was tuned, session by session, on the first 216 (12 per
+cell): on them no run was over 3 cm, on the 432 after them 14 were. A yardstick the
+tuning has not seen is the one to report."""
 QUICK_RUNS = len(CELLS)
 
 TARGET_GAP_MAX_CM = 3.0
