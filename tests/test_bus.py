@@ -274,14 +274,15 @@ def test_a_watcher_finds_the_driver_when_it_comes_back() -> None:
 def _acl_config(tmp_path: Path, *, watchers_may_estop: bool = True) -> Path:
     """The lab-network example of docs/bus.md, with its password file in tmp_path."""
     text = (ROOT / "docs" / "bus-acl.json5").read_text(encoding="utf-8")
-    if not watchers_may_estop:  # as docs/bus.md says: add the rule to the policy
-        policy = '{ rules: ["driver-only"], subjects: ["watchers"] }'
+    if not watchers_may_estop:  # as docs/bus.md says: drop the rule from the policy
+        policy = '{ rules: ["watch", "receive", "estop"], subjects: ["watchers"] }'
         assert policy in text
-        text = text.replace(
-            policy, '{ rules: ["driver-only", "no-estop"], subjects: ["watchers"] }'
-        )
+        text = text.replace(policy, '{ rules: ["watch", "receive"], subjects: ["watchers"] }')
     users = tmp_path / "bus-users.txt"
-    users.write_text("driver:drive-secret\nobserver:watch-secret\n", encoding="utf-8")
+    users.write_text(
+        "driver:drive-secret\nobserver:watch-secret\nstudent:student-secret\n",
+        encoding="utf-8",
+    )
     path = tmp_path / "bus-acl.json5"
     path.write_text(text.replace("/etc/emir-console/bus-users.txt", str(users)), "utf-8")
     return path
@@ -343,6 +344,44 @@ def test_the_acl_lets_only_the_driver_publish_and_watchers_estop(tmp_path: Path)
         assert wait_for(lambda: heard == ["emir/lab/estop"], 5.0), heard
     finally:
         watcher.close()
+        publisher.close()
+
+
+def test_the_acl_denies_a_logged_in_user_it_does_not_name(tmp_path: Path) -> None:
+    """A user with a valid password whom no policy names (not a listed watcher) can
+    neither publish nor stop the fleet, and is told nothing: deny by default."""
+    endpoint = free_endpoint()
+    estops: list[str] = []
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
+                   password="drive-secret"),
+        on_estop=estops.append,
+    ).start()  # fmt: skip
+    heard: list[str] = []
+    publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
+    student = BusWatcher(
+        BusOptions(connect=(endpoint,), user="student", password="student-secret"),
+        console="student-pc",
+    ).start()
+    observer = BusWatcher(
+        BusOptions(connect=(endpoint,), user="observer", password="watch-secret"),
+        console="observer-pc",
+    ).start()
+    try:
+        assert student.wait_connected(5.0) is None  # it logs in…
+        assert wait_for(lambda: observer.state().driver is not None, 5.0)
+        student._session.put("emir/lab/robots/red/telemetry", b"{}")
+        student._session.put("emir/lab/formation", b"{}")
+        student.estop()
+        # …but its puts never reach the driver, and it never sees the driver either,
+        # while the listed observer beside it does.
+        assert not wait_for(lambda: bool(heard) or bool(estops), 1.5), (heard, estops)
+        assert student.state().driver is None
+        observer.estop()
+        assert wait_for(lambda: estops == ["observer-pc"], 5.0)
+    finally:
+        student.close()
+        observer.close()
         publisher.close()
 
 
