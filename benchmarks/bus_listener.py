@@ -1,6 +1,11 @@
 """A watcher in a process of its own, for the benchmarks: what arrives, and how late.
 
-Usage: python benchmarks/bus_listener.py ENDPOINT   (reads stdin; at EOF prints one
+With ``--flood``, it floods instead: it declares and drops liveliness tokens under
+the fleet's ``consoles/`` key as fast as it can (every one reaches the driving console's
+callback, in the console's process) and puts on a robot's command key (which the
+console does not accept), until stdin's EOF; it then prints ``{"flood": [tokens, puts]}``.
+
+Usage: python benchmarks/bus_listener.py ENDPOINT [--flood]  (reads stdin; at EOF prints one
 JSON line {kind: [messages, p50_ms, p99_ms, max_ms]} per key's last segment: telemetry,
 command, formation, events). The latency is this process's CLOCK_MONOTONIC at arrival
 minus the time the console stamped on the message (``t``; a snapshot's ``t_s``, the start
@@ -22,13 +27,41 @@ def quantile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else math.nan
 
 
-def main(endpoint: str) -> None:
+def flood(session) -> None:
+    import threading
+
+    done = threading.Event()
+    counts = [0, 0]
+
+    def run() -> None:
+        payload = b"x" * 512
+        while not done.is_set():
+            token = session.liveliness().declare_token(f"emir/lab/consoles/flood-{counts[0]}.watch")
+            token.undeclare()
+            counts[0] += 1
+            for _ in range(10):
+                session.put("emir/lab/robots/e00/command", payload)
+                counts[1] += 1
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    sys.stdin.read()
+    done.set()
+    thread.join(5.0)
+    print(json.dumps({"flood": counts}), flush=True)
+    session.close()
+
+
+def main(endpoint: str, flooding: bool = False) -> None:
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps([endpoint]))
     session = zenoh.open(config)
+    if flooding:
+        flood(session)
+        return
     counts: dict[str, int] = {}
     late_ms: dict[str, list[float]] = {}
 
@@ -57,4 +90,4 @@ def main(endpoint: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], flooding="--flood" in sys.argv[2:])

@@ -21,8 +21,19 @@ With ``--bus`` every case runs twice in the same invocation, without and with
 the fleet bus (a publisher on loopback, and a subscriber in another process
 counting what arrives), so that the bus's cost to the loop is a ratio
 measured minutes apart on the same machine. The bus must not slow the loop.
+``--bus-faults`` adds three runs per case, each with the bus on and failing:
+
+* **stalled** — the subscriber process is stopped (SIGSTOP) 2 s in, for good: a
+  peer that hangs with its connection open, so what the console sends it backs up;
+* **absent** — no peer at all, and the console also told to connect to an endpoint
+  where nothing listens (Zenoh retries it in the background);
+* **flooded** — a second process floods the bus: liveliness tokens declared and
+  dropped as fast as it can, each one delivered to the console's own callback, and
+  puts on a command key the console does not accept; the subscriber watches as in
+  the healthy run.
 
 Usage: python benchmarks/loop_timing.py [--seconds 30] [--case 10x5 --case 3x20] [--bus]
+[--bus-faults]
 """
 
 from __future__ import annotations
@@ -80,30 +91,46 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[k]
 
 
-def subscriber(endpoint: str) -> subprocess.Popen:
+def subscriber(endpoint: str, *extra: str) -> subprocess.Popen:
     """A watcher in another process (bus_listener.py): it reports at stdin's EOF."""
     return subprocess.Popen(
-        [sys.executable, str(Path(__file__).with_name("bus_listener.py")), endpoint],
+        [sys.executable, str(Path(__file__).with_name("bus_listener.py")), endpoint, *extra],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
     )
 
 
-def run_case(
-    robots: int, rate_hz: float, seconds: float, base_port: int, bus: bool = False
-) -> dict:
+BUS_MODES = ("off", "on", "stalled", "absent", "flooded")
+
+
+def run_case(robots: int, rate_hz: float, seconds: float, base_port: int, bus: str = "off") -> dict:
     names = [f"e{k:02d}" for k in range(robots)]
     proc, urls = serve(names, base_port)
     bus_options = None
     listener = None
+    flooder = None
+    stopper = None
     stats_seen: list = []
-    if bus:
+    if bus != "off":
         from emir_console.bus import BusOptions, BusPublisher
 
         endpoint = f"tcp/127.0.0.1:{base_port + 90}"
-        bus_options = BusOptions(listen=(endpoint,))
-        listener = subscriber(endpoint)
+        if bus == "absent":  # nobody there: and one endpoint it cannot reach
+            bus_options = BusOptions(
+                listen=(endpoint,), connect=(f"tcp/127.0.0.1:{base_port + 91}",)
+            )
+        else:
+            bus_options = BusOptions(listen=(endpoint,))
+            listener = subscriber(endpoint)
+        if bus == "flooded":
+            flooder = subscriber(endpoint, "--flood")
+        if bus == "stalled":
+            import signal
+            import threading
+
+            stopper = threading.Timer(2.0, lambda: listener.send_signal(signal.SIGSTOP))
+            stopper.start()
         real_close = BusPublisher.close
 
         def close_and_keep(self, timeout_s: float = 1.0) -> None:
@@ -139,16 +166,27 @@ def run_case(
         )
     finally:
         control.ControlLoop.step_safely = real_step
-        if bus:
+        if bus != "off":
             BusPublisher.close = real_close
         proc.terminate()
         proc.wait(timeout=5)
     received = None
+    flood_sent = None
+    if stopper is not None:
+        stopper.cancel()
+        if listener is not None:  # a stopped peer reports nothing: it is not asked to
+            listener.kill()
+            listener.wait(timeout=5)
+            listener = None
     if listener is not None:
         out, _ = listener.communicate("", timeout=10)
         lines = out.strip().splitlines()
         report = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {}
         received = {kind: figures[0] for kind, figures in report.items()}
+    if flooder is not None:
+        out, _ = flooder.communicate("", timeout=10)
+        lines = out.strip().splitlines()
+        flood_sent = json.loads(lines[-1]).get("flood") if lines else None
     period = 1.0 / rate_hz
     gaps = [b - a for a, b in itertools.pairwise(starts)]
     jitter_ms = [abs(g - period) * 1000 for g in gaps]
@@ -171,7 +209,9 @@ def run_case(
         "gap_rms_cm": gap_rms,
         "broken": summary.get("broken"),
         "bus": stats_seen[0] if stats_seen else None,
+        "bus_mode": bus,
         "received": received,
+        "flood_sent": flood_sent,
     }
 
 
@@ -185,15 +225,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--bus", action="store_true", help="each case without, then with, the fleet bus"
     )
+    parser.add_argument(
+        "--bus-faults",
+        action="store_true",
+        help="also with the bus on and a stalled peer, no peer, and a flood (implies --bus)",
+    )
     args = parser.parse_args(argv)
     cases = [tuple(float(x) for x in c.split("x")) for c in (args.case or ["10x5", "3x20"])]
     ok = True
     print(f"control loop timing, real time, {args.seconds:g} s per case ({Path(__file__).name})")
-    runs = [
-        (robots, rate, bus)
-        for robots, rate in cases
-        for bus in ((False, True) if args.bus else (False,))
-    ]
+    modes = BUS_MODES if args.bus_faults else ("off", "on") if args.bus else ("off",)
+    runs = [(robots, rate, bus) for robots, rate in cases for bus in modes]
     for robots, rate, bus in runs:
         r = run_case(int(robots), rate, args.seconds, args.base_port, bus=bus)
         j50, j99, jmax = r["jitter_ms"]
@@ -209,10 +251,11 @@ def main(argv: list[str] | None = None) -> int:
             f" worst follower RMS gap (rangers) {worst if worst is None else f'{worst:.2f} cm'};"
             f" broken: {r['broken']}"
             + (
-                f"; BUS on: put {r['bus'].put}, dropped {r['bus'].dropped},"
+                f"; BUS {bus}: put {r['bus'].put}, dropped {r['bus'].dropped},"
                 f" failed {r['bus'].failed}; received in another process: {r['received']}"
-                if bus and r["bus"] is not None
-                else ("; bus off" if args.bus else "")
+                + (f"; flood sent (tokens, puts): {r['flood_sent']}" if r["flood_sent"] else "")
+                if bus != "off" and r["bus"] is not None
+                else ("; bus off" if len(modes) > 1 else "")
             )
         )
     return 0 if ok else 1
