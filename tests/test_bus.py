@@ -483,6 +483,63 @@ def test_a_fleet_estop_ends_a_headless_run_with_every_robot_stopped(tmp_path: Pa
     assert records[-1] == {"type": "end", "t": records[-1]["t"], "reason": summary["ended"]}
 
 
+def test_a_watchers_estop_stops_robots_served_by_another_process_within_half_a_second(
+    tmp_path: Path,
+) -> None:
+    """Three processes, as in a lab: the robots (``emir-console sim``), the driving
+    console (``run --port``, real time, real links) and a watcher (here). From the
+    watcher's put to both robots *reporting* themselves stopped, on the bus, in their
+    own status packets: within 0.5 s."""
+    import time
+
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "emir_console.cli", "sim", "--robots", "red,blue", "--port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    endpoint = free_endpoint()
+    script = tmp_path / "long.csv"
+    script.write_text("t,x,y\n0,0,40\n120,0,40\n", encoding="utf-8")
+    driver = None
+    watcher = BusWatcher(BusOptions(connect=(endpoint,)), console="lab-laptop").start()
+    try:
+        assert sim.stdout is not None
+        urls = dict(sim.stdout.readline().split() for _ in range(2))
+        driver = subprocess.Popen(
+            [sys.executable, "-m", "emir_console.cli", "run", "--headless", "--script",
+             str(script), "--port", f"red={urls['red']}", "--port", f"blue={urls['blue']}",
+             "--bus", endpoint],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        modes: dict[str, tuple[float, int]] = {}
+        watcher._session.declare_subscriber(
+            "emir/lab/robots/*/telemetry",
+            lambda s: modes.__setitem__(
+                (r := json.loads(bytes(s.payload)))["robot"], (time.monotonic(), r["mode"])
+            ),
+        )
+        # Driving: the leader reports itself moving (work mode 1).
+        assert wait_for(lambda: modes.get("red", (0, 0))[1] == 1, 30.0), driver.stderr
+        put_at = time.monotonic()
+        watcher.estop()
+
+        def both_report_stopped() -> bool:
+            return all(
+                name in modes and modes[name][0] > put_at and modes[name][1] == 0
+                for name in ("red", "blue")
+            )
+
+        assert wait_for(both_report_stopped, 0.5), modes
+        out, err = driver.communicate(timeout=20)
+        assert driver.returncode == 0, err
+        assert json.loads(out)["ended"] == "fleet e-stop from lab-laptop"
+    finally:
+        watcher.close()
+        for proc in (driver, sim):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=5)
+
+
 def test_a_taken_bus_address_is_an_error_that_says_what_to_do() -> None:
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
