@@ -126,6 +126,7 @@ class EmirConsole(App[None]):
         """The Textual thread worker running the control loop (None: the session runs it)."""
         self._leaving = False
         self._bus_failures_seen = 0
+        self._bus_not_joined_seen: str | None = None
 
     # ---------------------------------------------------------------- layout
 
@@ -310,6 +311,12 @@ class EmirConsole(App[None]):
                     f"the bus failed to publish ({stats.last_error}); the robots are unaffected",
                     severity="warning",
                 )
+        if stats.not_joined != self._bus_not_joined_seen:
+            self._bus_not_joined_seen = stats.not_joined
+            if stats.not_joined is not None:
+                self.notify(f"the bus: {stats.not_joined}", severity="warning", timeout=15)
+        if stats.not_joined is not None:
+            return "bus: NOT JOINED (its router or peers refuse or do not answer)"
         line = f"bus: {bus.watchers} watching"
         if stats.dropped:
             line += f" · {stats.dropped} dropped"

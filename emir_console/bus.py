@@ -56,6 +56,8 @@ QUEUE_SIZE = 512
 """Messages waiting to be put; beyond it the oldest is dropped (and counted)."""
 CONNECT_WAIT_S = 3.0
 """How long a watcher waits for its first peer before saying why there is none."""
+JOINED_CHECK_S = 5.0
+"""How often a driving console told to connect somewhere checks it still reaches it."""
 EVENTS_KEPT = 200
 
 
@@ -180,6 +182,30 @@ def _tcp_accepts(endpoint: str, timeout_s: float = 0.5) -> bool:
         return False
 
 
+def _has_peers(session) -> bool:
+    """The session reaches at least one peer or router."""
+    try:
+        return any(True for _ in session.info.peers_zid()) or any(
+            True for _ in session.info.routers_zid()
+        )
+    except Exception:
+        return False
+
+
+def _why_not_joined(endpoints: tuple[str, ...], hint: str = "") -> str:
+    """Why a session told to connect to ``endpoints`` reaches nobody (a sentence)."""
+    answering = [e for e in endpoints if _tcp_accepts(e)]
+    if answering:
+        return (
+            f"the bus at {', '.join(answering)} accepts connections but refused this"
+            " console: a wrong user or password, or a TLS setting that does not match"
+            " (check --bus-user, EMIR_BUS_PASSWORD and --bus-config)"
+        )
+    return f"nothing answers on the bus at {', '.join(endpoints)}:" + (
+        hint or " is the router or peer running, and on this endpoint?"
+    )
+
+
 def console_id() -> str:
     """This process's id on the bus: host and pid, which two consoles cannot share."""
     host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname())
@@ -196,6 +222,9 @@ class PublisherStats:
     """Oldest messages dropped because the queue was full (the bus was slow)."""
     failed: int = 0
     last_error: str | None = None
+    not_joined: str | None = None
+    """Why the console has not joined the router or peers it was told to connect to
+    (``--bus-connect``): a sentence for the operator. None: joined, or none named."""
 
 
 class BusPublisher:
@@ -228,6 +257,8 @@ class BusPublisher:
         self._watchers: set[str] = set()
         self._publishers: dict[str, Any] = {}
         self._thread: threading.Thread | None = None
+        self._joined_check: threading.Thread | None = None
+        self._closed = threading.Event()
 
     def start(self) -> BusPublisher:
         self._session = _open_session(self.options)
@@ -241,7 +272,27 @@ class BusPublisher:
         )
         self._thread = threading.Thread(target=self._run, name="bus-publisher", daemon=True)
         self._thread.start()
+        if self.options.connect:
+            self._joined_check = threading.Thread(
+                target=self._check_joined, name="bus-joined", daemon=True
+            )
+            self._joined_check.start()
         return self
+
+    def _check_joined(self) -> None:
+        """Say (in ``stats.not_joined``) when the router or peers named to connect to
+        are not reached: a wrong password there is otherwise a console that publishes
+        to nobody, silently. Checked after CONNECT_WAIT_S, then every JOINED_CHECK_S."""
+        wait_s = CONNECT_WAIT_S
+        while not self._closed.wait(wait_s):
+            session = self._session
+            if session is None:
+                return
+            if _has_peers(session):
+                self.stats.not_joined = None
+            else:
+                self.stats.not_joined = "not joined: " + _why_not_joined(self.options.connect)
+            wait_s = JOINED_CHECK_S
 
     # -- what the loop and the links call (any thread, never blocks on the bus)
 
@@ -350,6 +401,7 @@ class BusPublisher:
 
     def close(self, timeout_s: float = 1.0) -> None:
         """Put what is queued (within ``timeout_s``), then leave the bus."""
+        self._closed.set()
         with self._cv:
             self._closing = True
             self._cv.notify_all()
@@ -439,28 +491,13 @@ class BusWatcher:
     @property
     def connected(self) -> bool:
         session = self._session
-        if session is None:
-            return False
-        try:
-            return any(True for _ in session.info.peers_zid()) or any(
-                True for _ in session.info.routers_zid()
-            )
-        except Exception:
-            return False
+        return session is not None and _has_peers(session)
 
     def why_not_connected(self) -> str:
-        endpoints = self.options.connect
-        answering = [e for e in endpoints if _tcp_accepts(e)]
-        where = ", ".join(endpoints)
-        if answering:
-            return (
-                f"the bus at {', '.join(answering)} accepts connections but refused this"
-                " console: a wrong user or password, or a TLS setting that does not match"
-                " (check --bus-user, EMIR_BUS_PASSWORD and --bus-config)"
-            )
-        return (
-            f"nothing answers on the bus at {where}: is the driving console running with"
-            " --bus, and on this endpoint? (emir-console --bus ENDPOINT; watch --bus ENDPOINT)"
+        return _why_not_joined(
+            self.options.connect,
+            " is the driving console running with --bus, and on this endpoint?"
+            " (emir-console --bus ENDPOINT; watch --bus ENDPOINT)",
         )
 
     def state(self) -> WatchState:

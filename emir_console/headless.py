@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -259,7 +260,10 @@ class _RunBus:
         return why
 
     def close(self) -> None:
+        problem = self.publisher.stats.not_joined
         self.publisher.close()
+        if problem is not None:  # the run's figures are on stdout; this is a warning
+            print(f"emir-console run: the bus: {problem}", file=sys.stderr)
 
 
 def _bus(options: RunOptions) -> _RunBus | None:

@@ -314,6 +314,43 @@ def test_a_wrong_password_means_no_connection_and_a_clear_message(tmp_path: Path
         publisher.close()
 
 
+def test_a_driver_refused_by_the_router_it_joins_says_so(tmp_path: Path) -> None:
+    """A driving console told to join an authenticating peer or router with a wrong
+    password would publish to nobody; it says so (the drive line and a warning)."""
+    import zenoh
+
+    endpoint = free_endpoint()
+    config = zenoh.Config.from_file(str(_acl_config(tmp_path)))
+    config.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    router = zenoh.open(config)  # stands in for the lab's router
+    try:
+        wrong = BusPublisher(
+            BusOptions(listen=(free_endpoint(),), connect=(endpoint,), user="driver",
+                       password="guess")
+        ).start()  # fmt: skip
+        right = BusPublisher(
+            BusOptions(listen=(free_endpoint(),), connect=(endpoint,), user="driver",
+                       password="drive-secret")
+        ).start()  # fmt: skip
+        try:
+            assert wait_for(lambda: wrong.stats.not_joined is not None, 10.0)
+            assert "refused" in wrong.stats.not_joined and "password" in wrong.stats.not_joined
+            assert right.stats.not_joined is None
+        finally:
+            wrong.close()
+            right.close()
+    finally:
+        router.close()
+    nobody = BusPublisher(BusOptions(listen=(free_endpoint(),), connect=(free_endpoint(),)))
+    nobody.start()
+    try:
+        assert wait_for(lambda: nobody.stats.not_joined is not None, 10.0)
+        assert "nothing answers" in nobody.stats.not_joined
+    finally:
+        nobody.close()
+
+
 def test_the_acl_lets_only_the_driver_publish_and_watchers_estop(tmp_path: Path) -> None:
     endpoint = free_endpoint()
     estops: list[str] = []
