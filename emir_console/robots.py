@@ -52,10 +52,22 @@ def robot_name_problem(name: str) -> str | None:
     return f"robot name {name!r} is not {ROBOT_NAME_RULE}"
 
 
+_NUMBERED = re.compile(r"(.*?)(\d+)")
+
+
 def robot_colour(name: str) -> str:
     """The colour a robot is drawn in: its own for a colour name, else one from the
-    palette chosen by the name alone, so every console and watcher agrees on it."""
+    palette chosen by the name alone, so every console and watcher agrees on it.
+
+    A numbered fleet (``e00``…``e09``, ``robot1``…``robot12``) is a lab's usual naming,
+    and a hash of each whole name gives ten such robots only six or seven colours: a
+    name ending in a number takes the colour its number steps to from its prefix's,
+    so up to twelve robots numbered in a row are all told apart."""
     known = ROBOT_COLOURS.get(name)
     if known is not None:
         return known
+    numbered = _NUMBERED.fullmatch(name)
+    if numbered is not None:
+        prefix, number = numbered.groups()
+        return PALETTE[(zlib.crc32(prefix.encode()) + int(number)) % len(PALETTE)]
     return PALETTE[zlib.crc32(name.encode()) % len(PALETTE)]

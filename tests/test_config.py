@@ -97,7 +97,11 @@ def test_robot_colours_come_from_the_name_alone() -> None:
     others = [f"emir-{k:02d}" for k in range(10)]
     assert all(robot_colour(n) in PALETTE for n in others)
     assert [robot_colour(n) for n in others] == [robot_colour(n) for n in list(others)]
-    assert len({robot_colour(n) for n in others}) >= 6  # spread over the palette
+    # A numbered fleet, however numbered, is told apart: up to 12 in a row.
+    for fleet in (others, [f"r{k}" for k in range(10)], [f"robot{k}" for k in range(1, 13)]):
+        assert len({robot_colour(n) for n in fleet}) == len(fleet), fleet
+    words = ["alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel"]
+    assert len({robot_colour(n) for n in words}) >= 5  # others spread over the palette
     assert not set(PALETTE) & set(ROBOT_COLOURS.values())
 
 
