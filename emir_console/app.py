@@ -127,6 +127,7 @@ class EmirConsole(App[None]):
         self._leaving = False
         self._bus_failures_seen = 0
         self._bus_not_joined_seen: str | None = None
+        self._bus_rivals_seen: tuple[str, ...] = ()
 
     # ---------------------------------------------------------------- layout
 
@@ -315,6 +316,18 @@ class EmirConsole(App[None]):
             self._bus_not_joined_seen = stats.not_joined
             if stats.not_joined is not None:
                 self.notify(f"the bus: {stats.not_joined}", severity="warning", timeout=15)
+        rivals = bus.other_drivers
+        if rivals != self._bus_rivals_seen:
+            self._bus_rivals_seen = rivals
+            if rivals:
+                self.notify(
+                    f"another console drives fleet {bus.keys.fleet} on this bus"
+                    f" ({', '.join(rivals)}): watchers see both; give one another --fleet",
+                    severity="error",
+                    timeout=20,
+                )
+        if rivals:
+            return f"bus: {len(rivals) + 1} CONSOLES DRIVE fleet {bus.keys.fleet}"
         if stats.not_joined is not None:
             return "bus: NOT JOINED (its router or peers refuse or do not answer)"
         line = f"bus: {bus.watchers} watching"

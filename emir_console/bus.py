@@ -255,6 +255,7 @@ class BusPublisher:
         self._estop_sub = None
         self._consoles_sub = None
         self._watchers: set[str] = set()
+        self._other_drivers: set[str] = set()
         self._publishers: dict[str, Any] = {}
         self._thread: threading.Thread | None = None
         self._joined_check: threading.Thread | None = None
@@ -383,17 +384,25 @@ class BusPublisher:
 
     def _on_console(self, sample) -> None:
         info = parse_console_key(str(sample.key_expr))
-        if info is None or info.console_id == self.console_id or info.drives:
+        if info is None or info.console_id == self.console_id:
             return
+        # One console drives a fleet: another driver's token on this fleet is a console
+        # whose snapshots interleave with this one's (the operator is told).
+        seen = self._other_drivers if info.drives else self._watchers
         if sample.kind == _zenoh().SampleKind.DELETE:
-            self._watchers.discard(info.console_id)
+            seen.discard(info.console_id)
         else:
-            self._watchers.add(info.console_id)
+            seen.add(info.console_id)
 
     @property
     def watchers(self) -> int:
         """Watch consoles on the bus now (their liveliness tokens)."""
         return len(self._watchers)
+
+    @property
+    def other_drivers(self) -> tuple[str, ...]:
+        """Other consoles driving this fleet on this bus now (there should be none)."""
+        return tuple(sorted(self._other_drivers))
 
     @property
     def endpoints(self) -> str:
@@ -442,7 +451,13 @@ class WatchState:
 
     @property
     def driver(self) -> ConsoleInfo | None:
-        return next((c for c in self.consoles.values() if c.drives), None)
+        return next(iter(self.drivers), None)
+
+    @property
+    def drivers(self) -> list[ConsoleInfo]:
+        """Every console that drives this fleet (more than one is a fault: their
+        snapshots interleave), by id."""
+        return sorted((c for c in self.consoles.values() if c.drives), key=lambda c: c.console_id)
 
 
 class BusWatcher:

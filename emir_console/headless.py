@@ -261,9 +261,17 @@ class _RunBus:
 
     def close(self) -> None:
         problem = self.publisher.stats.not_joined
+        rivals = self.publisher.other_drivers
         self.publisher.close()
-        if problem is not None:  # the run's figures are on stdout; this is a warning
+        # The run's figures are on stdout; these are warnings.
+        if problem is not None:
             print(f"emir-console run: the bus: {problem}", file=sys.stderr)
+        if rivals:
+            print(
+                f"emir-console run: another console drove fleet {self.publisher.keys.fleet}"
+                f" on this bus ({', '.join(rivals)}): watchers saw both",
+                file=sys.stderr,
+            )
 
 
 def _bus(options: RunOptions) -> _RunBus | None:

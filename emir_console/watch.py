@@ -160,6 +160,10 @@ class FleetWatch(App[None]):
             parts.append((f"NO BUS: {self._why_not}; retrying", "error"))
         elif driver is None:
             parts.append(("no driving console on the bus", "warning"))
+        elif len(state.drivers) > 1:
+            ids = ", ".join(c.console_id for c in state.drivers)
+            parts.append((f"{len(state.drivers)} CONSOLES DRIVE this fleet ({ids}):"
+                          " their figures interleave; stop all but one", "error"))  # fmt: skip
         else:
             parts.append((f"driven by {driver.console_id}", "bold"))
         age = None if state.snapshot_rx_s is None else now - state.snapshot_rx_s

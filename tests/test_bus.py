@@ -314,6 +314,32 @@ def test_a_wrong_password_means_no_connection_and_a_clear_message(tmp_path: Path
         publisher.close()
 
 
+def test_a_second_console_driving_the_same_fleet_is_seen_by_both_and_by_watchers() -> None:
+    """One console drives a fleet. A second driver on the same fleet (its snapshots
+    would interleave with the first's) is reported by each, and by a watcher."""
+    endpoint = free_endpoint()
+    first = BusPublisher(BusOptions(listen=(endpoint,)), console="lab-pc").start()
+    other = free_endpoint()  # after the first listens: never the same port
+    second = BusPublisher(
+        BusOptions(listen=(other,), connect=(endpoint,)), console="laptop"
+    ).start()
+    # Peers do not forward for each other (a router would): the watcher joins both, as
+    # it would see both through a router.
+    watcher = BusWatcher(BusOptions(connect=(endpoint, other)), console="projector").start()
+    try:
+        assert wait_for(lambda: first.other_drivers == ("laptop",), 10.0)
+        assert wait_for(lambda: second.other_drivers == ("lab-pc",), 10.0)
+        assert wait_for(lambda: len(watcher.state().drivers) == 2, 10.0)
+        assert first.watchers == 1  # the watcher, not the other driver
+        second.close()
+        assert wait_for(lambda: first.other_drivers == (), 10.0)
+        assert wait_for(lambda: [c.console_id for c in watcher.state().drivers] == ["lab-pc"], 10.0)
+    finally:
+        watcher.close()
+        second.close()
+        first.close()
+
+
 def test_a_driver_refused_by_the_router_it_joins_says_so(tmp_path: Path) -> None:
     """A driving console told to join an authenticating peer or router with a wrong
     password would publish to nobody; it says so (the drive line and a warning)."""
@@ -342,13 +368,16 @@ def test_a_driver_refused_by_the_router_it_joins_says_so(tmp_path: Path) -> None
             right.close()
     finally:
         router.close()
-    nobody = BusPublisher(BusOptions(listen=(free_endpoint(),), connect=(free_endpoint(),)))
-    nobody.start()
-    try:
-        assert wait_for(lambda: nobody.stats.not_joined is not None, 10.0)
-        assert "nothing answers" in nobody.stats.not_joined
-    finally:
-        nobody.close()
+    with socket.socket() as dead:  # bound, never listening: nothing answers there
+        dead.bind(("127.0.0.1", 0))
+        nowhere = f"tcp/127.0.0.1:{dead.getsockname()[1]}"
+        nobody = BusPublisher(BusOptions(listen=(free_endpoint(),), connect=(nowhere,)))
+        nobody.start()
+        try:
+            assert wait_for(lambda: nobody.stats.not_joined is not None, 10.0)
+            assert "nothing answers" in nobody.stats.not_joined
+        finally:
+            nobody.close()
 
 
 def test_the_acl_lets_only_the_driver_publish_and_watchers_estop(tmp_path: Path) -> None:
