@@ -330,7 +330,7 @@ def test_a_second_console_driving_the_same_fleet_is_seen_by_both_and_by_watchers
         assert wait_for(lambda: first.other_drivers == ("laptop",), 10.0)
         assert wait_for(lambda: second.other_drivers == ("lab-pc",), 10.0)
         assert wait_for(lambda: len(watcher.state().drivers) == 2, 10.0)
-        assert first.watchers == 1  # the watcher, not the other driver
+        assert wait_for(lambda: first.watchers == 1, 10.0)  # the watcher, not the other driver
         second.close()
         assert wait_for(lambda: first.other_drivers == (), 10.0)
         assert wait_for(lambda: [c.console_id for c in watcher.state().drivers] == ["lab-pc"], 10.0)
