@@ -9,7 +9,7 @@ two-robot run's (a chain that holds its leader still "wins" nothing).
 
 Target: every follower's RMS gap error ≤ 3 cm, 0 collisions, on every course.
 
-Usage: python benchmarks/chain.py [--robots 10] [--seeds 3] [--formation behind|beside|both]
+Usage: python benchmarks/chain.py [--robots 10] [--seeds 5] [--formation behind|beside|both]
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def run(args: tuple[str, str, int, int]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=10)
-    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--formation", choices=["behind", "beside", "both"], default="both")
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args(argv)
