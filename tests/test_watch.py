@@ -10,7 +10,10 @@ import pytest
 
 from emir_console.bus import BusOptions, BusPublisher, BusWatcher
 from emir_console.cli import main
+from emir_console.formation import FormationMode
 from emir_console.watch import BusStatus, FleetWatch
+from emir_console.widgets.formation_panel import FormationPanel
+from emir_console.widgets.plot import TimePlot
 from emir_console.widgets.robot_panel import RobotPanel
 from tests.conftest import until
 from tests.test_bus import free_endpoint, simulated_loop
@@ -64,6 +67,20 @@ async def test_watch_draws_the_driver_s_fleet_and_space_stops_it(fleet) -> None:
         assert await until(pilot, drawn, 8.0)
         assert await until(pilot, lambda: "driven by driver-w" in status_text(app))
         assert await until(pilot, follower_terms, 8.0)
+        # The formation panel and both plots are drawn from the bus's snapshots alone.
+        panel = app.query_one("#formation", FormationPanel)
+        assert panel.snapshot is not None and panel.snapshot.formation is FormationMode.BEHIND
+        assert "formation behind" in str(panel.border_title)
+        assert "blue" in panel.build().plain and "yellow" in panel.build().plain
+
+        def plotted() -> bool:
+            run(0.2)
+            return all(
+                any(v is not None for _, v in app.query_one(f"#{plot}", TimePlot).samples)
+                for plot in ("gap-plot", "heading-plot")
+            )
+
+        assert await until(pilot, plotted, 8.0)
         await pilot.press("space")
         assert await until(pilot, lambda: estops == ["watcher-w"])
         assert app.estops_sent == 1
