@@ -534,15 +534,17 @@ def _add_bus_options(p: argparse.ArgumentParser, *, driver: bool) -> None:
         p.add_argument(
             "--bus",
             nargs="?",
-            const=DEFAULT_ENDPOINT,
+            const="",  # on, at the config's [bus] listen or the default
             metavar="ENDPOINT",
-            help=f"publish the fleet on the Zenoh bus, listening at ENDPOINT ({DEFAULT_ENDPOINT})",
+            help="publish the fleet on the Zenoh bus, listening at ENDPOINT (the config's"
+            f" [bus] listen, else {DEFAULT_ENDPOINT})",
         )
     else:
         p.add_argument(
             "--bus",
             metavar="ENDPOINT",
-            help=f"the driving console's bus endpoint ({DEFAULT_ENDPOINT})",
+            help=f"the driving console's bus endpoint ({DEFAULT_ENDPOINT}, unless"
+            " --bus-connect names where to join instead)",
         )
     p.add_argument(
         "--bus-connect",
@@ -561,8 +563,8 @@ def bus_options(args: argparse.Namespace, table: dict, *, driver: bool):
     """BusOptions from the command line over the config's [bus]; None: the bus is off.
 
     The driver listens (at --bus, or the config's listen) and joins --bus-connect;
-    a watcher connects to --bus (the default endpoint) and to --bus-connect.
-    Raises ConfigError naming a bad value.
+    a watcher connects to --bus and to --bus-connect (and, given neither, to the
+    config's listen or the default endpoint). Raises ConfigError naming a bad value.
     """
     from emir_console.bus import BusOptions
     from emir_console.bus_payloads import DEFAULT_ENDPOINT, DEFAULT_FLEET, BusError
@@ -578,8 +580,10 @@ def bus_options(args: argparse.Namespace, table: dict, *, driver: bool):
         listen = (args.bus,) if args.bus else tuple(table.get("listen", default_listen))
     else:
         listen = ()
-        first = args.bus or (table.get("listen") or [DEFAULT_ENDPOINT])[0]
-        connect = (first, *[c for c in connect if c != first])
+        # Told where to join (a router), a watcher goes there only; else to the driver.
+        first = args.bus or (None if connect else (table.get("listen") or [DEFAULT_ENDPOINT])[0])
+        if first is not None:
+            connect = (first, *[c for c in connect if c != first])
     config_file = args.bus_config or table.get("zenoh_config")
     try:
         return BusOptions(

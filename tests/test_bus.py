@@ -510,6 +510,7 @@ def test_a_fleet_estop_ends_a_headless_run_with_every_robot_stopped(tmp_path: Pa
                 json.loads(bytes(s.payload))
             ),
         )
+
         # The first step (t = 0) has no terms yet: wait for one of the follower's.
         def follower_terms() -> bool:
             snap = watcher.state().snapshot
@@ -752,3 +753,51 @@ def test_a_hung_bus_never_holds_the_console_s_way_out() -> None:
     finally:
         release.set()
         session.shutdown()
+
+
+# ---------------------------------------------------------------- options
+
+
+def _bus_options(argv: list[str], table: dict | None = None):
+    from emir_console.cli import build_parser, bus_options
+
+    args = build_parser().parse_args(argv)
+    return bus_options(args, table or {}, driver=argv[0] != "watch")
+
+
+def test_bus_options_from_the_command_line_over_the_config() -> None:
+    lab = {"enabled": True, "listen": ["tcp/10.0.0.5:7447"], "fleet": "lab2"}
+    # Off unless asked, on the command line or in the config.
+    assert _bus_options(["run", "--headless", "--script", "x.csv"]) is None
+    on = _bus_options(["run", "--headless", "--script", "x.csv"], lab)
+    assert on.listen == ("tcp/10.0.0.5:7447",) and on.fleet == "lab2"
+    # A bare --bus turns it on at the config's endpoint (it used to replace it with
+    # the default); an endpoint on the command line wins; --fleet wins.
+    bare = _bus_options(["run", "--headless", "--script", "x.csv", "--bus"], lab)
+    assert bare.listen == ("tcp/10.0.0.5:7447",)
+    assert _bus_options(["run", "--headless", "--script", "x.csv", "--bus"]).listen == (
+        "tcp/127.0.0.1:7447",
+    )
+    given = _bus_options(
+        ["run", "--headless", "--script", "x.csv", "--bus", "tcp/127.0.0.1:7500", "--fleet", "b"],
+        lab,
+    )
+    assert given.listen == ("tcp/127.0.0.1:7500",) and given.fleet == "b"
+    # Joining a router does not listen unless asked (a router on this machine holds 7447).
+    joined = _bus_options(
+        ["run", "--headless", "--script", "x.csv", "--bus-connect", "tcp/10.0.0.1:7447"]
+    )
+    assert joined.listen == () and joined.connect == ("tcp/10.0.0.1:7447",)
+
+
+def test_a_watcher_connects_to_the_driver_or_only_where_it_is_told_to_join() -> None:
+    assert _bus_options(["watch"]).connect == ("tcp/127.0.0.1:7447",)
+    assert _bus_options(["watch"], {"listen": ["tcp/10.0.0.5:7447"]}).connect == (
+        "tcp/10.0.0.5:7447",
+    )
+    assert _bus_options(["watch", "--bus", "tcp/10.0.0.9:7447"]).connect == ("tcp/10.0.0.9:7447",)
+    # Through a router alone: not also the local default, where nothing may listen.
+    router = _bus_options(["watch", "--bus-connect", "tcp/10.0.0.1:7447"])
+    assert router.connect == ("tcp/10.0.0.1:7447",) and router.listen == ()
+    both = _bus_options(["watch", "--bus", "tcp/a:1", "--bus-connect", "tcp/b:2"])
+    assert both.connect == ("tcp/a:1", "tcp/b:2")
