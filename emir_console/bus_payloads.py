@@ -176,7 +176,9 @@ def command_payload(robot: str, t_s: float, packet: CommandPacket) -> bytes:
 def snapshot_payload(snapshot: LoopSnapshot) -> bytes:
     """One loop step, whole (without its events: they go to the events key)."""
     body = _converter().unstructure(replace(snapshot, events=()))
-    return _dumps({"schema": SCHEMA, "type": "formation", **body})
+    # "mode": the formation mode under the contract's name (the snapshot's own field is
+    # "formation"); a reader may use either.
+    return _dumps({"schema": SCHEMA, "type": "formation", "mode": body["formation"], **body})
 
 
 def decode_snapshot(data: bytes | str) -> LoopSnapshot:
@@ -184,6 +186,7 @@ def decode_snapshot(data: bytes | str) -> LoopSnapshot:
     payload = _loads(data, "formation payload")
     payload.pop("schema", None)
     payload.pop("type", None)
+    payload.pop("mode", None)
     try:
         return _converter().structure(payload, LoopSnapshot)
     except Exception as exc:  # cattrs raises its own exception groups

@@ -108,7 +108,7 @@ def test_a_loop_snapshot_crosses_the_bus_unchanged() -> None:
     assert snap.robots[1].telemetry is not None and snap.robots[1].measured is not None
     payload = snapshot_payload(snap)
     record = json.loads(payload)
-    assert record["schema"] == SCHEMA and record["formation"] == "behind"
+    assert record["schema"] == SCHEMA and record["formation"] == record["mode"] == "behind"
     assert record["robots"][1]["terms"]["state"] in ("tracking", "correcting")
     back = decode_snapshot(payload)
     assert back == snap
