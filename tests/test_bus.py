@@ -413,6 +413,61 @@ def test_the_acl_lets_only_the_driver_publish_and_watchers_estop(tmp_path: Path)
         publisher.close()
 
 
+_PUTTER = """
+import json, sys, time
+import zenoh
+endpoint, user, password = sys.argv[1:4]
+config = zenoh.Config()
+config.insert_json5("mode", '"peer"')
+config.insert_json5("scouting/multicast/enabled", "false")
+config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+config.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+session = zenoh.open(config)
+deadline = time.monotonic() + 5
+while not list(session.info.peers_zid()) and time.monotonic() < deadline:
+    time.sleep(0.05)
+print("joined" if list(session.info.peers_zid()) else "refused", flush=True)
+for key in sys.argv[4:]:
+    session.put(key, b'{"schema": "emir-console-bus/1", "sender": "' + user.encode() + b'"}')
+time.sleep(0.5)
+session.close()
+"""
+
+
+def test_puts_from_other_processes_pass_the_acl_only_where_it_allows(tmp_path: Path) -> None:
+    """Real processes on loopback, each logging in as its user: a wrong password joins
+    nothing; the observer's telemetry put is refused and its e-stop arrives; an
+    unnamed user's e-stop is refused."""
+    endpoint = free_endpoint()
+    estops: list[str] = []
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
+                   password="drive-secret"),
+        on_estop=estops.append,
+    ).start()  # fmt: skip
+    heard: list[str] = []
+    publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
+
+    def put_as(user: str, password: str, *keys: str) -> str:
+        done = subprocess.run(
+            [sys.executable, "-c", _PUTTER, endpoint, user, password, *keys],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        return done.stdout.strip()
+
+    try:
+        assert put_as("observer", "guess", "emir/lab/estop") == "refused"
+        assert put_as("student", "student-secret", "emir/lab/estop") == "joined"
+        assert put_as("observer", "watch-secret", "emir/lab/robots/red/telemetry") == "joined"
+        assert not wait_for(lambda: bool(heard) or bool(estops), 1.0), (heard, estops)
+        assert put_as("observer", "watch-secret", "emir/lab/estop") == "joined"
+        assert wait_for(lambda: heard == ["emir/lab/estop"], 5.0), heard
+    finally:
+        publisher.close()
+
+
 def test_the_acl_denies_a_logged_in_user_it_does_not_name(tmp_path: Path) -> None:
     """A user with a valid password whom no policy names (not a listed watcher) can
     neither publish nor stop the fleet, and is told nothing: deny by default."""
