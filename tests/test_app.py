@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import json
+import socket
 from pathlib import Path
 
 import pytest
@@ -684,3 +685,37 @@ async def test_five_robots_at_120_by_40_get_compact_panels_all_on_screen(tmp_pat
             assert all(p.region.bottom <= 40 - 2 for p in panels), [p.region for p in panels]
     finally:
         session.shutdown()
+
+
+async def test_the_drive_line_says_what_the_bus_is_doing(tmp_path) -> None:
+    """The bus on the drive line: its watchers, a failed publish as a warning (the
+    robots go on), and a router it could not join."""
+    pytest.importorskip("zenoh")
+    from emir_console.bus import BusOptions
+    from tests.test_bus import free_endpoint
+
+    listen = free_endpoint()
+    with socket.socket() as dead:  # bound, never listening
+        dead.bind(("127.0.0.1", 0))
+        nowhere = f"tcp/127.0.0.1:{dead.getsockname()[1]}"
+        session = live_session(tmp_path, bus=BusOptions(listen=(listen,), connect=(nowhere,)))
+        app = make_app(session)
+        try:
+            async with app.run_test(size=(100, 30)) as pilot:
+                drive = app.query_one("#drive")
+                assert await until(pilot, lambda: "bus: 0 watching" in drive.render().plain)
+                # Told to join a router where nothing answers: after its first check.
+                assert await until(pilot, lambda: "NOT JOINED" in drive.render().plain, 10.0)
+                assert any("nothing answers" in str(n.message) for n in app._notifications)
+                # A put that fails is a warning, and the loop runs on.
+                session.bus.stats.not_joined = None  # as if the router came back
+                session.bus._put = lambda key, payload: (_ for _ in ()).throw(OSError("down"))
+                seq = session.loop.snapshot.seq
+                assert await until(
+                    pilot,
+                    lambda: any("failed to publish" in str(n.message) for n in app._notifications),
+                    10.0,
+                )
+                assert await until(pilot, lambda: session.loop.snapshot.seq > seq + 3)
+        finally:
+            session.shutdown()
