@@ -260,6 +260,8 @@ class BusPublisher:
         self._thread: threading.Thread | None = None
         self._joined_check: threading.Thread | None = None
         self._closed = threading.Event()
+        self.joined_checks = 0
+        """How many times :meth:`check_joined` has judged (for a short run and tests)."""
 
     def start(self) -> BusPublisher:
         self._session = _open_session(self.options)
@@ -286,14 +288,26 @@ class BusPublisher:
         to nobody, silently. Checked after CONNECT_WAIT_S, then every JOINED_CHECK_S."""
         wait_s = CONNECT_WAIT_S
         while not self._closed.wait(wait_s):
-            session = self._session
-            if session is None:
-                return
-            if _has_peers(session):
-                self.stats.not_joined = None
-            else:
-                self.stats.not_joined = "not joined: " + _why_not_joined(self.options.connect)
+            self.check_joined()
             wait_s = JOINED_CHECK_S
+
+    def check_joined(self) -> str | None:
+        """Check now (it may take 0.5 s per endpoint); returns ``stats.not_joined``.
+
+        Any peer counts as joined: a watcher connected to this console's own listening
+        endpoint hides a router that refuses it (Zenoh tells sessions apart, not which
+        endpoint each came in by)."""
+        session = self._session
+        if session is None or not self.options.connect:
+            return self.stats.not_joined
+        if _has_peers(session):
+            verdict = None
+        else:
+            verdict = "not joined: " + _why_not_joined(self.options.connect)
+        if not self._closed.is_set():
+            self.stats.not_joined = verdict
+            self.joined_checks += 1
+        return self.stats.not_joined
 
     # -- what the loop and the links call (any thread, never blocks on the bus)
 
@@ -416,6 +430,9 @@ class BusPublisher:
             self._cv.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=timeout_s)
+        if self._joined_check is not None:
+            # It may be probing endpoints (0.5 s each): let it finish before the session goes.
+            self._joined_check.join(timeout=0.6 * len(self.options.connect) + 0.5)
         session, self._session = self._session, None
         if session is None:
             return

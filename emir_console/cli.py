@@ -574,9 +574,10 @@ def bus_options(args: argparse.Namespace, table: dict, *, driver: bool):
         return None
     connect = tuple(args.bus_connect or table.get("connect", []))
     if driver:
-        # Joining a router (--bus-connect) does not listen unless asked: a router on
-        # this machine already holds 7447.
-        default_listen = [] if connect else [DEFAULT_ENDPOINT]
+        # Joining a router (--bus-connect) does not listen unless asked (a bare --bus
+        # asks): a router on this machine already holds 7447.
+        asked_to_listen = args.bus == "" or not connect
+        default_listen = [DEFAULT_ENDPOINT] if asked_to_listen else []
         listen = (args.bus,) if args.bus else tuple(table.get("listen", default_listen))
     else:
         listen = ()

@@ -260,7 +260,11 @@ class _RunBus:
         return why
 
     def close(self) -> None:
-        problem = self.publisher.stats.not_joined
+        # A run shorter than the first check is checked once now.
+        if self.publisher.joined_checks:
+            problem = self.publisher.stats.not_joined
+        else:
+            problem = self.publisher.check_joined()
         rivals = self.publisher.other_drivers
         self.publisher.close()
         # The run's figures are on stdout; these are warnings.

@@ -362,6 +362,7 @@ def test_a_driver_refused_by_the_router_it_joins_says_so(tmp_path: Path) -> None
         try:
             assert wait_for(lambda: wrong.stats.not_joined is not None, 10.0)
             assert "refused" in wrong.stats.not_joined and "password" in wrong.stats.not_joined
+            assert wait_for(lambda: right.joined_checks >= 1, 10.0)  # judged, not unjudged
             assert right.stats.not_joined is None
         finally:
             wrong.close()
@@ -639,8 +640,10 @@ def test_a_watchers_estop_stops_robots_served_by_another_process_within_half_a_s
                 (r := json.loads(bytes(s.payload)))["robot"], (time.monotonic(), r["mode"])
             ),
         )
-        # Driving: the leader reports itself moving (work mode 1).
-        assert wait_for(lambda: modes.get("red", (0, 0))[1] == 1, 30.0), driver.stderr
+        # Driving: both robots report themselves moving (work mode 1).
+        assert wait_for(lambda: all(modes.get(n, (0, 0))[1] == 1 for n in ("red", "blue")), 30.0), (
+            driver.stderr
+        )
         put_at = time.monotonic()
         watcher.estop()
 
@@ -843,6 +846,11 @@ def test_bus_options_from_the_command_line_over_the_config() -> None:
         ["run", "--headless", "--script", "x.csv", "--bus-connect", "tcp/10.0.0.1:7447"]
     )
     assert joined.listen == () and joined.connect == ("tcp/10.0.0.1:7447",)
+    # …and a bare --bus is asking.
+    both = _bus_options(
+        ["run", "--headless", "--script", "x.csv", "--bus"], {"connect": ["tcp/r:1"]}
+    )
+    assert both.listen == ("tcp/127.0.0.1:7447",) and both.connect == ("tcp/r:1",)
 
 
 def test_a_watcher_connects_to_the_driver_or_only_where_it_is_told_to_join() -> None:
