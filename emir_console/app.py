@@ -306,8 +306,12 @@ class EmirConsole(App[None]):
             return None
         stats = bus.stats
         if stats.failed > self._bus_failures_seen:
+            # The first failure seen, then each hundred more (several may come between
+            # two redraws: "== 1" missed the first warning altogether).
+            first = self._bus_failures_seen == 0
+            hundreds = stats.failed // 100 > self._bus_failures_seen // 100
             self._bus_failures_seen = stats.failed
-            if stats.failed == 1 or stats.failed % 100 == 0:
+            if first or hundreds:
                 self.notify(
                     f"the bus failed to publish ({stats.last_error}); the robots are unaffected",
                     severity="warning",
