@@ -45,7 +45,7 @@ from emir_console.controllers.governor import (
     GovernorConfig,
     link_rotation_pct,
 )
-from emir_console.controllers.guard import Guard, GuardConfig, GuardResult
+from emir_console.controllers.guard import Guard, GuardConfig, GuardResult, overtake_limit
 from emir_console.formation import (
     Controller,
     ControlTerms,
@@ -460,7 +460,16 @@ class ControlLoop:
                     if shaped is not None:
                         drive_cmd = (cmd[0], rotation)
                         shaped_for[k] = f"{shaped} for {self.links[k + 1].name}"
-                check = self._guarded(k, now_s, telemetry, fresh, drive_cmd, pair)
+                overtake = None
+                if self._formation is FormationMode.BEHIND and self.config.guard:
+                    bounded, overtake = overtake_limit(
+                        drive_cmd[0], predecessor[0], telemetry[k], pair,
+                        self.config.guard_config,
+                    )  # fmt: skip
+                    drive_cmd = (bounded, drive_cmd[1])
+                check = self._guarded(
+                    k, now_s, telemetry, fresh, drive_cmd, pair, (overtake,) if overtake else ()
+                )
                 held = "; ".join(check.actions) if check.holds_formation else None
                 states.append(
                     FollowerState(
@@ -550,13 +559,20 @@ class ControlLoop:
         fresh: list[bool],
         command: tuple[int, int],
         pair: tuple[int, int] | None,
+        prior: tuple[str, ...] = (),
     ) -> GuardResult:
-        """``command`` for robot ``index`` after the guard; counts and reports activations."""
+        """``command`` for robot ``index`` after the guard; counts and reports activations
+        (``prior``: what the loop's own rules already did to it, e.g. no overtaking)."""
         guard = self._guards[index]
         result = guard.step(now_s, telemetry[index], fresh[index], command, pair)
         if not self.config.guard:
             return GuardResult(command[0], command[1])
         result = self._successor_veto(index, telemetry, result)
+        if prior:
+            result = GuardResult(
+                result.speed_pct, result.rotation_pct, (*prior, *result.actions),
+                result.holds_formation,
+            )  # fmt: skip
         name = self.links[index].name
         if result.active:
             self.guard_steps[name] += 1

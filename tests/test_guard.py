@@ -196,3 +196,22 @@ def test_no_forward_when_the_side_nears_at_the_nose() -> None:
     # parallel at the same gap: driving on does not close it
     parallel = feed(Guard(), [{"dd": 10, "ee": 10}] * 2, command=(30, 0), pair=(3, 4))
     assert parallel[-1].speed_pct == 30
+
+
+def test_no_overtaking_a_near_predecessor_by_more_than_the_margin() -> None:
+    """Behind, a follower sent 100 % while its leader is sent 60 % and its pair reads the
+    leader at 18 cm is held to 80 %; far behind (catching up) it is not, nor at a
+    speed within the margin, nor backing up."""
+    from emir_console.controllers.guard import overtake_limit
+
+    cfg = GuardConfig()
+    near = status(bb=18, cc=21)
+    assert overtake_limit(100, 60, near, BEHIND, cfg)[0] == 80
+    assert "no overtaking" in overtake_limit(100, 60, near, BEHIND, cfg)[1]
+    assert overtake_limit(100, 60, status(bb=24, cc=25), BEHIND, cfg) == (100, None)
+    assert overtake_limit(75, 60, near, BEHIND, cfg) == (75, None)
+    assert overtake_limit(-40, -60, near, BEHIND, cfg) == (-40, None)
+    # The leader told to stop: the follower close behind may creep, not run on.
+    assert overtake_limit(37, 0, status(bb=16, cc=40), BEHIND, cfg)[0] == 20
+    # Nothing seen (both out of range): nothing to bound by.
+    assert overtake_limit(100, 0, status(), BEHIND, cfg) == (100, None)

@@ -201,3 +201,30 @@ def test_backing_up_on_unequal_tyres_steers_by_the_learned_drift() -> None:
     assert summary["collisions"] == 0
     assert truth["loss_events"] == 0
     assert truth["gap_error_cm"]["rms"] < 1.5
+
+
+def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:
+    """The guard holds under every controller: behind, a follower near its predecessor
+    may not be sent more than 20 points above the predecessor's command. Robustness
+    world sweep, draw 218: the thesis's follower at 98-100 % overtook a leader sent 60 %
+    from 21 cm; the leader stopped at 16 cm and the follower's lagging wheels carried
+    it into it (1 collision with the guard on, before the rule)."""
+    course, formation, seed, vary = "stop_and_go", "behind", 43588, 948479
+    gap, lateral, heading, turn = -1.2, 3.5, -4.5, 10
+    summary = run_simulated(
+        RunOptions(
+            script=load_script(str(COURSES / f"{course}.csv")),
+            formation=FormationMode(formation),
+            controller="thesis",
+            seed=seed,
+            mapping=LeaderMapping(turn_limit_pct=turn),
+            world={
+                "vary_seed": vary,
+                "start_gap_error_cm": gap,
+                "start_lateral_error_cm": lateral,
+                "start_heading_error_deg": heading,
+            },
+        )
+    )
+    assert summary["collisions"] == 0
+    assert summary["guard_steps"]["blue"] > 0

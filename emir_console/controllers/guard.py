@@ -30,6 +30,12 @@ collision monitor: it sits last before the motors and trusts no estimate.
   whose nose is angled across the leader's path (its dd near, clearly
   nearer than its ee) stops the leader driving on into it.
 
+* **No overtaking** — :func:`overtake_limit` (the loop applies it, behind): a
+  follower whose pair reads its predecessor within ``overtake_near_cm`` may be sent
+  at most ``overtake_margin_pct`` above the predecessor's command. From the raw
+  readings and the two commands alone: the thesis's follower at 100 % overtook a
+  leader at 60 % from 21 cm, and hit it when it stopped.
+
 Every activation is returned as a short sentence for the snapshot, the log
 and the screen.
 """
@@ -99,6 +105,12 @@ class GuardConfig:
     faster than this since it was near is fold-back, not an object receding."""
     recede_noise_cm: float = 3.0
     """Allowance for noise when checking that a near reading receded continuously."""
+    overtake_near_cm: float = 19.0
+    """Behind, a follower whose pair reads its predecessor this near or nearer…"""
+    overtake_margin_pct: float = 20.0
+    """…may not be sent more than this above the predecessor's own command (the loop
+    knows both): a follower at 100 % behind a leader at 60 % closes 12 cm/s, and a stop
+    of the leader then leaves its lagging wheels too little room."""
     prediction_max_s: float = 0.6
     """A follower may drive forward this long with neither ranger of its pair on the leader."""
     single_ranger_max_s: float = 1.0
@@ -461,3 +473,28 @@ class Guard:
         # stop zones handle nearness). Counted as unseen, it froze a beside follower whose
         # rear ray read 9 cm: no forward, and both turns vetoed.
         return 0 < reading <= self.config.range_max_cm
+
+
+def overtake_limit(
+    speed_pct: int,
+    predecessor_speed_pct: int,
+    telemetry: Telemetry | None,
+    pair: tuple[int, int],
+    config: GuardConfig,
+) -> tuple[int, str | None]:
+    """Behind: a follower's forward speed, bounded by its predecessor's command plus a
+    margin while its pair reads the predecessor near (from the raw readings and the two
+    commands, no estimate); and why, if bounded."""
+    if telemetry is None or speed_pct <= 0:
+        return speed_pct, None
+    readings = [telemetry.distances_cm[i] for i in pair]
+    near = [r for r in readings if r <= config.range_max_cm]
+    if not near or min(near) > config.overtake_near_cm:
+        return speed_pct, None
+    limit = max(0, int(predecessor_speed_pct + config.overtake_margin_pct))
+    if speed_pct <= limit:
+        return speed_pct, None
+    return limit, (
+        f"no overtaking: held to {limit} % ({predecessor_speed_pct:+d} % ahead,"
+        f" {min(near)} cm away)"
+    )
