@@ -50,7 +50,7 @@ def asked_path_m(rows, full_speed_mps: float) -> float:
     )
 
 
-def run_draw(draw, calibration=None) -> dict:
+def run_draw(draw, calibration=None, controller: str = "default") -> dict:
     """One draw of DRAWS through the real loop on the virtual clock (``calibration``:
     the robots' ranger corrections, as ``run --calibrate`` measures them)."""
     course, formation, seed, vary, gap, lateral, heading, turn = draw
@@ -58,6 +58,7 @@ def run_draw(draw, calibration=None) -> dict:
         RunOptions(
             script=load_script(str(COURSES / f"{course}.csv")),
             formation=FormationMode(formation),
+            controller=controller,
             seed=seed,
             mapping=LeaderMapping(turn_limit_pct=turn),
             world={
@@ -209,22 +210,7 @@ def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:
     world sweep, draw 218: the thesis's follower at 98-100 % overtook a leader sent 60 %
     from 21 cm; the leader stopped at 16 cm and the follower's lagging wheels carried
     it into it (1 collision with the guard on, before the rule)."""
-    course, formation, seed, vary = "stop_and_go", "behind", 43588, 948479
-    gap, lateral, heading, turn = -1.2, 3.5, -4.5, 10
-    summary = run_simulated(
-        RunOptions(
-            script=load_script(str(COURSES / f"{course}.csv")),
-            formation=FormationMode(formation),
-            controller="thesis",
-            seed=seed,
-            mapping=LeaderMapping(turn_limit_pct=turn),
-            world={
-                "vary_seed": vary,
-                "start_gap_error_cm": gap,
-                "start_lateral_error_cm": lateral,
-                "start_heading_error_deg": heading,
-            },
-        )
-    )
+    draw = ("stop_and_go", "behind", 43588, 948479, -1.2, 3.5, -4.5, 10)
+    summary = run_draw(draw, controller="thesis")
     assert summary["collisions"] == 0
     assert summary["guard_steps"]["blue"] > 0
