@@ -578,6 +578,8 @@ class RunFigures:
         self._azimuth_deg: dict[str, float] = {}
         self._azimuth_first_deg: dict[str, float] = {}
         self._azimuth_live: set[str] = set()
+        self._predecessor = dict(zip(self.robots[1:], self.robots, strict=False))
+        """Follower k → robot k − 1 (looked up on every packet)."""
         pairs = pairs or SensorPairs()
         self.followers = {name: FollowerMetrics(name, pairs=pairs) for name in self.robots[1:]}
         self._lock = lock if lock is not None else contextlib.nullcontext()
@@ -609,7 +611,7 @@ class RunFigures:
 
     def _relative_heading(self, follower: str) -> float | None:
         """The predecessor's azimuth less the follower's, once both have moved."""
-        predecessor = self.robots[self.robots.index(follower) - 1]
+        predecessor = self._predecessor[follower]
         if not {follower, predecessor} <= self._azimuth_live:
             return None
         return _wrap_deg(self._azimuth_deg[predecessor] - self._azimuth_deg[follower])

@@ -288,6 +288,21 @@ def _acl_config(tmp_path: Path, *, watchers_may_estop: bool = True) -> Path:
     return path
 
 
+def _acl_driver(tmp_path: Path):
+    """A driving console under the lab ACL: (its endpoint, it, the e-stop senders it
+    was told of, every key its own subscriber heard)."""
+    endpoint = free_endpoint()
+    estops: list[str] = []
+    publisher = BusPublisher(
+        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
+                   password="drive-secret"),
+        on_estop=estops.append,
+    ).start()  # fmt: skip
+    heard: list[str] = []
+    publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
+    return endpoint, publisher, estops, heard
+
+
 def test_a_wrong_password_means_no_connection_and_a_clear_message(tmp_path: Path) -> None:
     endpoint = free_endpoint()
     config = _acl_config(tmp_path)
@@ -382,15 +397,7 @@ def test_a_driver_refused_by_the_router_it_joins_says_so(tmp_path: Path) -> None
 
 
 def test_the_acl_lets_only_the_driver_publish_and_watchers_estop(tmp_path: Path) -> None:
-    endpoint = free_endpoint()
-    estops: list[str] = []
-    publisher = BusPublisher(
-        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
-                   password="drive-secret"),
-        on_estop=estops.append,
-    ).start()  # fmt: skip
-    heard: list[str] = []
-    publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
+    endpoint, publisher, estops, heard = _acl_driver(tmp_path)
     os.environ["EMIR_BUS_PASSWORD"] = "watch-secret"  # the documented way to pass it
     try:
         watcher = BusWatcher(
@@ -440,15 +447,7 @@ def test_puts_from_other_processes_pass_the_acl_only_where_it_allows(tmp_path: P
     """Real processes on loopback, each logging in as its user: a wrong password joins
     nothing; the observer's telemetry put is refused and its e-stop arrives; an
     unnamed user's e-stop is refused."""
-    endpoint = free_endpoint()
-    estops: list[str] = []
-    publisher = BusPublisher(
-        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
-                   password="drive-secret"),
-        on_estop=estops.append,
-    ).start()  # fmt: skip
-    heard: list[str] = []
-    publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
+    endpoint, publisher, estops, heard = _acl_driver(tmp_path)
 
     def put_as(user: str, password: str, *keys: str) -> str:
         done = subprocess.run(
@@ -472,15 +471,7 @@ def test_puts_from_other_processes_pass_the_acl_only_where_it_allows(tmp_path: P
 def test_the_acl_denies_a_logged_in_user_it_does_not_name(tmp_path: Path) -> None:
     """A user with a valid password whom no policy names (not a listed watcher) can
     neither publish nor stop the fleet, and is told nothing: deny by default."""
-    endpoint = free_endpoint()
-    estops: list[str] = []
-    publisher = BusPublisher(
-        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
-                   password="drive-secret"),
-        on_estop=estops.append,
-    ).start()  # fmt: skip
-    heard: list[str] = []
-    publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
+    endpoint, publisher, estops, heard = _acl_driver(tmp_path)
     student = BusWatcher(
         BusOptions(connect=(endpoint,), user="student", password="student-secret"),
         console="student-pc",
