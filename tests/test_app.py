@@ -706,7 +706,10 @@ async def test_the_drive_line_says_what_the_bus_is_doing(tmp_path) -> None:
                 assert await until(pilot, lambda: "bus: 0 watching" in drive.render().plain)
                 # Told to join a router where nothing answers: after its first check.
                 assert await until(pilot, lambda: "NOT JOINED" in drive.render().plain, 10.0)
-                assert any("nothing answers" in str(n.message) for n in app._notifications)
+                assert await until(
+                    pilot,
+                    lambda: any("nothing answers" in str(n.message) for n in app._notifications),
+                )
                 # A put that fails is a warning, and the loop runs on.
                 session.bus.stats.not_joined = None  # as if the router came back
                 session.bus._put = lambda key, payload: (_ for _ in ()).throw(OSError("down"))
