@@ -479,6 +479,7 @@ class ControlLoop:
                         # the loop can ease; a later follower's predecessor is a follower.
                         result.leader_turn_scale if k == 1 else 1.0,
                         held,
+                        turn_add_pct=result.leader_turn_add_pct if k == 1 else 0.0,
                     )
                 )
                 requested.append(cmd if cmd != (0, 0) else None)

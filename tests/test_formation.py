@@ -434,11 +434,12 @@ def test_thesis_holds_its_dead_band_on_a_straight_line():
 def test_default_asks_the_leader_for_a_gentler_turn_only_when_backing_on_a_tight_arc():
     # The benchmark's reverse arc (r = 5 % at −30 %, R ≈ 66 cm) cannot be held with the
     # plate in view: ask for a turn scale so the arc is feasible; forward, never.
-    ctl, scale, turns = DefaultController(), 1.0, []
+    ctl, scale, add, turns = DefaultController(), 1.0, 0.0, []
     for k in range(8 + ACQUIRE):  # as the loop does: the leader's turn is scaled by the last answer
         turns.append(round(5 * scale))
-        cmd = ctl.step(inputs(status(17, 17), t=0.2 * k, leader=(-30, turns[-1])))
-        scale = cmd.leader_turn_scale
+        sent = math.trunc(turns[-1] + add)  # …and carries the re-centring turn asked for
+        cmd = ctl.step(inputs(status(17, 17), t=0.2 * k, leader=(-30, sent)))
+        scale, add = cmd.leader_turn_scale, cmd.leader_turn_add_pct
     assert 0.0 < scale < 1.0
     turns = turns[ACQUIRE:]  # the first steps gather readings: no answer yet
     assert turns[0] == 5 and set(turns[1:]) == {1}  # r = 1 % (R ≈ 3.3 m) is feasible, 2 % not

@@ -299,6 +299,8 @@ class DefaultController:
         self._one_ray_side = 0.0
         """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
         self._turn = reversing.LeaderTurnScale()
+        self._turn_add_pct = 0.0
+        """The re-centring turn this follower asked the leader for at the last step."""
 
     # -- motion -------------------------------------------------------------
 
@@ -589,7 +591,11 @@ class DefaultController:
         # Each robot's unseen curvature: the leader turns by its own as well as by its
         # command, and the follower's command must leave room for its own (below).
         k_f, k_l = flt.steering_curvatures_per_cm() if cfg.curvature_feedforward else (0, 0)
-        w_l_asked = w_l  # what the leader was sent (the turn scale shapes that)
+        # Backing up behind, the leader's turn carries this follower's re-centring turn
+        # of the step before (the governor adds it): the reversing law's arc and the turn
+        # scale are the operator's, without it; the feed-forward below is all of it.
+        added = self._turn_add_pct if inputs.leader_command[0] < 0 else 0.0
+        w_l_asked = w_l - added * cfg.rad_s_per_pct  # what the operator asked (shaped)
         w_l += k_l * v_l
         drift_f = k_f * self._own.last_command[0] * cfg.cm_s_per_pct  # rad/s, unasked
         x, y, psi = self._relative_at(inputs.now_s + cfg.lead_s, inputs.now_s)
@@ -611,6 +617,7 @@ class DefaultController:
         if inputs.head_command is not None:
             v_dir = inputs.head_command[0] * cfg.cm_s_per_pct
         blend = max(-1.0, min(1.0, v_dir / cfg.reverse_blend_cm_s))
+        turn_add = 0.0
         if self._mode is FormationMode.BEHIND:
             # Look-ahead point at the reference gap tracks the centre of the leader's
             # plate, so both rays stay on it (the plate swings out when the leader turns).
@@ -623,7 +630,13 @@ class DefaultController:
             w_pursuit = (qy_rate + cfg.lateral_gain_per_s * qy) / look_cm
             # Forward or standing: look-ahead; backing up (unstable zero dynamics): reversing.py.
             backing, fx = max(-blend, 0.0), face.center_x_cm
-            psi_ref, _ = reverse_heading_reference(x, y, psi, v_l, w_l, ref_x + fx, fx, cfg.reverse)
+            w_l_arc = w_l - added * cfg.rad_s_per_pct
+            psi_ref, y_err = reverse_heading_reference(
+                x, y, psi, v_l, w_l_arc, ref_x + fx, fx, cfg.reverse
+            )
+            if backing > 0 and not inputs.follows_a_follower:
+                w_add = reversing.leader_recentre_rad_s(x, y, psi, y_err, cfg.reverse)
+                turn_add = backing * clamp(w_add / cfg.rad_s_per_pct, cfg.reverse.recentre_max_pct)
             w_back = reverse_rotation(psi, psi_ref, w_l, cfg.reverse)
             w_cmd = (1 - backing) * w_pursuit + backing * w_back
             # Backing up, ask the leader for an arc the follower can hold (reversing.py).
@@ -688,7 +701,7 @@ class DefaultController:
         # 70 % while the side gap stayed 4 cm short (robustness draw 57: path 63 %).
         lag_cm = gap_error if self._mode is FormationMode.BEHIND else speed_error
         scale = self._leader_scale(lag_cm, psi)
-        return FollowerCommand(speed, rotation, terms, scale, turn_scale)
+        return FollowerCommand(speed, rotation, terms, scale, turn_scale, round(turn_add, 2))
 
     def _pose_gap_error_cm(self, x_cm: float, y_cm: float) -> float:
         """The gap error the pose gives directly: behind along the pair's axis, beside
@@ -735,4 +748,5 @@ class DefaultController:
         if command.rotation_pct:
             self._turned = True
         self._turn.scale = command.leader_turn_scale
+        self._turn_add_pct = command.leader_turn_add_pct
         return command

@@ -101,6 +101,9 @@ class FollowerState:
     """0…1: ease the leader's turn only (the first follower, reversing)."""
     held_by_guard: str | None = None
     """The guard held this follower back for a formation reason (why), or None."""
+    turn_add_pct: float = 0.0
+    """A turn to add to the leader's while it backs up behind (the first follower:
+    re-centring itself on the plate)."""
 
 
 @dataclass(frozen=True)
@@ -315,6 +318,12 @@ class Governor:
                 notes.append(("turn", f"turn eased to {turn:.0%} for {followers[0].name}"))
         if envelope and dt_s > 0:
             v, r = self._rise_limited(v, r, dt_s, notes)
+        if followers and mode is FormationMode.BEHIND and _toward_zero(v) < 0:
+            add = followers[0].turn_add_pct
+            if _toward_zero(add) != 0:
+                r += add
+                why = f"turn {_toward_zero(add):+d} % to re-centre {followers[0].name}"
+                notes.append(("recentre", why))
         out = (_toward_zero(v), _toward_zero(r))
         self._last = (float(out[0]), float(out[1]))
         return GovernorResult(out[0], out[1], tuple(notes))

@@ -67,6 +67,13 @@ class ReverseGains:
     narrow_band_cm: float = 2.0
     """The same band when the arc cannot be held (|g·sin ψ*| > view_band_cm): then no
     feed-forward, and Q is kept near the axis for as long as the geometry allows."""
+    recentre_time_s: float = 1.0
+    """The leader's share of the lateral correction: a turn added to the leader's that
+    would take the offset Y − Y* away in this long (Ẏ = −ω_l·X: the leader's turn
+    swings the follower sideways in its frame at once, while the follower's own
+    steering backing up must first turn its rays off the plate's centre)."""
+    recentre_max_pct: float = 4.0
+    """The largest turn added to the leader's for it (%)."""
 
 
 def follower_in_leader(x: float, y: float, psi: float) -> tuple[float, float]:
@@ -112,6 +119,15 @@ def reverse_heading_reference(
     psi_p = math.atan2(big_y, dx)
     band = math.asin(min(1.0, view / max(math.hypot(dx, big_y), 1.0)))
     return max(psi_p - band, min(psi_p + band, psi_ref)), y_err
+
+
+def leader_recentre_rad_s(
+    x: float, y: float, psi: float, y_err_cm: float, gains: ReverseGains = ReverseGains()
+) -> float:
+    """The turn to add to the leader's (rad/s) so that Y − Y* decays in
+    ``recentre_time_s``: Ẏ = −ω_l·X, X < 0 behind (unbounded: the caller caps it)."""
+    big_x, _ = follower_in_leader(x, y, psi)
+    return y_err_cm / (min(big_x, -1.0) * gains.recentre_time_s)
 
 
 def reverse_rotation(

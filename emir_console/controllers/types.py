@@ -159,6 +159,10 @@ class FollowerCommand:
     leader_turn_scale: float = 1.0
     """0..1: the loop should scale the leader's turn (only) by this, e.g. to keep a
     reversing pair on an arc the follower can hold."""
+    leader_turn_add_pct: float = 0.0
+    """A turn (%) the loop should add to the leader's while the pair backs up behind:
+    the leader's turn moves the follower sideways in the leader's frame at once, which
+    the follower's own steering cannot do backing up without losing the plate."""
 
 
 class Controller(Protocol):
