@@ -13,6 +13,7 @@ from emir_console.controllers.estimation import (
     beside_geometry,
     max_pair_difference_cm,
 )
+from emir_console.controllers.reversing import ReverseGains
 from emir_console.formation import (
     ControlState,
     DefaultConfig,
@@ -429,6 +430,34 @@ def test_thesis_holds_its_dead_band_on_a_straight_line():
     result = closed_loop("thesis", BEHIND, [(0.0, 50, 0), (20.0, 0, 0)])
     assert result["rms_gap_cm"] < 4.0  # within 15 < d < 19 plus ranger noise
     assert result["missed"] <= 2
+
+
+@pytest.mark.parametrize(("blank", "sign"), [(0, -1), (1, +1)])
+def test_backing_up_the_follower_asks_the_leader_to_re_centre_it_once_a_ray_leaves_the_plate(
+    blank, sign
+):
+    """Backing up, a ray past the plate's edge tells which way the follower has drifted
+    (bb, the left ray, off: the plate lies to its right). Ẏ = −ω_l·X: a leader turning
+    away from that side (right, negative) swings the follower back under the plate."""
+    ctl = DefaultController()
+    on = run_pairs(ctl, [(17, 17)] * (ACQUIRE + 4), leader=(-30, 0))
+    assert on[-1].leader_turn_add_pct == 0.0  # centred: nothing asked
+    edge = (255, 17) if blank == 0 else (17, 255)
+    t0 = 0.2 * len(on)
+    off = run_pairs(ctl, [edge] * 4, leader=(-30, 0), t0=t0)
+    assert all(c.terms.state is not ControlState.LEADER_LOST for c in off)
+    add = off[-1].leader_turn_add_pct
+    assert sign * add >= 1.0  # a whole percent at least: the governor truncates
+    assert abs(add) <= ReverseGains().recentre_max_pct
+    # Forward the follower steers itself back (its look-ahead law is stable): no request.
+    fwd = DefaultController()
+    run_pairs(fwd, [(17, 17)] * (ACQUIRE + 4), leader=(30, 0))
+    ahead = run_pairs(fwd, [edge] * 4, leader=(30, 0), t0=t0)
+    assert all(c.leader_turn_add_pct == 0.0 for c in ahead)
+    beside = DefaultController()
+    run_pairs(beside, [(17, 17)] * (ACQUIRE + 4), mode=BESIDE, leader=(-30, 0))
+    side = run_pairs(beside, [edge] * 4, mode=BESIDE, leader=(-30, 0), t0=t0)
+    assert all(c.leader_turn_add_pct == 0.0 for c in side)
 
 
 def test_default_asks_the_leader_for_a_gentler_turn_only_when_backing_on_a_tight_arc():

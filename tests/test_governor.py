@@ -119,6 +119,25 @@ def test_a_lagging_follower_or_one_the_guard_holds_slows_the_leader() -> None:
     assert held.speed_pct == 0 and "guard: one ranger" in held.message
 
 
+def test_a_re_centring_turn_is_added_only_while_the_leader_backs_up_behind() -> None:
+    recentre = [FollowerState("blue", turn_add_pct=-2.6)]
+    backing = settle(Governor(), (-30, 0), followers=recentre)
+    assert (backing.speed_pct, backing.rotation_pct) == (-30, -2)
+    assert "turn -2 % to re-centre blue" in backing.message
+    # on top of the operator's (shaped) turn, not instead of it
+    arc = settle(Governor(), (-30, 1), followers=recentre)
+    assert arc.rotation_pct == -1
+    for command, mode in [((30, 0), BEHIND), ((-30, 0), BESIDE), ((0, 0), BEHIND)]:
+        result = settle(Governor(), command, mode=mode, followers=recentre)
+        assert result.rotation_pct == 0, (command, mode)
+        assert "re-centre" not in result.message
+    # a guard that holds the follower holds the leader: nothing turns it in place
+    held = [FollowerState("blue", held_by_guard="stop: bb reads 9 cm", turn_add_pct=-3.0)]
+    assert settle(Governor(), (-30, 0), followers=held).rotation_pct == 0
+    off = settle(Governor(), (-30, 0), mode=OFF, followers=recentre)
+    assert (off.speed_pct, off.rotation_pct) == (-30, 0)
+
+
 def test_without_the_envelope_only_the_followers_requests_apply() -> None:
     gov = Governor()
     result = gov.step(

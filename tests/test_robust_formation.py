@@ -40,6 +40,13 @@ DRAWS = [
     # differ: with a tight prior on the pair's bias it backed up on a heading 10° wrong
     # and erred 4.1 cm RMS (robustness seed 0, draw 118).
     ("reverse", "behind", 94485, 141985, 0.4, 4.8, 5.1, 10),
+    # Backing up straight, a heading error the pair's bias absorbed drifted these
+    # followers sideways, unseen, until a ray left the plate; their own steering could
+    # not bring it back without losing the plate: 8.9 cm RMS (draw 514) and 4.5 cm with
+    # the leader held to 77 % of its path (draw 604), until the leader's turn re-centred
+    # them.
+    ("reverse", "behind", 305162, 762626, -4.7, 2.7, -6.9, 10),
+    ("reverse", "behind", 957002, 438155, 3.3, -3.8, -13.4, 10),
 ]
 
 
