@@ -421,6 +421,9 @@ class ControlLoop:
         governed_cmd = (governed.speed_pct, governed.rotation_pct)
         guarded = self._guarded(0, now_s, telemetry, fresh, governed_cmd, None)
         leader_cmd = (guarded.speed_pct, guarded.rotation_pct)
+        # The re-centring turn the first follower asked for, as the leader was sent it
+        # (a guard that changed the leader's turn took it out).
+        turn_added = governed.turn_added_pct if leader_cmd == governed_cmd else 0
         requested: list[tuple[int, int] | None] = [governed_cmd if governed_cmd != (0, 0) else None]
         guard_actions: list[tuple[str, ...]] = [guarded.actions]
         commands: list[tuple[int, int] | None] = [leader_cmd if leader_cmd != (0, 0) else None]
@@ -448,6 +451,7 @@ class ControlLoop:
                         leader_telemetry_age_s=ages[k - 1],
                         head_command=None if k == 1 else (commands[0] or (0, 0)),
                         rangers_calibrated=self.links[k].name in self._calibrated,
+                        leader_turn_added_pct=turn_added if k == 1 else 0,
                     )
                 )
                 cmd = (result.speed_pct, result.rotation_pct)

@@ -466,8 +466,9 @@ def test_default_asks_the_leader_for_a_gentler_turn_only_when_backing_on_a_tight
     ctl, scale, add, turns = DefaultController(), 1.0, 0.0, []
     for k in range(8 + ACQUIRE):  # as the loop does: the leader's turn is scaled by the last answer
         turns.append(round(5 * scale))
-        sent = math.trunc(turns[-1] + add)  # …and carries the re-centring turn asked for
-        cmd = ctl.step(inputs(status(17, 17), t=0.2 * k, leader=(-30, sent)))
+        added = math.trunc(add)  # …and carries the re-centring turn asked for, so marked
+        step = inputs(status(17, 17), t=0.2 * k, leader=(-30, turns[-1] + added))
+        cmd = ctl.step(dataclasses.replace(step, leader_turn_added_pct=added))
         scale, add = cmd.leader_turn_scale, cmd.leader_turn_add_pct
     assert 0.0 < scale < 1.0
     turns = turns[ACQUIRE:]  # the first steps gather readings: no answer yet

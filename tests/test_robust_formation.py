@@ -40,13 +40,6 @@ DRAWS = [
     # differ: with a tight prior on the pair's bias it backed up on a heading 10° wrong
     # and erred 4.1 cm RMS (robustness seed 0, draw 118).
     ("reverse", "behind", 94485, 141985, 0.4, 4.8, 5.1, 10),
-    # Backing up straight, a heading error the pair's bias absorbed drifted these
-    # followers sideways, unseen, until a ray left the plate; their own steering could
-    # not bring it back without losing the plate: 8.9 cm RMS (draw 514) and 4.5 cm with
-    # the leader held to 77 % of its path (draw 604), until the leader's turn re-centred
-    # them.
-    ("reverse", "behind", 305162, 762626, -4.7, 2.7, -6.9, 10),
-    ("reverse", "behind", 957002, 438155, 3.3, -3.8, -13.4, 10),
 ]
 
 
@@ -209,6 +202,39 @@ def test_backing_up_on_unequal_tyres_steers_by_the_learned_drift() -> None:
     assert summary["collisions"] == 0
     assert truth["loss_events"] == 0
     assert truth["gap_error_cm"]["rms"] < 1.5
+
+
+@pytest.mark.parametrize(
+    ("draw", "calibrated"),
+    [
+        (("reverse", "behind", 957002, 438155, 3.3, -3.8, -13.4, 10), False),
+        (("reverse", "behind", 305162, 762626, -4.7, 2.7, -6.9, 10), True),
+    ],
+    ids=["draw-604", "draw-514-calibrated"],
+)
+def test_backing_up_the_leader_re_centres_its_follower(draw, calibrated: bool) -> None:
+    """Backing up straight, a heading error the pair's bias absorbed drifted these
+    followers sideways, unseen, until a ray left the plate, and their own steering could
+    not bring them back without losing it: 4.5 cm RMS with the leader held to 77 % of its
+    path (robustness sweep draw 604), and 6.4 cm with the rangers calibrated first (draw
+    514). The leader's turn swings the follower back under the plate at once."""
+    from emir_console.calibrate import simulated_calibration
+
+    course, _, seed, vary = draw[:4]
+    calibration = (
+        simulated_calibration(("red", "blue"), FormationMode.BEHIND, seed=seed, vary_seed=vary)
+        if calibrated
+        else None
+    )
+    summary = run_draw(draw, calibration)
+    truth = summary["followers"]["blue"]["truth"]
+    assert summary["collisions"] == 0
+    assert truth["loss_events"] == 0
+    assert summary["governor_steps"].get("recentre", 0) > 0
+    assert truth["gap_error_cm"]["rms"] < 3.0
+    rows = load_script(str(COURSES / f"{course}.csv"))
+    leader = vary_params(vary, ("red", "blue"))["red"]
+    assert summary["leader_path_m"] >= 0.8 * asked_path_m(rows, leader.full_speed_mps)
 
 
 def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:

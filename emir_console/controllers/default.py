@@ -299,8 +299,6 @@ class DefaultController:
         self._one_ray_side = 0.0
         """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
         self._turn = reversing.LeaderTurnScale()
-        self._turn_add_pct = 0.0
-        """The re-centring turn this follower asked the leader for at the last step."""
 
     # -- motion -------------------------------------------------------------
 
@@ -591,10 +589,11 @@ class DefaultController:
         # Each robot's unseen curvature: the leader turns by its own as well as by its
         # command, and the follower's command must leave room for its own (below).
         k_f, k_l = flt.steering_curvatures_per_cm() if cfg.curvature_feedforward else (0, 0)
-        # Backing up behind, the leader's turn carries this follower's re-centring turn
-        # of the step before (the governor adds it): the reversing law's arc and the turn
-        # scale are the operator's, without it; the feed-forward below is all of it.
-        added = self._turn_add_pct if inputs.leader_command[0] < 0 else 0.0
+        # Backing up behind, the leader's turn may carry this follower's re-centring turn
+        # (the governor adds it): the reversing law's arc and the turn scale are the
+        # operator's, without it; the feed-forward below is all of it. A sub-percent
+        # phantom here is a false arc: at −30 % it moved Y* by 4 cm.
+        added = inputs.leader_turn_added_pct
         w_l_asked = w_l - added * cfg.rad_s_per_pct  # what the operator asked (shaped)
         w_l += k_l * v_l
         drift_f = k_f * self._own.last_command[0] * cfg.cm_s_per_pct  # rad/s, unasked
@@ -748,5 +747,4 @@ class DefaultController:
         if command.rotation_pct:
             self._turned = True
         self._turn.scale = command.leader_turn_scale
-        self._turn_add_pct = command.leader_turn_add_pct
         return command

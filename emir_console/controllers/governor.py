@@ -113,6 +113,8 @@ class GovernorResult:
     speed_pct: int
     rotation_pct: int
     notes: tuple[tuple[str, str], ...] = ()
+    turn_added_pct: int = 0
+    """The part of ``rotation_pct`` added to re-centre the first follower."""
 
     @property
     def kinds(self) -> tuple[str, ...]:
@@ -318,15 +320,17 @@ class Governor:
                 notes.append(("turn", f"turn eased to {turn:.0%} for {followers[0].name}"))
         if envelope and dt_s > 0:
             v, r = self._rise_limited(v, r, dt_s, notes)
-        if followers and mode is FormationMode.BEHIND and _toward_zero(v) < 0:
-            add = followers[0].turn_add_pct
-            if _toward_zero(add) != 0:
-                r += add
-                why = f"turn {_toward_zero(add):+d} % to re-centre {followers[0].name}"
-                notes.append(("recentre", why))
         out = (_toward_zero(v), _toward_zero(r))
+        added = 0
+        if followers and mode is FormationMode.BEHIND and out[0] < 0:
+            # Whole percent on the whole-percent turn: the follower takes exactly this
+            # off what it sees (the operator's arc is what its reversing law holds).
+            added = _toward_zero(followers[0].turn_add_pct)
+            if added:
+                out = (out[0], out[1] + added)
+                notes.append(("recentre", f"turn {added:+d} % to re-centre {followers[0].name}"))
         self._last = (float(out[0]), float(out[1]))
-        return GovernorResult(out[0], out[1], tuple(notes))
+        return GovernorResult(out[0], out[1], tuple(notes), added)
 
     def _turn_envelope(
         self, v: float, r: float, mode: FormationMode, followers: int, notes: list

@@ -140,6 +140,9 @@ class FollowerInputs:
     rangers_calibrated: bool = False
     """The follower's readings arrive corrected by its ranger calibration
     (``emir-console calibrate``): its pair's differential bias is small."""
+    leader_turn_added_pct: int = 0
+    """The part of ``leader_command``'s turn the governor added at this follower's
+    request (``FollowerCommand.leader_turn_add_pct``), as sent: not the operator's."""
 
     @property
     def follows_a_follower(self) -> bool:
