@@ -415,7 +415,9 @@ class ControlLoop:
         )
         if not drive:
             self._governor.reset()
-            governed = dataclasses.replace(governed, speed_pct=0, rotation_pct=0, notes=())
+            governed = dataclasses.replace(
+                governed, speed_pct=0, rotation_pct=0, notes=(), turn_added_pct=0
+            )
         for kind in dict.fromkeys(governed.kinds):
             self.governor_steps[kind] = self.governor_steps.get(kind, 0) + 1
         governed_cmd = (governed.speed_pct, governed.rotation_pct)

@@ -593,8 +593,8 @@ class DefaultController:
         # (the governor adds it): the reversing law's arc and the turn scale are the
         # operator's, without it; the feed-forward below is all of it. A sub-percent
         # phantom here is a false arc: at −30 % it moved Y* by 4 cm.
-        added = inputs.leader_turn_added_pct
-        w_l_asked = w_l - added * cfg.rad_s_per_pct  # what the operator asked (shaped)
+        w_added = inputs.leader_turn_added_pct * cfg.rad_s_per_pct
+        w_l_asked = w_l - w_added  # what the operator asked (shaped)
         w_l += k_l * v_l
         drift_f = k_f * self._own.last_command[0] * cfg.cm_s_per_pct  # rad/s, unasked
         x, y, psi = self._relative_at(inputs.now_s + cfg.lead_s, inputs.now_s)
@@ -629,9 +629,8 @@ class DefaultController:
             w_pursuit = (qy_rate + cfg.lateral_gain_per_s * qy) / look_cm
             # Forward or standing: look-ahead; backing up (unstable zero dynamics): reversing.py.
             backing, fx = max(-blend, 0.0), face.center_x_cm
-            w_l_arc = w_l - added * cfg.rad_s_per_pct
             psi_ref, y_err = reverse_heading_reference(
-                x, y, psi, v_l, w_l_arc, ref_x + fx, fx, cfg.reverse
+                x, y, psi, v_l, w_l - w_added, ref_x + fx, fx, cfg.reverse
             )
             if backing > 0 and not inputs.follows_a_follower:
                 w_add = reversing.leader_recentre_rad_s(x, y, psi, y_err, cfg.reverse)
