@@ -288,19 +288,26 @@ def _acl_config(tmp_path: Path, *, watchers_may_estop: bool = True) -> Path:
     return path
 
 
-def _acl_driver(tmp_path: Path):
+def _acl_driver(tmp_path: Path, *, watchers_may_estop: bool = True):
     """A driving console under the lab ACL: (its endpoint, it, the e-stop senders it
     was told of, every key its own subscriber heard)."""
     endpoint = free_endpoint()
     estops: list[str] = []
+    config = _acl_config(tmp_path, watchers_may_estop=watchers_may_estop)
     publisher = BusPublisher(
-        BusOptions(listen=(endpoint,), zenoh_config=_acl_config(tmp_path), user="driver",
+        BusOptions(listen=(endpoint,), zenoh_config=config, user="driver",
                    password="drive-secret"),
         on_estop=estops.append,
     ).start()  # fmt: skip
     heard: list[str] = []
     publisher._session.declare_subscriber("emir/lab/**", lambda s: heard.append(str(s.key_expr)))
     return endpoint, publisher, estops, heard
+
+
+def _logged_in_watcher(endpoint: str, user: str, password: str, console: str) -> BusWatcher:
+    """A watcher that logs in to ``endpoint`` as ``user`` (started)."""
+    options = BusOptions(connect=(endpoint,), user=user, password=password)
+    return BusWatcher(options, console=console).start()
 
 
 def test_a_wrong_password_means_no_connection_and_a_clear_message(tmp_path: Path) -> None:
@@ -472,14 +479,8 @@ def test_the_acl_denies_a_logged_in_user_it_does_not_name(tmp_path: Path) -> Non
     """A user with a valid password whom no policy names (not a listed watcher) can
     neither publish nor stop the fleet, and is told nothing: deny by default."""
     endpoint, publisher, estops, heard = _acl_driver(tmp_path)
-    student = BusWatcher(
-        BusOptions(connect=(endpoint,), user="student", password="student-secret"),
-        console="student-pc",
-    ).start()
-    observer = BusWatcher(
-        BusOptions(connect=(endpoint,), user="observer", password="watch-secret"),
-        console="observer-pc",
-    ).start()
+    student = _logged_in_watcher(endpoint, "student", "student-secret", "student-pc")
+    observer = _logged_in_watcher(endpoint, "observer", "watch-secret", "observer-pc")
     try:
         assert student.wait_connected(5.0) is None  # it logs in…
         assert wait_for(lambda: observer.state().driver is not None, 5.0)
@@ -756,17 +757,8 @@ def test_a_watcher_recovers_when_the_driver_restarts() -> None:
 
 
 def test_the_acl_can_keep_watchers_from_the_estop(tmp_path: Path) -> None:
-    endpoint = free_endpoint()
-    estops: list[str] = []
-    config = _acl_config(tmp_path, watchers_may_estop=False)
-    publisher = BusPublisher(
-        BusOptions(listen=(endpoint,), zenoh_config=config, user="driver", password="drive-secret"),
-        on_estop=estops.append,
-    ).start()
-    watcher = BusWatcher(
-        BusOptions(connect=(endpoint,), user="observer", password="watch-secret"),
-        console="observer-pc",
-    ).start()
+    endpoint, publisher, estops, _ = _acl_driver(tmp_path, watchers_may_estop=False)
+    watcher = _logged_in_watcher(endpoint, "observer", "watch-secret", "observer-pc")
     try:
         assert watcher.wait_connected(5.0) is None
         assert wait_for(lambda: watcher.state().driver is not None, 5.0)  # it still watches
