@@ -423,9 +423,10 @@ class ControlLoop:
         governed_cmd = (governed.speed_pct, governed.rotation_pct)
         guarded = self._guarded(0, now_s, telemetry, fresh, governed_cmd, None)
         leader_cmd = (guarded.speed_pct, guarded.rotation_pct)
-        # The re-centring turn the first follower asked for, as the leader was sent it
-        # (a guard that changed the leader's turn took it out).
-        turn_added = governed.turn_added_pct if leader_cmd == governed_cmd else 0
+        # The re-centring turn the first follower asked for, as the leader was sent it: a
+        # guard that changed the leader's turn took it out, one that only slowed it did not
+        # (backing up, the leader's rear ranger slows it for its follower at times).
+        turn_added = governed.turn_added_pct if leader_cmd[1] == governed_cmd[1] else 0
         requested: list[tuple[int, int] | None] = [governed_cmd if governed_cmd != (0, 0) else None]
         guard_actions: list[tuple[str, ...]] = [guarded.actions]
         commands: list[tuple[int, int] | None] = [leader_cmd if leader_cmd != (0, 0) else None]
