@@ -6,6 +6,7 @@ import pytest
 
 from emir_console.controllers.estimation import (
     LeaderPoseFilter,
+    back_hit,
     behind_geometry,
     beside_geometry,
     ray_hit,
@@ -195,3 +196,84 @@ def test_the_filter_steers_by_a_learned_curvature_and_not_by_its_prior():
     off = LeaderPoseFilter(learned.geometry, replace(learned.noise, curvature_states=False))
     off.curvature_per_cm = [1e-3, 1e-3]
     assert off.steering_curvatures_per_cm() == (0.0, 0.0)
+
+
+def test_the_leaders_rear_ranger_reads_the_reference_gap_on_the_followers_front():
+    behind = behind_geometry(30.0, 25.0, 14.0, 17.0)
+    assert back_hit(behind, behind.reference) == pytest.approx((17.0, 0.0))
+    # The plate's centre gap is ff's range × cos ψ, wherever along it the pair looks.
+    x, y, psi = behind.reference[0], 4.0, math.radians(25.0)
+    range_cm, _ = back_hit(behind, (x, y, psi))
+    centre_x = x - 15.0 * math.cos(psi)  # the plate's centre, in the follower's frame
+    assert range_cm * math.cos(psi) == pytest.approx(centre_x - 15.0)
+    beside = beside_geometry(30.0, 25.0, 14.0, 17.0)
+    assert back_hit(beside, beside.reference) is None  # no rear view side by side
+
+
+def _pair_readings(flt, truth):
+    return tuple(round(h[0]) for h in flt.predicted(truth))
+
+
+def _held_on_a_turn(use_back: bool, off_cm: float):
+    """Placed square at the reference gap (ff's offset is learned there), then locked on
+    afresh on a sustained turn: the plate turned 25°, the follower 5 cm to the right of
+    its centre by ``off_cm``. The pair cannot tell where along the plate it looks, and the estimate
+    starts with the plate centred on it. Readings exact but for whole-cm rounding."""
+    flt = LeaderPoseFilter(behind_geometry(30.0, 25.0, 14.0, 17.0))
+    flt.initialize(17, 17, aligned_sigma_deg=1.5)
+    for _ in range(20):
+        flt.update((17, 17))
+        if use_back:
+            flt.back_update(17)
+    psi = math.radians(25.0)
+    truth = (15.0 + 17.0 + 15.0 * math.cos(psi), -off_cm + 15.0 * math.sin(psi), psi)
+    ranges = [h[0] for h in flt.predicted(truth)]
+    # The pair's mean range is short of the plate's centre gap (17) by 5 cm × tan 25°.
+    assert 17.0 - sum(ranges) / 2 == pytest.approx(off_cm * math.tan(psi))
+    flt.reset()
+    flt.initialize(*_pair_readings(flt, truth))
+    for _ in range(30):
+        flt.update(_pair_readings(flt, truth))
+        if use_back:
+            flt.back_update(round(back_hit(flt.geometry, truth)[0]))
+    return flt, truth
+
+
+@pytest.mark.parametrize("off_cm", [2.0, 3.0, 4.0])
+def test_the_leaders_rear_ranger_finds_where_along_the_plate_the_follower_is(off_cm):
+    """Regression (robustness draw 444, circle behind): on a sustained turn the pair read
+    the right range and tilt while the follower rode 4–5 cm off the plate's centre, which
+    was then 2.3 cm further than the gap held. ff reads the plate centre's gap × 1/cos ψ,
+    wherever along the plate the pair looks."""
+
+    def centre_gap_cm(state):  # the plate's centre, ahead of the follower's front
+        return state[0] - 15.0 * math.cos(state[2]) - 15.0
+
+    pair_only, truth = _held_on_a_turn(False, off_cm)
+    with_back, _ = _held_on_a_turn(True, off_cm)
+    assert centre_gap_cm(truth) == pytest.approx(17.0)
+    assert abs(centre_gap_cm(pair_only.state) - 17.0) > 1.0
+    assert abs(centre_gap_cm(with_back.state) - 17.0) < 0.5
+    assert abs(with_back.state[1] - truth[1]) < abs(pair_only.state[1] - truth[1])
+
+
+def test_the_rear_rangers_offset_is_learned_standing_square():
+    flt = LeaderPoseFilter(behind_geometry(30.0, 25.0, 14.0, 17.0))
+    flt.initialize(17, 17, aligned_sigma_deg=1.5)
+    for _ in range(30):
+        flt.update((17, 17))
+        assert flt.back_update(19) is True  # ff reads 2 cm long
+    assert flt.back_bias_cm == pytest.approx(2.0, abs=0.3)
+    assert flt.gap_cm() == pytest.approx(17.0, abs=0.3)  # the gap stays the pair's
+
+
+def test_the_rear_ranger_is_not_used_off_the_followers_front_nor_as_a_spike():
+    flt = LeaderPoseFilter(behind_geometry(30.0, 25.0, 14.0, 17.0))
+    assert flt.back_update(17) is None  # not locked on
+    flt.initialize(17, 17)
+    before = flt.state
+    assert flt.back_update(40) is False  # gated: a spike moves nothing
+    assert flt.state == before
+    x, _, psi = flt.state
+    flt.state = (x, 14.0, psi)  # ff would hit past the follower's front-left corner
+    assert flt.back_update(17) is None

@@ -197,6 +197,12 @@ class DefaultConfig:
     off the plate's centre; backing up the drift made the worst runs (calibrated sweep,
     216 draws: worst RMS gap 3.55 → 2.73 cm, runs over 3 cm 3 → 0; see
     benchmarks/formation_notes.md)."""
+    back_ranger: int | None = 5
+    """Behind: the leader's rear ranger (ff, status index 5) reading this follower's front,
+    fused as a third range (``LeaderPoseFilter.back_update``); None: not used. The pair
+    sees the plate's range and tilt, not where along it the rays hit: on a sustained
+    turn the follower rode 4–5 cm off the plate's centre unseen, the plate 25° turned,
+    and the plate's centre was 2.3 cm further than the pair's mean range held at 17."""
     start_aligned_sigma_deg: float | None = 1.5
     """Behind: the followers are placed in formation, parallel to their predecessor within
     this (None: no such assumption); see ``LeaderPoseFilter.initialize``."""
@@ -272,6 +278,8 @@ class DefaultController:
         self._own = RobotOdometry(self.config.odometry())
         self._leader = RobotOdometry(self.config.odometry())
         self._leader_packet: Telemetry | None = None
+        self._back_reading: tuple[int, float] | None = None
+        """The leader's rear ranger's newest reading not yet fused, and when it was read."""
         self._anchor_s: float | None = None
         """Time of the follower packet the filter's estimate refers to."""
         self._anchor_poses = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -327,6 +335,8 @@ class DefaultController:
                 age = min(self.config.leader_packet_age_s, max(inputs.dt_s, 0.0) / 2)
             self._observe(self._leader, lead, now - age)
             self._leader_packet = lead
+            if self.config.back_ranger is not None:
+                self._back_reading = (lead.distances_cm[self.config.back_ranger], now - age)
         tel = inputs.telemetry
         if tel is None or not inputs.telemetry_fresh:
             return None
@@ -430,6 +440,7 @@ class DefaultController:
             if flt.initialized:
                 if any(flt.update(readings).used):
                     self._last_seen_s = inputs.now_s
+                self._fuse_back_reading(t_f)
             elif self._consistent_start() and (
                 self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps
             ):
@@ -451,6 +462,21 @@ class DefaultController:
         if lost_reason is not None:
             return self._emit(self._search(inputs.now_s, lost_reason, tel), inputs.now_s)
         return self._emit(self._track(inputs), inputs.now_s)
+
+    def _fuse_back_reading(self, t_f: float) -> None:
+        """Behind: fold the leader's rear-ranger reading into the estimate, moved from
+        this follower packet's time to the leader packet's by both tracks."""
+        pending, self._back_reading = self._back_reading, None
+        flt = self._filter
+        if pending is None or flt is None or self._mode is not FormationMode.BEHIND:
+            return
+        value, t_l = pending
+        cfg = self.config
+        if not cfg.range_min_cm <= value <= cfg.range_max_cm or abs(t_l - t_f) > cfg.stale_after_s:
+            return
+        d_own = between(self._anchor_poses[0], self._own.pose_at(t_l))
+        d_lead = between(self._anchor_poses[1], self._leader.pose_at(t_l))
+        flt.back_update(value, lambda st: compose(compose(inverse(d_own), st), d_lead))
 
     def _too_near(self, tel: Telemetry, mode: FormationMode) -> FollowerCommand | None:
         """Not locked on, with the pair reading under 10 cm: open the gap first.

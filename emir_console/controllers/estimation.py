@@ -56,6 +56,12 @@ class PairGeometry:
     """The leader pose (x_cm, y_cm, heading_rad) at which both rays read the reference gap."""
     others: tuple[Surface, ...] = ()
     """The leader's other faces a ray can meet when the leader turns (data association)."""
+    back_ray: Ray | None = None
+    """Behind: the leader's rear ranger (ff), in the *leader's* axle frame, looking back
+    at the follower (None: the formation has no such view)."""
+    follower_face: Surface | None = None
+    """Behind: the follower's front face, in the follower's own axle frame, that the
+    leader's rear ranger reads."""
 
 
 def behind_geometry(
@@ -68,7 +74,9 @@ def behind_geometry(
     plate = Surface(-length_cm / 2, 0.0, 0.0, 1.0, width_cm / 2)
     sides = _body_faces(length_cm, width_cm)
     others = (sides["left"], sides["right"])
-    return PairGeometry(rays, plate, (front + gap_cm + length_cm / 2, 0.0, 0.0), others)
+    back = Ray(-length_cm / 2, 0.0, -1.0, 0.0)
+    reference = (front + gap_cm + length_cm / 2, 0.0, 0.0)
+    return PairGeometry(rays, plate, reference, others, back, sides["front"])
 
 
 def beside_geometry(
@@ -161,6 +169,14 @@ def ray_hit(ray: Ray, surface: Surface, state: State) -> tuple[float, float] | N
     return range_cm, along_cm
 
 
+def back_hit(geometry: PairGeometry, state: State) -> tuple[float, float] | None:
+    """(range_cm, along_cm) the leader's rear ranger reads on the follower's front face
+    when the leader is at ``state`` (the follower's frame); None without that view."""
+    if geometry.back_ray is None or geometry.follower_face is None:
+        return None
+    return ray_hit(geometry.back_ray, geometry.follower_face, inverse(state))
+
+
 def _face_name(geometry: PairGeometry, face: Surface) -> str:
     """ "rear", "front", "left" or "right" for one of the leader's other faces."""
     if face.tangent_x == 0.0:
@@ -205,6 +221,15 @@ class FilterNoise:
     0.22 m track curves it by up to 21°/m."""
     consistency_window: int = 10
     """Range innovations kept to judge whether the estimate still explains the readings."""
+    back_bias_sigma_cm: float = 2.0
+    """Prior σ of the leader's rear ranger's (ff) offset at the reference gap, a filter
+    state: the calibration measures the follower's pair, not its leader's ff, whose
+    own gain (±8 %) and offset (±1.5 cm) read up to 3 cm off at 17 cm. Standing square,
+    the pair pins it down; turned, ff then reads what the pair cannot: where along the
+    plate the follower is (the plate's centre gap is ff's range × cos ψ)."""
+    back_edge_margin_cm: float = 2.0
+    """ff is used only while it is predicted to hit the follower's front this far inside
+    its corners (the beam is a cone: near a corner it reads the side or nothing)."""
     divergence_median_nis: float = 6.0
     """A median normalised innovation² above this over the window: the estimate is wrong
     (a consistent filter's median is about 0.45)."""
@@ -236,6 +261,10 @@ class UpdateReport:
     edge: list[bool]
 
 
+_STATES = 7
+"""x, y, ψ, the pair's bias, both curvatures, the leader's rear ranger's offset."""
+
+
 class LeaderPoseFilter:
     """Extended Kalman filter on the leader's pose relative to the follower."""
 
@@ -245,6 +274,9 @@ class LeaderPoseFilter:
         self.bias_cm = 0.0
         """The pair's differential bias b (a fourth filter state, kept across losses)."""
         self._bias_var = noise.pair_bias_sigma_cm**2
+        self.back_bias_cm = 0.0
+        """The offset of the leader's rear ranger (ff), the seventh state (kept across losses)."""
+        self._back_bias_var = noise.back_bias_sigma_cm**2
         self.curvature_per_cm = [0.0, 0.0]
         """Unseen curvature of the follower and of the leader, rad per cm travelled
         (states five and six, kept across losses: they are the robots' own)."""
@@ -257,10 +289,11 @@ class LeaderPoseFilter:
         if hasattr(self, "cov"):  # the rangers' bias outlives the leader
             self._bias_var = min(float(self.cov[3, 3]), self.noise.pair_bias_sigma_cm**2)
             self._curv_var = [float(self.cov[4, 4]), float(self.cov[5, 5])]
+            self._back_bias_var = float(self.cov[6, 6])
         self.state: State = self.geometry.reference
-        self.cov = np.diag([1.0, 1.0, 1.0, self._bias_var, *self._curv_var])
+        self.cov = np.diag([1.0, 1.0, 1.0, self._bias_var, *self._curv_var, self._back_bias_var])
         """Covariance of (x_cm, y_cm, heading_rad, bias_cm, follower's and leader's
-        unseen curvature in rad/cm)."""
+        unseen curvature in rad/cm, the leader's rear ranger's offset in cm)."""
         self.initialized = False
         self._spike_runs = [0, 0]
         self._blank_runs = [0, 0]
@@ -312,7 +345,7 @@ class LeaderPoseFilter:
         self.state = (x, y, psi)
         along = self.noise.initial_along_sigma_cm**2
         kept = self.cov[3:, 3:].copy()  # the bias and the curvatures, as learned so far
-        self.cov = np.diag([along, along, math.radians(5.0) ** 2, 0.0, 0.0, 0.0])
+        self.cov = np.diag([along, along, math.radians(5.0) ** 2, 0.0, 0.0, 0.0, 0.0])
         self.cov[3:, 3:] = kept
         self.initialized = True
         for _ in range(2):
@@ -345,7 +378,7 @@ class LeaderPoseFilter:
 
         k_f, k_l = self.curvature_per_cm
         base = moved(self.state, k_f, k_l)
-        jac = np.eye(6)
+        jac = np.eye(_STATES)
         for k in range(3):
             bumped = list(self.state)
             bumped[k] += 1e-4
@@ -360,7 +393,7 @@ class LeaderPoseFilter:
         q_pos += (n.odometry_slip_fraction * travel) ** 2
         q_psi = (math.radians(n.odometry_heading_sigma_deg_per_sqrt_s) * noise_scale) ** 2 * dt_s
         q_psi += (n.odometry_turn_fraction * turn) ** 2
-        q = np.diag([q_pos, q_pos, q_psi, 0.0, 0.0, 0.0])
+        q = np.diag([q_pos, q_pos, q_psi, 0.0, 0.0, 0.0, 0.0])
         # Each robot may curve without knowing it (unequal tyres: its own counters say
         # straight). The follower's unseen turn swings the leader sideways by x·δθ as well
         # as tilting it, the leader's only tilts it: so a tilt the rays see also moves
@@ -370,8 +403,8 @@ class LeaderPoseFilter:
         curve = math.radians(white) / 100.0
         sig_f = curve * abs(follower[0])
         sig_l = curve * abs(leader[0])
-        g_f = np.array([y, -x, -1.0, 0.0, 0.0, 0.0])
-        g_l = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+        g_f = np.array([y, -x, -1.0, 0.0, 0.0, 0.0, 0.0])
+        g_l = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
         q += sig_f**2 * np.outer(g_f, g_f) + sig_l**2 * np.outer(g_l, g_l)
         if use_k:
             walk = math.radians(n.unseen_curvature_walk_deg_per_m_per_sqrt_m) / 100.0
@@ -447,6 +480,31 @@ class LeaderPoseFilter:
             self._on_face_update()
         return report
 
+    def back_update(self, value_cm: int, motion=None) -> bool | None:
+        """Correct with the leader's rear ranger (ff) reading the follower's front.
+
+        ``motion``: maps the estimate to the pose when ff was read (both robots'
+        tracks between the two packets; None: the same instant). Returns None when
+        ff is not expected on the follower's front (no such view, the front turned
+        too far, or the hit near a corner), else whether the reading passed the gate.
+        """
+        if not self.initialized:
+            return None
+        margin = self.noise.back_edge_margin_cm
+        face = self.geometry.follower_face
+
+        def h(state: State) -> float | None:
+            hit = back_hit(self.geometry, state if motion is None else motion(state))
+            return None if hit is None else hit[0]
+
+        at = self.state if motion is None else motion(self.state)
+        hit = back_hit(self.geometry, at)
+        if face is None or hit is None or abs(hit[1]) > face.half_length_cm - margin:
+            return None
+        sigma = self.range_sigma_cm(value_cm)
+        gate = self.noise.gate_sigma
+        return self._generic_update(h, float(value_cm), sigma, gate, back_bias=True)
+
     def _beyond(self, index: int, value: int | None) -> bool:
         """Does ``value`` lie well past where ray ``index`` should meet the leader?"""
         if value is None:
@@ -488,9 +546,16 @@ class LeaderPoseFilter:
         self._generic_update(h, value, sigma)
 
     def _generic_update(
-        self, h, value: float, sigma: float, gate: float | None = None, bias_coeff: float = 0.0
+        self,
+        h,
+        value: float,
+        sigma: float,
+        gate: float | None = None,
+        bias_coeff: float = 0.0,
+        back_bias: bool = False,
     ) -> bool:
-        """EKF scalar update: ``value`` = h(pose) + bias_coeff·b (numeric Jacobian in pose).
+        """EKF scalar update: ``value`` = h(pose) + bias_coeff·b (+ the rear ranger's
+        offset if ``back_bias``; numeric Jacobian in pose).
 
         Returns False if ``h`` is undefined there or the innovation exceeds
         ``gate`` sigmas (None: no gate).
@@ -498,8 +563,9 @@ class LeaderPoseFilter:
         base = h(self.state)
         if base is None:
             return False
-        row = np.zeros(6)
+        row = np.zeros(_STATES)
         row[3] = bias_coeff
+        row[6] = 1.0 if back_bias else 0.0
         for k in range(3):
             bumped = list(self.state)
             bumped[k] += 1e-4
@@ -507,18 +573,20 @@ class LeaderPoseFilter:
             if other is None:
                 return False
             row[k] = (other - base) / 1e-4
-        innovation = value - base - bias_coeff * self.bias_cm
+        innovation = value - base - bias_coeff * self.bias_cm - row[6] * self.back_bias_cm
         s_var = float(row @ self.cov @ row) + sigma**2
-        if gate is not None:  # a range reading: keep its consistency, used or not
+        if gate is not None and not back_bias:  # a pair's range: keep its consistency
             self.nis.append(innovation**2 / s_var)
         if gate is not None and innovation**2 > gate**2 * s_var:
             return False
         gain = self.cov @ row / s_var
-        new = np.array([*self.state, self.bias_cm, *self.curvature_per_cm]) + gain * innovation
+        now = [*self.state, self.bias_cm, *self.curvature_per_cm, self.back_bias_cm]
+        new = np.array(now) + gain * innovation
         self.state = (float(new[0]), float(new[1]), float(new[2]))
         self.bias_cm = float(new[3])
         self.curvature_per_cm = [float(new[4]), float(new[5])]
-        self.cov = (np.eye(6) - np.outer(gain, row)) @ self.cov
+        self.back_bias_cm = float(new[6])
+        self.cov = (np.eye(_STATES) - np.outer(gain, row)) @ self.cov
         self.cov = (self.cov + self.cov.T) / 2
         return True
 
