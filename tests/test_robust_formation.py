@@ -50,7 +50,7 @@ def asked_path_m(rows, full_speed_mps: float) -> float:
     )
 
 
-def run_draw(draw, calibration=None, controller: str = "default") -> dict:
+def run_draw(draw, calibration=None, controller: str = "default", config=None) -> dict:
     """One draw of DRAWS through the real loop on the virtual clock (``calibration``:
     the robots' ranger corrections, as ``run --calibrate`` measures them)."""
     course, formation, seed, vary, gap, lateral, heading, turn = draw
@@ -68,6 +68,7 @@ def run_draw(draw, calibration=None, controller: str = "default") -> dict:
                 "start_heading_error_deg": heading,
             },
             calibration=calibration or {},
+            controller_configs={} if config is None else {controller: config},
         )
     )
 
@@ -235,6 +236,29 @@ def test_backing_up_the_leader_re_centres_its_follower(draw, calibrated: bool) -
     rows = load_script(str(COURSES / f"{course}.csv"))
     leader = vary_params(vary, ("red", "blue"))["red"]
     assert summary["leader_path_m"] >= 0.8 * asked_path_m(rows, leader.full_speed_mps)
+
+
+def test_on_a_sustained_turn_the_leaders_rear_ranger_keeps_the_follower_on_the_plate() -> None:
+    """On the circle the pair sees the plate's range and tilt, not where along it the
+    follower is: without the leader's rear ranger this follower rode 4 cm off the
+    plate's centre, 25° turned, and held the centre 2.3 cm too far (robustness draw 444,
+    calibrated: 2.54 cm RMS). ff reads the centre's gap; fused, 1.97 cm."""
+    from dataclasses import replace
+
+    from emir_console.calibrate import simulated_calibration
+    from emir_console.formation import DefaultConfig
+
+    draw = ("circle", "behind", 785345, 124815, 1.0, 0.8, 2.1, 10)
+    calibration = simulated_calibration(
+        ("red", "blue"), FormationMode.BEHIND, seed=draw[2], vary_seed=draw[3]
+    )
+    fused = run_draw(draw, calibration)
+    pair_only = run_draw(draw, calibration, config=replace(DefaultConfig(), back_ranger=None))
+    for summary in (fused, pair_only):
+        assert summary["collisions"] == 0
+        assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
+    gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (fused, pair_only)]
+    assert gap[0] < 0.85 * gap[1]
 
 
 def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:
