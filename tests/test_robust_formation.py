@@ -253,7 +253,7 @@ def test_on_a_sustained_turn_the_leaders_rear_ranger_keeps_the_follower_on_the_p
         ("red", "blue"), FormationMode.BEHIND, seed=draw[2], vary_seed=draw[3]
     )
     fused = run_draw(draw, calibration)
-    pair_only = run_draw(draw, calibration, config=replace(DefaultConfig(), back_ranger=None))
+    pair_only = run_draw(draw, calibration, config=replace(DefaultConfig(), back_ranger=False))
     for summary in (fused, pair_only):
         assert summary["collisions"] == 0
         assert summary["followers"]["blue"]["truth"]["loss_events"] == 0

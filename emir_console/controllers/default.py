@@ -197,9 +197,9 @@ class DefaultConfig:
     off the plate's centre; backing up the drift made the worst runs (calibrated sweep,
     216 draws: worst RMS gap 3.55 → 2.73 cm, runs over 3 cm 3 → 0; see
     benchmarks/formation_notes.md)."""
-    back_ranger: int | None = 5
-    """Behind: the leader's rear ranger (ff, status index 5) reading this follower's front,
-    fused as a third range (``LeaderPoseFilter.back_update``); None: not used. The pair
+    back_ranger: bool = True
+    """Behind: the leader's rear ranger (ff) reading this follower's front is fused as a
+    third range (``LeaderPoseFilter.back_update``); False: not used. The pair
     sees the plate's range and tilt, not where along it the rays hit: on a sustained
     turn the follower rode 4–5 cm off the plate's centre unseen, the plate 25° turned,
     and the plate's centre was 2.3 cm further than the pair's mean range held at 17."""
@@ -241,6 +241,10 @@ class DefaultConfig:
         build = behind_geometry if mode is FormationMode.BEHIND else beside_geometry
         args = (self.robot_length_cm, self.robot_width_cm, self.sensors.spacing_cm)
         return build(*args, self.reference_gap_cm)
+
+
+BACK_RANGER = 5
+"""ff, the rear-centre ranger (status field order aa … ff; the spec's default layout)."""
 
 
 def _without_estimate(
@@ -335,8 +339,8 @@ class DefaultController:
                 age = min(self.config.leader_packet_age_s, max(inputs.dt_s, 0.0) / 2)
             self._observe(self._leader, lead, now - age)
             self._leader_packet = lead
-            if self.config.back_ranger is not None:
-                self._back_reading = (lead.distances_cm[self.config.back_ranger], now - age)
+            if self.config.back_ranger:
+                self._back_reading = (lead.distances_cm[BACK_RANGER], now - age)
         tel = inputs.telemetry
         if tel is None or not inputs.telemetry_fresh:
             return None
