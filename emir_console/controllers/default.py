@@ -14,6 +14,7 @@ from emir_console.controllers.estimation import (
     FilterNoise,
     LeaderPoseFilter,
     PairGeometry,
+    State,
     behind_geometry,
     beside_geometry,
     max_pair_difference_cm,
@@ -247,6 +248,11 @@ BACK_RANGER = 5
 """ff, the rear-centre ranger (status field order aa … ff; the spec's default layout)."""
 
 
+def _carried(state: State, d_own: State, d_lead: State) -> State:
+    """The leader's pose relative to the follower after each robot moved by its increment."""
+    return compose(compose(inverse(d_own), state), d_lead)
+
+
 def _without_estimate(
     speed: int, rotation: int, state: ControlState, reason: str
 ) -> FollowerCommand:
@@ -348,14 +354,17 @@ class DefaultController:
         self._observe(self._own, tel, t_f)
         return t_f
 
+    def _since_anchor(self, t_s: float, hold_after_s: float | None = None):
+        """Both robots' motion (own frames) from the estimate's anchor packet to ``t_s``."""
+        d_own = between(self._anchor_poses[0], self._own.pose_at(t_s, hold_after_s))
+        d_lead = between(self._anchor_poses[1], self._leader.pose_at(t_s, hold_after_s))
+        return d_own, d_lead
+
     def _relative_at(self, t_s: float, hold_after_s: float | None = None):
         """The filter's estimate moved from its anchor time to ``t_s`` by both tracks."""
         flt = self._filter
         assert flt is not None and self._anchor_s is not None
-        own, lead = self._own, self._leader
-        d_own = between(self._anchor_poses[0], own.pose_at(t_s, hold_after_s))
-        d_lead = between(self._anchor_poses[1], lead.pose_at(t_s, hold_after_s))
-        return compose(compose(inverse(d_own), flt.state), d_lead)
+        return _carried(flt.state, *self._since_anchor(t_s, hold_after_s))
 
     def _noise_scale(self) -> float:
         """Process noise by the quality of both tracks (counters ≪ rates < commands)."""
@@ -422,8 +431,7 @@ class DefaultController:
             return self._emit(stopped(reason, leader_speed_scale=0.0), inputs.now_s)
         if t_f is not None:
             if flt.initialized and self._anchor_s is not None:
-                d_own = between(self._anchor_poses[0], self._own.pose_at(t_f))
-                d_lead = between(self._anchor_poses[1], self._leader.pose_at(t_f))
+                d_own, d_lead = self._since_anchor(t_f)
                 flt.predict_motion(d_own, d_lead, t_f - self._anchor_s, self._noise_scale())
             self._anchor_s = t_f
             self._anchor_poses = (self._own.pose_at(t_f), self._leader.pose_at(t_f))
@@ -478,9 +486,8 @@ class DefaultController:
         cfg = self.config
         if not cfg.range_min_cm <= value <= cfg.range_max_cm or abs(t_l - t_f) > cfg.stale_after_s:
             return
-        d_own = between(self._anchor_poses[0], self._own.pose_at(t_l))
-        d_lead = between(self._anchor_poses[1], self._leader.pose_at(t_l))
-        flt.back_update(value, lambda st: compose(compose(inverse(d_own), st), d_lead))
+        d_own, d_lead = self._since_anchor(t_l)
+        flt.back_update(value, lambda state: _carried(state, d_own, d_lead))
 
     def _too_near(self, tel: Telemetry, mode: FormationMode) -> FollowerCommand | None:
         """Not locked on, with the pair reading under 10 cm: open the gap first.

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -265,6 +266,13 @@ _STATES = 7
 """x, y, ψ, the pair's bias, both curvatures, the leader's rear ranger's offset."""
 
 
+def _pose_vector(x: float, y: float, psi: float) -> np.ndarray:
+    """A state-sized vector with the pose's three entries set, the rest zero."""
+    v = np.zeros(_STATES)
+    v[:3] = (x, y, psi)
+    return v
+
+
 class LeaderPoseFilter:
     """Extended Kalman filter on the leader's pose relative to the follower."""
 
@@ -345,7 +353,7 @@ class LeaderPoseFilter:
         self.state = (x, y, psi)
         along = self.noise.initial_along_sigma_cm**2
         kept = self.cov[3:, 3:].copy()  # the bias and the curvatures, as learned so far
-        self.cov = np.diag([along, along, math.radians(5.0) ** 2, 0.0, 0.0, 0.0, 0.0])
+        self.cov = np.diag(_pose_vector(along, along, math.radians(5.0) ** 2))
         self.cov[3:, 3:] = kept
         self.initialized = True
         for _ in range(2):
@@ -393,7 +401,7 @@ class LeaderPoseFilter:
         q_pos += (n.odometry_slip_fraction * travel) ** 2
         q_psi = (math.radians(n.odometry_heading_sigma_deg_per_sqrt_s) * noise_scale) ** 2 * dt_s
         q_psi += (n.odometry_turn_fraction * turn) ** 2
-        q = np.diag([q_pos, q_pos, q_psi, 0.0, 0.0, 0.0, 0.0])
+        q = np.diag(_pose_vector(q_pos, q_pos, q_psi))
         # Each robot may curve without knowing it (unequal tyres: its own counters say
         # straight). The follower's unseen turn swings the leader sideways by x·δθ as well
         # as tilting it, the leader's only tilts it: so a tilt the rays see also moves
@@ -403,8 +411,8 @@ class LeaderPoseFilter:
         curve = math.radians(white) / 100.0
         sig_f = curve * abs(follower[0])
         sig_l = curve * abs(leader[0])
-        g_f = np.array([y, -x, -1.0, 0.0, 0.0, 0.0, 0.0])
-        g_l = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+        g_f = _pose_vector(y, -x, -1.0)
+        g_l = _pose_vector(0.0, 0.0, 1.0)
         q += sig_f**2 * np.outer(g_f, g_f) + sig_l**2 * np.outer(g_l, g_l)
         if use_k:
             walk = math.radians(n.unseen_curvature_walk_deg_per_m_per_sqrt_m) / 100.0
@@ -480,7 +488,9 @@ class LeaderPoseFilter:
             self._on_face_update()
         return report
 
-    def back_update(self, value_cm: int, motion=None) -> bool | None:
+    def back_update(
+        self, value_cm: int, motion: Callable[[State], State] | None = None
+    ) -> bool | None:
         """Correct with the leader's rear ranger (ff) reading the follower's front.
 
         ``motion``: maps the estimate to the pose when ff was read (both robots'
