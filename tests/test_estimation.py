@@ -277,3 +277,29 @@ def test_the_rear_ranger_is_not_used_off_the_followers_front_nor_as_a_spike():
     x, _, psi = flt.state
     flt.state = (x, 14.0, psi)  # ff would hit past the follower's front-left corner
     assert flt.back_update(17) is None
+
+
+@pytest.mark.parametrize("offset_sigma_cm", [0.0, 0.85])
+def test_the_pairs_common_offset_is_weighed_against_the_rear_ranger(offset_sigma_cm):
+    """Standing square at the reference gap, the pair reads 2 cm long (both rays: a
+    common offset no ray of the pair can see) and the leader's ff reads the gap true.
+    With the common offset as a state the filter shares the 2 cm out between the two
+    sensors by their priors, σ_c² / (σ_c² + σ_ff²) of it to the pair; with it inert
+    (σ 0: calibrated) the gap is the pair's, and ff's offset takes all of it."""
+    from emir_console.controllers.estimation import FilterNoise
+
+    noise = FilterNoise(
+        pair_bias_sigma_cm=2.0, pair_offset_sigma_cm=offset_sigma_cm, back_bias_sigma_cm=1.2
+    )
+    flt = LeaderPoseFilter(behind_geometry(30.0, 25.0, 14.0, 17.0), noise)
+    flt.initialize(19, 19, aligned_sigma_deg=1.5)
+    for _ in range(60):
+        flt.update((19, 19))
+        assert flt.back_update(17) is True
+    share = offset_sigma_cm**2 / (offset_sigma_cm**2 + 1.2**2)
+    assert flt.pair_offset_cm == pytest.approx(2.0 * share, abs=0.15)
+    assert flt.gap_cm() == pytest.approx(19.0 - 2.0 * share, abs=0.15)
+    assert flt.back_bias_cm - flt.pair_offset_cm == pytest.approx(-2.0, abs=0.15)
+    flt.reset()  # a loss: the offsets are the rangers', they outlive the leader
+    flt.initialize(19, 19)
+    assert flt.gap_cm() == pytest.approx(19.0 - 2.0 * share, abs=0.3)

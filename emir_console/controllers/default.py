@@ -78,13 +78,21 @@ class DefaultConfig:
     """Behind, rangers calibrated (``FollowerInputs.rangers_calibrated``): after the
     calibration the pair's differential bias at the reference gap is whole-cm rounding
     and what the fit left, 0.5 cm (2° of false tilt)."""
-    uncalibrated_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=2.0)  # noqa: RUF009 - frozen
+    uncalibrated_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
+        pair_bias_sigma_cm=2.0, pair_offset_sigma_cm=0.85, back_bias_sigma_cm=1.2
+    )
     """Behind, rangers not calibrated: two Sharps' own gain (±8 %) and offset (±1.5 cm)
     errors read up to 3 cm apart at 17 cm (σ ≈ 1.7 cm, 7° of false tilt). With the
     calibrated prior the filter took such a tilt for the heading and backed up on it
     (robustness sweep, world plants, behind: worst RMS gap 4.79 → 2.88 cm, runs over
     3 cm 4 → 0; the nominal courses' behind gap and bearing better on five of six
-    rows over six seeds; see benchmarks/formation_notes.md)."""
+    rows over six seeds; see benchmarks/formation_notes.md).
+
+    The same spread (σ ≈ 1.17 cm per Sharp at 17 cm) gives the pair's common offset a
+    σ of 0.85 cm (the mean of two) and the leader's ff 1.2 cm: two independent reads
+    of one gap, which the filter weighs against each other (on the sweep's world
+    plants the pair's common offset was 83 % of the variance of each behind run's
+    steady gap error, slope −1.0)."""
     beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0)  # noqa: RUF009 - frozen
     """Beside, the flank pair's tilt bias is estimated with a small prior (1 cm ≈ 4°):
     two Sharps' gain and offset errors can read 2.5–3.5 cm apart (10–14° of false tilt,

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -228,6 +228,13 @@ class FilterNoise:
     own gain (±8 %) and offset (±1.5 cm) read up to 3 cm off at 17 cm. Standing square,
     the pair pins it down; turned, ff then reads what the pair cannot: where along the
     plate the follower is (the plate's centre gap is ff's range × cos ψ)."""
+    pair_offset_sigma_cm: float = 0.0
+    """Prior σ of the pair's common offset c (both rays read their range + c), the
+    eighth state. No ranger of the follower's pair sees it: standing square it is a
+    shift of the whole gap. The leader's rear ranger (ff) reads the same gap with its
+    own, independent offset, so with ff fused the filter weighs the two sensors by
+    their priors instead of taking the pair's level as the truth. 0: the pair's level
+    is exact (calibrated, or no ff) and the state is inert."""
     back_edge_margin_cm: float = 2.0
     """ff is used only while it is predicted to hit the follower's front this far inside
     its corners (the beam is a cone: near a corner it reads the side or nothing)."""
@@ -262,8 +269,11 @@ class UpdateReport:
     edge: list[bool]
 
 
-_STATES = 7
-"""x, y, ψ, the pair's bias, both curvatures, the leader's rear ranger's offset."""
+_STATES = 8
+"""x, y, ψ, the pair's bias, both curvatures, the leader's rear ranger's offset, the
+pair's common offset."""
+_BIAS, _BACK_BIAS, _PAIR_OFFSET = 3, 6, 7
+"""Indices of the sensor offsets among the states (the curvatures are 4 and 5)."""
 
 
 def _pose_vector(x: float, y: float, psi: float) -> np.ndarray:
@@ -285,6 +295,9 @@ class LeaderPoseFilter:
         self.back_bias_cm = 0.0
         """The offset of the leader's rear ranger (ff), the seventh state (kept across losses)."""
         self._back_bias_var = noise.back_bias_sigma_cm**2
+        self.pair_offset_cm = 0.0
+        """The pair's common offset c, the eighth state (kept across losses)."""
+        self._pair_offset_var = noise.pair_offset_sigma_cm**2
         self.curvature_per_cm = [0.0, 0.0]
         """Unseen curvature of the follower and of the leader, rad per cm travelled
         (states five and six, kept across losses: they are the robots' own)."""
@@ -297,11 +310,23 @@ class LeaderPoseFilter:
         if hasattr(self, "cov"):  # the rangers' bias outlives the leader
             self._bias_var = min(float(self.cov[3, 3]), self.noise.pair_bias_sigma_cm**2)
             self._curv_var = [float(self.cov[4, 4]), float(self.cov[5, 5])]
-            self._back_bias_var = float(self.cov[6, 6])
+            self._back_bias_var = float(self.cov[_BACK_BIAS, _BACK_BIAS])
+            self._pair_offset_var = float(self.cov[_PAIR_OFFSET, _PAIR_OFFSET])
         self.state: State = self.geometry.reference
-        self.cov = np.diag([1.0, 1.0, 1.0, self._bias_var, *self._curv_var, self._back_bias_var])
+        self.cov = np.diag(
+            [
+                1.0,
+                1.0,
+                1.0,
+                self._bias_var,
+                *self._curv_var,
+                self._back_bias_var,
+                self._pair_offset_var,
+            ]
+        )
         """Covariance of (x_cm, y_cm, heading_rad, bias_cm, follower's and leader's
-        unseen curvature in rad/cm, the leader's rear ranger's offset in cm)."""
+        unseen curvature in rad/cm, the leader's rear ranger's offset in cm, the pair's
+        common offset in cm)."""
         self.initialized = False
         self._spike_runs = [0, 0]
         self._blank_runs = [0, 0]
@@ -338,7 +363,7 @@ class LeaderPoseFilter:
         spacing = pair_spacing_cm(self.geometry)
         psi = rpsi + math.atan((s2_cm - s1_cm) / spacing)
         boresight = (r1.dir_x, r1.dir_y)
-        excess = (s1_cm + s2_cm) / 2 - self.gap_cm(self.geometry.reference)
+        excess = (s1_cm + s2_cm) / 2 - self.pair_offset_cm - self.gap_cm(self.geometry.reference)
         x, y = rx + boresight[0] * excess, ry + boresight[1] * excess
         # Prior: the face is centred on the pair (slide it along itself so the
         # rays' mean hit is at its centre); the rays cannot tell where it is.
@@ -443,9 +468,9 @@ class LeaderPoseFilter:
             hit = ray_hit(self.geometry.rays[index], surface, state)
             return None if hit is None else hit[kind]
 
-        # A range reads s1 − b/2 or s2 + b/2; an along-face position has no bias.
-        bias_coeff = 0.0 if along else (-0.5 if index == 0 else 0.5)
-        return self._generic_update(h, value, sigma, gate, bias_coeff)
+        # A range reads s1 − b/2 + c or s2 + b/2 + c; an along-face position has no bias.
+        biases = () if along else ((_BIAS, -0.5 if index == 0 else 0.5), (_PAIR_OFFSET, 1.0))
+        return self._generic_update(h, value, sigma, gate, biases)
 
     def update(self, readings: tuple[int | None, int | None]) -> UpdateReport:
         """Correct with one pair of readings; None means the ray saw nothing (out of range)."""
@@ -513,7 +538,9 @@ class LeaderPoseFilter:
             return None
         sigma = self.range_sigma_cm(value_cm)
         gate = self.noise.gate_sigma
-        return self._generic_update(h, float(value_cm), sigma, gate, back_bias=True)
+        return self._generic_update(
+            h, float(value_cm), sigma, gate, ((_BACK_BIAS, 1.0),), consistency=False
+        )
 
     def _beyond(self, index: int, value: int | None) -> bool:
         """Does ``value`` lie well past where ray ``index`` should meet the leader?"""
@@ -527,7 +554,8 @@ class LeaderPoseFilter:
         var = ray.dir_x**2 * self.cov[0, 0] + ray.dir_y**2 * self.cov[1, 1]
         spread = float(np.sqrt(max(var, 0.0)))
         sigma = math.hypot(self.range_sigma_cm(hit[0]), spread)
-        return value - hit[0] > self.noise.gate_sigma * sigma + self.noise.beyond_margin_cm
+        excess = value - hit[0] - self.pair_offset_cm
+        return excess > self.noise.gate_sigma * sigma + self.noise.beyond_margin_cm
 
     def _on_face_update(self) -> None:
         """Both rays hit the face, so its centre lies within ± (half − spacing/2) of theirs.
@@ -561,21 +589,22 @@ class LeaderPoseFilter:
         value: float,
         sigma: float,
         gate: float | None = None,
-        bias_coeff: float = 0.0,
-        back_bias: bool = False,
+        biases: Sequence[tuple[int, float]] = (),
+        consistency: bool = True,
     ) -> bool:
-        """EKF scalar update: ``value`` = h(pose) + bias_coeff·b (+ the rear ranger's
-        offset if ``back_bias``; numeric Jacobian in pose).
+        """EKF scalar update: ``value`` = h(pose) + Σ coefficient · offset state over
+        ``biases`` ((state index, coefficient) pairs; numeric Jacobian in pose).
 
         Returns False if ``h`` is undefined there or the innovation exceeds
-        ``gate`` sigmas (None: no gate).
+        ``gate`` sigmas (None: no gate). A gated update with ``consistency`` keeps
+        its normalised innovation for the divergence check (the pair's ranges).
         """
         base = h(self.state)
         if base is None:
             return False
         row = np.zeros(_STATES)
-        row[3] = bias_coeff
-        row[6] = 1.0 if back_bias else 0.0
+        for index, coefficient in biases:
+            row[index] = coefficient
         for k in range(3):
             bumped = list(self.state)
             bumped[k] += 1e-4
@@ -583,19 +612,28 @@ class LeaderPoseFilter:
             if other is None:
                 return False
             row[k] = (other - base) / 1e-4
-        innovation = value - base - bias_coeff * self.bias_cm - row[6] * self.back_bias_cm
+        now = np.array(
+            [
+                *self.state,
+                self.bias_cm,
+                *self.curvature_per_cm,
+                self.back_bias_cm,
+                self.pair_offset_cm,
+            ]
+        )
+        innovation = value - base - float(row[3:] @ now[3:])
         s_var = float(row @ self.cov @ row) + sigma**2
-        if gate is not None and not back_bias:  # a pair's range: keep its consistency
+        if gate is not None and consistency:
             self.nis.append(innovation**2 / s_var)
         if gate is not None and innovation**2 > gate**2 * s_var:
             return False
         gain = self.cov @ row / s_var
-        now = [*self.state, self.bias_cm, *self.curvature_per_cm, self.back_bias_cm]
-        new = np.array(now) + gain * innovation
+        new = now + gain * innovation
         self.state = (float(new[0]), float(new[1]), float(new[2]))
-        self.bias_cm = float(new[3])
+        self.bias_cm = float(new[_BIAS])
         self.curvature_per_cm = [float(new[4]), float(new[5])]
-        self.back_bias_cm = float(new[6])
+        self.back_bias_cm = float(new[_BACK_BIAS])
+        self.pair_offset_cm = float(new[_PAIR_OFFSET])
         self.cov = (np.eye(_STATES) - np.outer(gain, row)) @ self.cov
         self.cov = (self.cov + self.cov.T) / 2
         return True
