@@ -242,7 +242,9 @@ def test_on_a_sustained_turn_the_leaders_rear_ranger_keeps_the_follower_on_the_p
     """On the circle the pair sees the plate's range and tilt, not where along it the
     follower is: without the leader's rear ranger this follower rode 4 cm off the
     plate's centre, 25° turned, and held the centre 2.3 cm too far (robustness draw 444,
-    calibrated: 2.54 cm RMS). ff reads the centre's gap; fused, 1.97 cm."""
+    calibrated: 2.54 cm RMS, or 2.70 holding the plate centre's gap). ff reads the
+    centre's gap; fused, 1.97 cm (2.31 holding the centre's gap: its jumps with the
+    lateral estimate at 25–30° of tilt, ``DefaultConfig.centre_gap``)."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -258,7 +260,7 @@ def test_on_a_sustained_turn_the_leaders_rear_ranger_keeps_the_follower_on_the_p
         assert summary["collisions"] == 0
         assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
     gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (fused, pair_only)]
-    assert gap[0] < 0.85 * gap[1]
+    assert gap[0] < 0.9 * gap[1]
 
 
 def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:

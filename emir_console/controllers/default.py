@@ -153,6 +153,17 @@ class DefaultConfig:
     by as much as 10°; with the integral inside the heading bound, a follower so biased
     held a 5 cm side-gap error for a whole run."""
     lead_s: float = 0.2  # control acts on the estimate this far ahead (wheel lag)
+    centre_gap: bool = True
+    """Behind, the gap held is the plate's centre's, along the follower's heading (the
+    formation's place, and what the speed feed-forward already predicts), not the
+    pair's mean range, which is the plate's range on the follower's axis: the two
+    differ by the lateral offset × tan ψ on every turn. Measured (robustness sweep,
+    324 behind draws each): calibrated median RMS gap 1.145 → 1.117 cm, better in 207;
+    world plants 1.256 → 1.267 cm, mean 1.385 → 1.372, better in 192; the nominal
+    courses behind better on all six (formation.py: sharp turn 0.34 → 0.25 cm). Its
+    cost: at 25–30° of tilt the centre's gap carries the lateral estimate's jumps ×
+    tan ψ (robustness draw 444, circle: 1.97 → 2.31 cm). Shrinking the term by the
+    lateral σ, or holding the near ray off the guard's slow zone, measured worse."""
     reverse_blend_cm_s: float = 3.0
     reverse: ReverseGains = ReverseGains()  # noqa: RUF009 - frozen
     max_speed_pct: int = 100
@@ -687,6 +698,10 @@ class DefaultController:
             turn_scale = self._turn.update(v_l, w_l_asked, cfg.rad_s_per_pct, kappa, backing)
             angle_error_deg = math.degrees(math.atan2(qy, qx))
             angle_p = (1 - backing) * cfg.lateral_gain_per_s * qy / look_cm
+            if cfg.centre_gap:
+                # (the leader at its reference place has the plate's centre on the axis)
+                gap_error = qx - (ref_x + face.center_x_cm)
+                gap_cm = cfg.reference_gap_cm + gap_error
             speed_error = gap_error
             along_rate = v_l * c - w_l * (s * face.center_x_cm + c * face.center_y_cm)
             lateral_arm = qy
