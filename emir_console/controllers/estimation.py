@@ -308,7 +308,7 @@ class LeaderPoseFilter:
     def reset(self) -> None:
         """Forget the leader (after a loss): the next valid pair re-initialises."""
         if hasattr(self, "cov"):  # the rangers' bias outlives the leader
-            self._bias_var = min(float(self.cov[3, 3]), self.noise.pair_bias_sigma_cm**2)
+            self._bias_var = min(float(self.cov[_BIAS, _BIAS]), self.noise.pair_bias_sigma_cm**2)
             self._curv_var = [float(self.cov[4, 4]), float(self.cov[5, 5])]
             self._back_bias_var = float(self.cov[_BACK_BIAS, _BACK_BIAS])
             self._pair_offset_var = float(self.cov[_PAIR_OFFSET, _PAIR_OFFSET])
