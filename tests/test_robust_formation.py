@@ -263,6 +263,34 @@ def test_on_a_sustained_turn_the_leaders_rear_ranger_keeps_the_follower_on_the_p
     assert gap[0] < 0.9 * gap[1]
 
 
+@pytest.mark.parametrize("course", ["sharp_turn", "gentle_curve"])
+def test_behind_the_follower_holds_the_plate_centres_gap(course: str) -> None:
+    """The formation's place is 17 cm behind the plate's centre along the follower's
+    heading. The pair's mean range is the plate's range on the follower's own axis:
+    on a turn, with the plate tilted and the follower off its centre, the two differ
+    by the offset × tan ψ. Held on the pair's mean, seed 0 of these nominal courses
+    erred 0.35 / 0.34 cm RMS from the place; on the centre's gap, 0.23 / 0.22."""
+    from dataclasses import replace
+
+    from emir_console.formation import DefaultConfig
+
+    def rms(config: DefaultConfig) -> float:
+        summary = run_simulated(
+            RunOptions(
+                script=load_script(str(COURSES / f"{course}.csv")),
+                formation=FormationMode.BEHIND,
+                seed=0,
+                controller_configs={"default": config},
+            )
+        )
+        assert summary["collisions"] == 0
+        return summary["followers"]["blue"]["truth"]["gap_error_cm"]["rms"]
+
+    assert DefaultConfig().centre_gap
+    centre, pair_mean = rms(DefaultConfig()), rms(replace(DefaultConfig(), centre_gap=False))
+    assert centre < 0.8 * pair_mean
+
+
 def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:
     """The guard holds under every controller: behind, a follower near its predecessor
     may not be sent more than 20 points above the predecessor's command. Robustness
