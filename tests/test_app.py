@@ -131,6 +131,33 @@ def _why_still(session: Session) -> str:
     )
 
 
+@pytest.mark.parametrize("calibrated", [False, True])
+async def test_a_followers_title_says_whether_its_rangers_are_calibrated(
+    tmp_path, calibrated: bool
+) -> None:
+    """Uncalibrated, a follower's pair reads the gap off by its own offsets, which no
+    ranger of the pair sees: the panel says so, and the README says what to run."""
+    from emir_console.calibration import RangerCorrection, RobotCalibration
+
+    calibration = (
+        {"blue": RobotCalibration({"dd": RangerCorrection(1.0, -0.5)})} if calibrated else {}
+    )
+    session = live_session(tmp_path, calibration=calibration)
+    app = make_app(session)
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            blue = app.query_one("#robot-blue", RobotPanel)
+            red = app.query_one("#robot-red", RobotPanel)
+            word = "calibrated" if calibrated else "uncalibrated"
+            assert await until(
+                pilot, lambda: str(blue.border_title) == f"blue · follower 1 · {word}"
+            )
+            assert str(red.border_title) == "red · leader"
+    finally:
+        session.shutdown()
+
+
 async def test_quit_while_driving_stops_every_robot(tmp_path) -> None:
     """The app's own quit path, checked before any test cleanup runs."""
     session = live_session(tmp_path)

@@ -64,7 +64,7 @@ class RobotPanel(LinesWidget):
         )
         self.set_class(lost, "-lost")
         self.set_class(not lost and (view.battery != "ok" or bool(view.guard)), "-warning")
-        title = f"{self.robot} · {view.role}" + (" · calibrated" if view.calibrated else "")
+        title = f"{self.robot} · {view.role}{_calibration_word(view)}"
         if self.border_title != title:
             self.border_title = title
         subtitle = self._link_word(view)
@@ -218,3 +218,12 @@ class RobotPanel(LinesWidget):
             ("  in ", "dim"),
             f"{t.digital_inputs:08b}",
         )
+
+
+def _calibration_word(view: RobotView) -> str:
+    """" · calibrated", or for a follower " · uncalibrated": its pair's own offsets are
+    then a gap error no ranger of the pair sees, up to 3 cm (README, "Calibrate the
+    rangers first"). The leader holds no gap of its own."""
+    if view.calibrated:
+        return " · calibrated"
+    return "" if view.role == "leader" else " · uncalibrated"
