@@ -226,8 +226,9 @@ class FilterNoise:
     """Prior σ of the leader's rear ranger's (ff) offset at the reference gap, a filter
     state: the calibration measures the follower's pair, not its leader's ff, whose
     own gain (±8 %) and offset (±1.5 cm) read up to 3 cm off at 17 cm. Standing square,
-    the pair pins it down; turned, ff then reads what the pair cannot: where along the
-    plate the follower is (the plate's centre gap is ff's range × cos ψ)."""
+    the pair pins down its offset less the pair's common one (``pair_offset_sigma_cm``:
+    with that state inert, all of it); turned, ff then reads what the pair cannot:
+    where along the plate the follower is (the plate's centre gap is ff's range × cos ψ)."""
     pair_offset_sigma_cm: float = 0.0
     """Prior σ of the pair's common offset c (both rays read their range + c), the
     eighth state. No ranger of the follower's pair sees it: standing square it is a
