@@ -244,7 +244,9 @@ def test_on_a_sustained_turn_the_leaders_rear_ranger_keeps_the_follower_on_the_p
     plate's centre, 25° turned, and held the centre 2.3 cm too far (robustness draw 444,
     calibrated: 2.54 cm RMS, or 2.70 holding the plate centre's gap). ff reads the
     centre's gap; fused, 1.97 cm (2.31 holding the centre's gap: its jumps with the
-    lateral estimate at 25–30° of tilt, ``DefaultConfig.centre_gap``)."""
+    lateral estimate at 25–30° of tilt, ``DefaultConfig.centre_gap``). With each
+    robot's learned speed in the feed-forward (``DefaultConfig.speed_gains``) both runs
+    err less and ff has less left to correct: 2.13 against 2.36 cm."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -260,7 +262,7 @@ def test_on_a_sustained_turn_the_leaders_rear_ranger_keeps_the_follower_on_the_p
         assert summary["collisions"] == 0
         assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
     gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (fused, pair_only)]
-    assert gap[0] < 0.9 * gap[1]
+    assert gap[0] < 0.95 * gap[1]
 
 
 @pytest.mark.parametrize("course", ["sharp_turn", "gentle_curve"])
@@ -269,7 +271,10 @@ def test_behind_the_follower_holds_the_plate_centres_gap(course: str) -> None:
     heading. The pair's mean range is the plate's range on the follower's own axis:
     on a turn, with the plate tilted and the follower off its centre, the two differ
     by the offset × tan ψ. Held on the pair's mean, seed 0 of these nominal courses
-    erred 0.35 / 0.34 cm RMS from the place; on the centre's gap, 0.23 / 0.22."""
+    erred 0.35 / 0.34 cm RMS from the place; on the centre's gap, 0.23 / 0.22. Both
+    runs leave out the learned speeds (``DefaultConfig.speed_gains``, here within 2 %
+    of nominal): their jitter moves the pair's mean run to 0.28 / 0.27 cm and the
+    centre's to 0.24 / 0.24, which is not what this measures."""
     from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
@@ -287,7 +292,8 @@ def test_behind_the_follower_holds_the_plate_centres_gap(course: str) -> None:
         return summary["followers"]["blue"]["truth"]["gap_error_cm"]["rms"]
 
     assert DefaultConfig().centre_gap
-    centre, pair_mean = rms(DefaultConfig()), rms(replace(DefaultConfig(), centre_gap=False))
+    fixed = replace(DefaultConfig(), speed_gains=False)
+    centre, pair_mean = rms(fixed), rms(replace(fixed, centre_gap=False))
     assert centre < 0.8 * pair_mean
 
 
@@ -301,3 +307,42 @@ def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:
     summary = run_draw(draw, controller="thesis")
     assert summary["collisions"] == 0
     assert summary["guard_steps"]["blue"] > 0
+
+
+@pytest.mark.parametrize("course", ["straight", "stop_and_go"])
+def test_behind_a_faster_leader_the_follower_is_sent_what_its_own_wheels_need(
+    course: str,
+) -> None:
+    """Real eMIRs' top speeds differ. A leader 7 % fast and a follower 8 % slow (nominal
+    otherwise): fed forward the leader's %, the follower fell back and its speed
+    integrator took most of the run to make up the difference (seed 0: 0.93 / 1.37 cm
+    RMS); fed forward the leader's speed over its own, both learned from the path
+    counters, 0.48 / 0.87 cm. Fails if the learned speeds stop reaching the feed-forward."""
+    from dataclasses import replace
+
+    from emir_console.formation import DefaultConfig
+    from emir_console.sim.model import RobotParams
+
+    def rms(config: DefaultConfig) -> float:
+        summary = run_simulated(
+            RunOptions(
+                script=load_script(str(COURSES / f"{course}.csv")),
+                formation=FormationMode.BEHIND,
+                seed=0,
+                world={
+                    "params": {
+                        "red": RobotParams(full_speed_mps=0.321),
+                        "blue": RobotParams(full_speed_mps=0.276),
+                    }
+                },
+                controller_configs={"default": config},
+            )
+        )
+        assert summary["collisions"] == 0
+        assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
+        return summary["followers"]["blue"]["truth"]["gap_error_cm"]["rms"]
+
+    assert DefaultConfig().speed_gains
+    learned = rms(DefaultConfig())
+    nominal = rms(replace(DefaultConfig(), speed_gains=False))
+    assert learned < 0.75 * nominal

@@ -226,6 +226,21 @@ class DefaultConfig:
     start_aligned_sigma_deg: float | None = 1.5
     """Behind: the followers are placed in formation, parallel to their predecessor within
     this (None: no such assumption); see ``LeaderPoseFilter.initialize``."""
+    speed_gains: bool = True
+    """The speed feed-forward takes each robot's own speed per %, learned from its path
+    counter (``RobotOdometry.speed_gain``): the leader's speed is its command times its
+    gain, and the follower is sent that speed over its own. At the nominal scale a
+    follower 8 % slow behind a leader 7 % fast was sent the leader's %, and its speed
+    integrator took most of the run to make up the difference (the straight course,
+    nominal otherwise: 0.93 → 0.48 cm RMS; stop and go 1.37 → 0.87). Measured on the
+    robustness sweep's 324 behind draws: calibrated median 1.117 → 1.034 cm, better on
+    all nine courses; world plants 1.267 → 1.215. Behind only: beside the side gap is
+    held by heading, and speed moves only the along-track slip; there it measured no
+    gain (calibrated median 1.152 → 1.171, world 1.606 → 1.627, 151–160 of 324 runs
+    better) and moved two runs each past a target (calibrated draws 121 and 511 to
+    3.15 and 3.02 cm; world draw 309 to a stand-off at a stop, path 50 %). Turn rates
+    keep the nominal scale: scaled too, and in the tracks' extrapolation, behind
+    measured worse (median 1.057)."""
 
     def odometry(self) -> OdometryConfig:
         """The odometry settings both robots' tracks use."""
@@ -233,6 +248,7 @@ class DefaultConfig:
             cm_s_per_pct=self.cm_s_per_pct,
             rad_s_per_pct=self.rad_s_per_pct,
             command_lag_s=self.command_lag_s,
+            learn_speed_gain=self.speed_gains,
         )
 
     @property
@@ -640,7 +656,12 @@ class DefaultController:
     def _track(self, inputs: FollowerInputs) -> FollowerCommand:
         cfg, flt = self.config, self._filter
         assert flt is not None
-        v_l = inputs.leader_command[0] * cfg.cm_s_per_pct
+        # Behind, each robot's own speed per % (1.0 until its path counter has shown it,
+        # and without ``speed_gains``: the tracks then do not learn it).
+        g_l, g_f = 1.0, 1.0
+        if self._mode is FormationMode.BEHIND:
+            g_l, g_f = self._leader.speed_gain, self._own.speed_gain
+        v_l = inputs.leader_command[0] * cfg.cm_s_per_pct * g_l
         w_l = inputs.leader_command[1] * cfg.rad_s_per_pct
         # Each robot's unseen curvature: the leader turns by its own as well as by its
         # command, and the follower's command must leave room for its own (below).
@@ -652,7 +673,7 @@ class DefaultController:
         w_added = inputs.leader_turn_added_pct * cfg.rad_s_per_pct
         w_l_asked = w_l - w_added  # what the operator asked (shaped)
         w_l += k_l * v_l
-        drift_f = k_f * self._own.last_command[0] * cfg.cm_s_per_pct  # rad/s, unasked
+        drift_f = k_f * self._own.last_command[0] * cfg.cm_s_per_pct * g_f  # rad/s, unasked
         x, y, psi = self._relative_at(inputs.now_s + cfg.lead_s, inputs.now_s)
         gap_cm = flt.gap_cm((x, y, psi))
         if not math.isfinite(gap_cm):
@@ -744,7 +765,7 @@ class DefaultController:
         if self._mode is FormationMode.BESIDE:
             own = 0.0 if inputs.follows_a_follower else cfg.beside_own_turn_share
             w_arm = w_l + own * abs(blend) * (w_cmd - w_l)
-        feed_pct = (along_rate + w_arm * lateral_arm) / cfg.cm_s_per_pct
+        feed_pct = (along_rate + w_arm * lateral_arm) / (cfg.cm_s_per_pct * g_f)
         distance = self._speed_terms(speed_error, feed_pct, inputs.dt_s)
         speed = round(clamp(distance.output, cfg.max_speed_pct))
         rotation = round(rot_pct)

@@ -23,9 +23,14 @@ firmware may leave a field constant, flip a sign or omit it):
   well past its dead zone for longer than its lag has dead rate fields and
   the commanded motion (first-order lag) stands in.
 
-The reported rates' scale (±20 % from an unknown wheel speed) matters little:
-the counters carry the true distance and angle, and where they are absent
-both robots share the scale error, so it cancels in their difference.
+The reported rates' scale (±20 % from an unknown wheel speed) matters little
+to the track: the counters carry the true distance and angle, and where they
+are absent both robots share the scale error, so it cancels in their
+difference. It does not cancel in a speed feed-forward (two robots whose top
+speeds differ need different % for one speed), so each robot's scale is
+learned from its path counter (:attr:`RobotOdometry.speed_gain`). Used for the
+track's extrapolation past the last packet as well, it measured worse
+(benchmarks/formation_notes.md, session 17), and it is not.
 """
 
 from __future__ import annotations
@@ -76,6 +81,17 @@ class OdometryConfig:
     max_packet_gap_s: float = 1.0
     """Packets further apart than this restart the track's integration."""
     history: int = 40
+    learn_speed_gain: bool = True
+    """Learn this robot's speed per % from its path counter (:attr:`RobotOdometry.speed_gain`)."""
+    speed_gain_memory_s: float = 4.0
+    """The learning's memory: older travel weighs less, by e^(−age / this)."""
+    speed_gain_min_pct: float = 12.0
+    """Only packets moving at least this fast (reported or modelled %) teach it: below,
+    stiction makes the wheels' speed no longer proportional to the %."""
+    speed_gain_min_cm: float = 15.0
+    """…and only once this much travel (by the %, weighted) has been seen."""
+    speed_gain_limits: tuple[float, float] = (0.75, 1.3)
+    """A gain outside these is a counter or a rate field gone wrong: not believed."""
 
 
 class CellSignal:
@@ -215,6 +231,15 @@ class RobotOdometry:
         """Unproven until a non-zero report: until then the lagged command stands in."""
         self.sources = "command"
         """Which signals fed the last packet (for display and logs)."""
+        self._gain_counter_cm = 0.0
+        self._gain_rate_cm = 0.0
+        self.speed_gain = 1.0
+        """This robot's travel per the travel its % gives at the nominal wheel speed: its
+        path counter's over its rates', with a memory; 1.0 until the counter has shown
+        enough of it. Real eMIRs' top speeds differ (the issue's plants: ±10 %), and a
+        formation's speed feed-forward must send the follower what *its* wheels need to
+        match the leader's (see ``DefaultConfig.speed_gains``). The track itself does not
+        use it (the counters carry the distance; see the module docstring)."""
 
     # -- commands -------------------------------------------------------------
 
@@ -272,9 +297,13 @@ class RobotOdometry:
         path0, heading0 = self._path.value, self._heading.value
         self._path.advance(d_path)
         self._heading.advance(math.degrees(d_heading))
-        self._read_cells(azimuth_deg, path_count, angle_count, d_path, math.degrees(d_heading))
+        units = self._read_cells(
+            azimuth_deg, path_count, angle_count, d_path, math.degrees(d_heading)
+        )
         used_h = self._heading.clamp()
         used_p = self._path.clamp()
+        if used_p and units is not None:
+            self._learn_gain(units, (self._rates[0] + rates[0]) / 2, dt)
         ds = self._path.value - path0
         dth = math.radians(self._heading.value - heading0)
         x, y, th = self._track[-1][1]
@@ -292,6 +321,27 @@ class RobotOdometry:
         names.append("reported rates" if self.rates_alive else "command model")
         self.sources = " + ".join(names)
 
+    def _learn_gain(self, counter_units: int, mid_pct: float, dt_s: float) -> None:
+        """One packet's path-counter travel against the travel its % gives."""
+        cfg = self.config
+        if not cfg.learn_speed_gain:
+            return
+        keep = math.exp(-dt_s / max(cfg.speed_gain_memory_s, 1e-3))
+        self._gain_counter_cm *= keep
+        self._gain_rate_cm *= keep
+        if abs(mid_pct) < cfg.speed_gain_min_pct:
+            return
+        sign = 1.0 if mid_pct > 0 else -1.0
+        sig = self.path_counter
+        self._gain_counter_cm += sign * sig.sign * counter_units * sig.step
+        self._gain_rate_cm += abs(mid_pct) * cfg.cm_s_per_pct * dt_s
+        if self._gain_rate_cm < cfg.speed_gain_min_cm:
+            return
+        gain = self._gain_counter_cm / self._gain_rate_cm
+        lo, hi = cfg.speed_gain_limits
+        if lo <= gain <= hi:
+            self.speed_gain = gain
+
     def _check_rates(self, speed_pct: float, rotation_pct: float, t_s: float) -> None:
         cfg = self.config
         commanded = max(abs(self._command[0]), abs(self._command[1]))
@@ -305,7 +355,10 @@ class RobotOdometry:
         else:
             self._zero_since = None
 
-    def _read_cells(self, azimuth_deg, path_count, angle_count, d_path, d_heading_deg) -> None:
+    def _read_cells(
+        self, azimuth_deg, path_count, angle_count, d_path, d_heading_deg
+    ) -> int | None:
+        """Read the packet's cells; returns the path counter's change (None: no counter)."""
         cfg = self.config
         motion_deg = d_heading_deg
         moved = {}
@@ -334,6 +387,8 @@ class RobotOdometry:
             delta = self.path_counter.observe(int(path_count))
             rate = d_path if self.rates_alive else 0.0
             self.path_counter.learn(delta, rate, d_path, cfg.dead_after_cells)
+            return delta
+        return None
 
     # -- poses ------------------------------------------------------------------
 
@@ -394,7 +449,8 @@ class RobotOdometry:
         cmd = self._command
         dist_pct = cmd[0] * dt_s + (self._rates[0] - cmd[0]) * k
         turn_pct = cmd[1] * dt_s + (self._rates[1] - cmd[1]) * k
-        return _arc(dist_pct * cfg.cm_s_per_pct, turn_pct * cfg.rad_s_per_pct, 1.0)
+        v = dist_pct * cfg.cm_s_per_pct
+        return _arc(v, turn_pct * cfg.rad_s_per_pct, 1.0)
 
 
 def _arc(v: float, w: float, dt_s: float) -> State:
