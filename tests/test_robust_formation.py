@@ -323,11 +323,11 @@ def test_behind_a_faster_leader_the_follower_is_sent_what_its_own_wheels_need(
     from emir_console.formation import DefaultConfig
     from emir_console.sim.model import RobotParams
 
-    def rms(config: DefaultConfig) -> float:
+    def rms(config: DefaultConfig, formation: FormationMode) -> float:
         summary = run_simulated(
             RunOptions(
                 script=load_script(str(COURSES / f"{course}.csv")),
-                formation=FormationMode.BEHIND,
+                formation=formation,
                 seed=0,
                 world={
                     "params": {
@@ -343,6 +343,13 @@ def test_behind_a_faster_leader_the_follower_is_sent_what_its_own_wheels_need(
         return summary["followers"]["blue"]["truth"]["gap_error_cm"]["rms"]
 
     assert DefaultConfig().speed_gains
-    learned = rms(DefaultConfig())
-    nominal = rms(replace(DefaultConfig(), speed_gains=False))
+    learned = rms(DefaultConfig(), FormationMode.BEHIND)
+    nominal = rms(replace(DefaultConfig(), speed_gains=False), FormationMode.BEHIND)
     assert learned < 0.75 * nominal
+    # Beside the side gap is held by heading; there the learned speeds measured no gain
+    # and are not used: the same run, to the last digit, with them off.
+    beside = [
+        rms(config, FormationMode.BESIDE)
+        for config in (DefaultConfig(), replace(DefaultConfig(), speed_gains=False))
+    ]
+    assert beside[0] == beside[1]

@@ -449,8 +449,7 @@ class RobotOdometry:
         cmd = self._command
         dist_pct = cmd[0] * dt_s + (self._rates[0] - cmd[0]) * k
         turn_pct = cmd[1] * dt_s + (self._rates[1] - cmd[1]) * k
-        v = dist_pct * cfg.cm_s_per_pct
-        return _arc(v, turn_pct * cfg.rad_s_per_pct, 1.0)
+        return _arc(dist_pct * cfg.cm_s_per_pct, turn_pct * cfg.rad_s_per_pct, 1.0)
 
 
 def _arc(v: float, w: float, dt_s: float) -> State:
