@@ -43,6 +43,32 @@ def test_filter_initialises_from_a_pair_and_marks_a_ray_past_the_edge():
     assert flt.state[1] < -1.0
 
 
+def test_a_ray_that_stays_blank_is_taken_further_past_the_edge_each_reading():
+    """A blank ray says only "past the edge". Pinned just past it, a follower sliding off
+    the plate corrected by as little as it believed (world sweep draw 30): each further
+    blank reading puts the ray a centimetre further off, up to ``edge_push_max_cm``."""
+    from dataclasses import replace
+
+    from emir_console.controllers.estimation import FilterNoise
+
+    def left_ray_past_edge_cm(noise: FilterNoise, blanks: int) -> float:
+        flt = LeaderPoseFilter(behind_geometry(30.0, 25.0, 14.0, 17.0), noise)
+        flt.initialize(17, 17)
+        for _ in range(blanks):
+            flt.update((None, 17))
+        return flt.predicted()[0][1] - flt.geometry.surface.half_length_cm
+
+    noise = FilterNoise()
+    pinned = replace(noise, edge_push_cm=0.0)
+    # without the push, the ray creeps up to a centimetre past, however long it is blank
+    assert left_ray_past_edge_cm(pinned, 40) < 1.1
+    # with it, it moves further each reading, and no further than the bound
+    pushed = [left_ray_past_edge_cm(noise, n) for n in (3, 5, 8, 40)]
+    assert pushed[0] < pushed[1] < pushed[2] < pushed[3]
+    assert pushed[2] > left_ray_past_edge_cm(pinned, 8) + 2.0
+    assert pushed[3] < 1.0 + noise.edge_push_max_cm + 0.1
+
+
 def test_start_aligned_prior_reads_a_small_tilt_as_the_pairs_bias():
     """Regression: unequal ranger gains (a 1 cm tilt at the start) made the follower
     align to a phantom 4° heading and drift sideways, unseen, until a ray left the plate."""

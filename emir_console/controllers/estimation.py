@@ -206,6 +206,16 @@ class FilterNoise:
     """Uncertainty of the "this ray just left the face" pseudo-measurement."""
     edge_confirm_readings: int = 2
     """Blank readings in a row (with the partner on the face) before a ray is past the edge."""
+    edge_push_cm: float = 1.0
+    """Each further blank reading puts the ray this much further past the edge…"""
+    edge_push_max_cm: float = 6.0
+    """…up to this. A blank ray says only "past the edge", and pinned just past it the
+    estimate made a small correction of what was a drift: a follower whose heading was
+    15° wrong (an uncalibrated pair's false tilt) slid its pair 4 cm off the plate
+    while it believed one, turned at −2…−6 %, and the guard stopped it on one ranger
+    after 1.2 s (world sweep draw 30, circle behind: path 76 %, 1.94 cm RMS; with the
+    push 81 %, 1.42 cm). A ray that stays blank while the follower turns to bring it
+    back is further off than the first blank said."""
     initial_along_sigma_cm: float = 3.0
     odometry_position_sigma_cm_per_sqrt_s: float = 3.0
     """With odometry increments (``predict_motion``), scaled by their quality."""
@@ -645,16 +655,19 @@ class LeaderPoseFilter:
         mine, partner = hits[index], hits[1 - index]
         if mine is None or partner is None:
             return False
+        n = self.noise
         limit = self.geometry.surface.half_length_cm
         side = 1.0 if mine[1] >= partner[1] else -1.0
-        if side * mine[1] >= limit + 1.0:
-            return False  # already believed off the face
         # A lone blank reading is as likely a spike (an out-of-range voltage) as an
         # edge; a real edge stays blank, so it must repeat before it moves the estimate.
         self._blank_runs[index] += 1
-        if self._blank_runs[index] < self.noise.edge_confirm_readings:
+        further = n.edge_push_cm * max(0, self._blank_runs[index] - n.edge_confirm_readings)
+        past = 1.0 + min(further, n.edge_push_max_cm)
+        if side * mine[1] >= limit + past:
+            return False  # already believed that far off the face
+        if self._blank_runs[index] < n.edge_confirm_readings:
             return False
-        target = side * (limit + 1.0)
+        target = side * (limit + past)
         return self._scalar_update(index, target, self.noise.edge_sigma_cm, None, along=True)
 
     def divergent(self) -> bool:
