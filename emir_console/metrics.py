@@ -76,10 +76,10 @@ SPIKE_GATE_CM = 3.0
 SPIKE_GATE_REL = 0.10
 MAX_PLATE_ANGLE_DEG = 30.0
 """Two readings further apart than L·tan(this) cannot both be on the leader's plate:
-one ray has passed its edge. The governor's tightest turn behind (R ≈ 1.14 m) holds the
-plate at 24° in formation; at 35° a follower backing up with a beam on the leader's
-side read the plate 31° the wrong way, and its measured gap erred 1.2 cm against truth
-(measurement.py, reverse behind, vary 207)."""
+one ray has passed its edge. The governor's tightest turn behind (R ≈ 1.67 m; 1.14 m
+when this was set) holds the plate at 16° (24°) in formation; at 35° a follower backing
+up with a beam on the leader's side read the plate 31° the wrong way, and its measured
+gap erred 1.2 cm against truth (measurement.py, reverse behind, vary 207)."""
 MAX_PLATE_ANGLE_CHECKED_DEG = 45.0
 """The plate-angle limit where the robots' headings confirm the angle (a follower
 backing up behind sat in formation with its leader's plate turned 34°)."""

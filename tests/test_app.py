@@ -55,9 +55,9 @@ async def test_keys_drive_the_leader_and_the_formation_follows(tmp_path) -> None
             assert await until(pilot, lambda: loop.snapshot.armed)
             await pilot.press("up", "up", "up", "left")
             # The operator asks v 30 r 10; behind, the governor holds the turn to an arc
-            # the follower can follow (r ≤ 2 % at v 30, R ≥ 1.1 m) and says so.
+            # the follower can follow (r ≤ 1 % at v 30, R ≥ 1.67 m) and says so.
             assert await until(pilot, lambda: loop.snapshot.leader_request == (30, 10))
-            assert await until(pilot, lambda: loop.snapshot.leader_command == (30, 2))
+            assert await until(pilot, lambda: loop.snapshot.leader_command == (30, 1))
             assert await until(pilot, lambda: loop.snapshot.robots[1].terms is not None)
             # What the robots received: moves for the leader and the follower.
             assert await until(
@@ -70,10 +70,10 @@ async def test_keys_drive_the_leader_and_the_formation_follows(tmp_path) -> None
             formation_panel = app.query_one(FormationPanel)
             assert await until(pilot, lambda: "behind" in str(formation_panel.border_title))
             drive = app.query_one("#drive")
-            assert await until(pilot, lambda: "X +20 Y +30 → v +30 r +2" in drive.render().plain)
-            assert "turn held to +2 %" in drive.render().plain
+            assert await until(pilot, lambda: "X +20 Y +30 → v +30 r +1" in drive.render().plain)
+            assert "turn held to +1 %" in drive.render().plain
             panel = app.query_one("#robot-red", RobotPanel)
-            assert await until(pilot, lambda: "cmd +30/+2" in panel.render().plain)
+            assert await until(pilot, lambda: "cmd +30/+1" in panel.render().plain)
             # Space stops everything at once.
             await pilot.press("space")
             assert await until(pilot, lambda: loop.snapshot.leader_command == (0, 0))

@@ -31,8 +31,8 @@ def settle(gov: Governor, command, mode=BEHIND, followers=BLUE, steps=30):
 
 def test_the_smallest_behind_radius_comes_from_the_geometry() -> None:
     """formation-envelope.md: 0.49 m with no margin, ~0.72 m clear of fold-back (12 cm,
-    2 cm from the edges), ~1.06 m at 14 cm; this project's default asks 14 cm (a cm
-    clear of the guard's slow zone, which starts below 13)."""
+    2 cm from the edges), ~1.1 m at 14 cm; this project's default asks 15 cm (two cm
+    clear of the guard's slow zone, which starts below 13): ~1.67 m."""
     cfg = GovernorConfig()
     no_margin = dataclasses.replace(cfg, behind_min_ray_cm=0.0, behind_edge_margin_cm=0.0)
     at_12 = dataclasses.replace(cfg, behind_min_ray_cm=12.0)
@@ -42,7 +42,10 @@ def test_the_smallest_behind_radius_comes_from_the_geometry() -> None:
     assert behind_min_radius_cm(at_14) == pytest.approx(110, abs=6)
     at_13 = dataclasses.replace(cfg, behind_min_ray_cm=13.0)
     assert behind_min_radius_cm(at_12) < behind_min_radius_cm(at_13) < behind_min_radius_cm(cfg)
-    assert behind_min_radius_cm(cfg) == behind_min_radius_cm(at_14)
+    at_15 = dataclasses.replace(cfg, behind_min_ray_cm=15.0)
+    assert behind_min_radius_cm(at_14) < behind_min_radius_cm(cfg)
+    assert behind_min_radius_cm(cfg) == behind_min_radius_cm(at_15)
+    assert behind_min_radius_cm(at_15) == pytest.approx(167, abs=8)
     # a narrower plate keeps the rays on it only on a gentler turn
     narrow = dataclasses.replace(cfg, robot_width_cm=21.0)
     assert behind_min_radius_cm(narrow) > behind_min_radius_cm(cfg)
@@ -51,13 +54,13 @@ def test_the_smallest_behind_radius_comes_from_the_geometry() -> None:
 def test_behind_the_turn_is_held_to_the_curvature_limit() -> None:
     cfg = GovernorConfig()
     limit = behind_max_rotation_pct(40, cfg)
-    assert 3.0 < limit < 4.5  # R ≥ ~1.1 m at v 40 %
+    assert 2.2 < limit < 3.0  # R ≥ ~1.67 m at v 40 %
     result = settle(Governor(cfg), (40, 10))
     assert result.speed_pct == 40 and result.rotation_pct == math.trunc(limit)
     assert "turn" in result.kinds and "R ≥" in result.message
     # a gentle turn inside the envelope passes untouched
-    gentle = settle(Governor(cfg), (40, 3))
-    assert (gentle.speed_pct, gentle.rotation_pct) == (40, 3) and not gentle.notes
+    gentle = settle(Governor(cfg), (40, 2))
+    assert (gentle.speed_pct, gentle.rotation_pct) == (40, 2) and not gentle.notes
     # it scales with speed: faster, the same radius allows more turn
     assert settle(Governor(cfg), (60, 10)).rotation_pct > result.rotation_pct
 

@@ -33,8 +33,8 @@ def test_snapshot_at_rebuilds_what_the_console_showed(log) -> None:
     snap = run.snapshot_at(run.start_s + 6.0)
     assert snap.formation is FormationMode.BEHIND
     assert snap.leader_request == (40, 10)  # X 20 -> r 10, Y 40
-    assert snap.leader_command == (40, 3)  # behind, the governor holds the turn to R ≥ 1.1 m
-    assert any("turn held to +3 %" in note for note in snap.governor)
+    assert snap.leader_command == (40, 2)  # behind, the governor holds the turn to R ≥ 1.67 m
+    assert any("turn held to +2 %" in note for note in snap.governor)
     blue = snap.robots[1]
     assert blue.terms is not None and blue.telemetry is not None
     assert 0 <= blue.telemetry_age_s < 0.3

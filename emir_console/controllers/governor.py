@@ -6,7 +6,7 @@ Pure: no I/O, no clock. The envelope is derived from the configured geometry
 * **Behind**, a follower holds a steady turn only while both of its forward
   rays stay on the leader's rear plate, clear of its edges and of the
   Sharp's fold-back: that sets a smallest turning radius
-  (:func:`behind_min_radius_cm`, about 1.1 m by default), i.e. a curvature
+  (:func:`behind_min_radius_cm`, about 1.7 m by default), i.e. a curvature
   limit ``|ω| ≤ |v| / R_min``. Standing still that allows no spin at all, so
   a spin behind is refused with a message.
 * **Beside**, each follower rides a concentric circle ``k · (width + gap)``
@@ -54,11 +54,17 @@ class GovernorConfig:
     """Between the two rays of a formation pair."""
     wheel_speed_mps_at_100: float = WHEEL_SPEED_MPS_AT_100
     track_m: float = TRACK_M
-    behind_min_ray_cm: float = 14.0
-    """Behind, in a steady turn the nearer ray must read at least this: a centimetre
+    behind_min_ray_cm: float = 15.0
+    """Behind, in a steady turn the nearer ray must read at least this: two centimetres
     clear of the guard's slow zone (below 13 cm; fold-back latched at 12). At 13 the
     inner ray of a follower on the tightest allowed curve read 12 cm, the guard
-    stopped it and it fell behind (robustness sweep: 853 guard steps, against 413)."""
+    stopped it and it fell behind (robustness sweep: 853 guard steps, against 413).
+    At 14 (R ≥ 1.14 m) a leader whose wheels curve it unseen (a ±4 % tyre mismatch is
+    ±0.8 % of turn at 40 %) tightened its circle past that, the near ray read 12–14 cm
+    at 25–30° of plate, and the guard's fold-back stops set a cycle: four circles
+    behind over 3 cm RMS in the world sweep (worst 3.08), calibrated worst 2.62. At 15
+    (R ≥ 1.67 m): none over 3 cm, worst 2.90 and 1.88 (benchmarks/formation_notes.md,
+    session 18)."""
     behind_edge_margin_cm: float = 2.0
     """…and both rays must hit the plate this far inside its edges."""
     leader_speed_max_pct: float = 80.0
