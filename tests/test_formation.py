@@ -298,9 +298,13 @@ def test_default_asks_the_leader_to_slow_when_lagging():
 def test_beside_a_side_gap_error_does_not_slow_the_leader():
     """Beside, the side gap closes only while the pair drives (the follower heads in), so
     it must not slow the leader: that held a stop-and-go leader to 70 % while the gap
-    stayed 4 cm short (robustness draw 57). Behind, the same error is a lag and does."""
+    stayed 4 cm short (robustness draw 57). Behind, the same error is a lag and does.
+    Beside, the speed band (``beside_speed_margin_pct``) is left off here: heading in at
+    7° on readings that never move, the follower is held at 75 % and its dead-reckoned
+    slip grows, which slows the leader by the slip's own rule (to 0.981), not the gap's."""
+    unbanded = DefaultConfig(beside_speed_margin_pct=None)
     beside = run_pairs(
-        DefaultController(), [(17, 17)] * 3 + [(23, 23)] * 6, mode=BESIDE, leader=(50, 0)
+        DefaultController(unbanded), [(17, 17)] * 3 + [(23, 23)] * 6, mode=BESIDE, leader=(50, 0)
     )
     assert beside[-1].terms.gap_cm > 20.0 and beside[-1].leader_speed_scale == 1.0
     behind = run_pairs(DefaultController(), [(17, 17)] * 3 + [(23, 23)] * 6, leader=(50, 0))

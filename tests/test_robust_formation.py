@@ -297,6 +297,35 @@ def test_behind_the_follower_holds_the_plate_centres_gap(course: str) -> None:
     assert centre < 0.8 * pair_mean
 
 
+def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place() -> None:
+    """Robustness draw 511 (calibrated): started 13.5° yawed, the follower squared up at
+    −23 % of turn while its leader set off at 12 %. Its own turn, fed forward at the
+    42 cm arm, sent it 66–83 %: it passed its place, nosed into the leader's front
+    corner, and both guards held the pair still for 18 s (path 37 %). Held within
+    ``beside_speed_margin_pct`` of what the leader's motion asks of it, it keeps its
+    place and the leader its path."""
+    from dataclasses import replace
+
+    from emir_console.calibrate import simulated_calibration
+    from emir_console.formation import DefaultConfig
+
+    draw = ("s_curve", "beside", 236441, 917653, 4.5, 2.0, 13.5, 10)
+    calibration = simulated_calibration(
+        ("red", "blue"), FormationMode.BESIDE, seed=draw[2], vary_seed=draw[3]
+    )
+    rows = load_script(str(COURSES / "s_curve.csv"))
+    asked = asked_path_m(rows, vary_params(draw[3], ("red", "blue"))["red"].full_speed_mps)
+    banded = run_draw(draw, calibration)
+    unbounded = replace(DefaultConfig(), beside_speed_margin_pct=None)
+    free = run_draw(draw, calibration, config=unbounded)
+    for summary in (banded, free):
+        assert summary["collisions"] == 0
+    assert banded["followers"]["blue"]["truth"]["loss_events"] == 0
+    assert banded["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] < 2.5
+    assert banded["leader_path_m"] >= 0.8 * asked
+    assert free["leader_path_m"] < 0.5 * asked  # what the band prevents
+
+
 def test_the_thesis_follower_may_not_overtake_a_near_leader() -> None:
     """The guard holds under every controller: behind, a follower near its predecessor
     may not be sent more than 20 points above the predecessor's command. Robustness

@@ -217,6 +217,13 @@ class DefaultConfig:
     off the plate's centre; backing up the drift made the worst runs (calibrated sweep,
     216 draws: worst RMS gap 3.55 → 2.73 cm, runs over 3 cm 3 → 0; see
     benchmarks/formation_notes.md)."""
+    beside_speed_margin_pct: float | None = 25.0
+    """Beside: the most the follower's speed may differ from what the leader's motion
+    alone asks of it on its concentric circle (None: unbounded). The rest, its own turn
+    fed forward at the 42 cm arm and the slip's PI, is a correction, and 25 points is
+    7 cm/s of it. Unbounded, calibrated draw 511 was sent 83 % beside a leader at 36 %
+    and stood 18 s nosed into the leader's corner (path 37 %; bounded 96 %). The speed
+    integrator does not wind up while the band holds the output."""
     back_ranger: bool = True
     """Behind: the leader's rear ranger (ff) reading this follower's front is fused as a
     third range (``LeaderPoseFilter.back_update``); False: not used. The pair
@@ -766,7 +773,12 @@ class DefaultController:
             own = 0.0 if inputs.follows_a_follower else cfg.beside_own_turn_share
             w_arm = w_l + own * abs(blend) * (w_cmd - w_l)
         feed_pct = (along_rate + w_arm * lateral_arm) / (cfg.cm_s_per_pct * g_f)
-        distance = self._speed_terms(speed_error, feed_pct, inputs.dt_s)
+        band = None
+        if self._mode is FormationMode.BESIDE and cfg.beside_speed_margin_pct is not None:
+            # What the leader's motion alone asks of it: its concentric circle's speed.
+            ride = (along_rate + w_l * lateral_arm) / (cfg.cm_s_per_pct * g_f)
+            band = (ride - cfg.beside_speed_margin_pct, ride + cfg.beside_speed_margin_pct)
+        distance = self._speed_terms(speed_error, feed_pct, inputs.dt_s, band)
         speed = round(clamp(distance.output, cfg.max_speed_pct))
         rotation = round(rot_pct)
         angle = PidTerms(angle_error_deg, angle_p / cfg.rad_s_per_pct, 0.0, 0.0, rotation)
@@ -792,22 +804,32 @@ class DefaultController:
             return x_cm - rx
         return abs(y_cm) - abs(ry)
 
-    def _speed_terms(self, error: float, feed_pct: float, dt_s: float) -> PidTerms:
-        """Feed-forward + PI(D) on ``error`` (cm), with a clamped integrator."""
+    def _speed_terms(
+        self,
+        error: float,
+        feed_pct: float,
+        dt_s: float,
+        band: tuple[float, float] | None = None,
+    ) -> PidTerms:
+        """Feed-forward + PI(D) on ``error`` (cm), with a clamped integrator; the output
+        also held within ``band`` (low, high %) when given."""
         gains = self.config.speed
         limit = self.config.integral_limit_pct
+        lo, hi = -gains.out_limit, gains.out_limit
+        if band is not None:
+            lo, hi = max(lo, min(band[0], hi)), min(hi, max(band[1], lo))
         d = 0.0
         if self._prev_error is not None and dt_s > 0:
             d = gains.kd * (error - self._prev_error) / dt_s
         self._prev_error = error
         p = gains.kp * error
         unclamped = feed_pct + p + gains.ki * self._integral + d
-        if abs(unclamped) < gains.out_limit:  # no windup while saturated
+        if lo < unclamped < hi:  # no windup while saturated
             self._integral += error * dt_s
         if gains.ki > 0:
             self._integral = clamp(self._integral, limit / gains.ki)
         i = gains.ki * self._integral
-        return PidTerms(error, p, i, d, clamp(feed_pct + p + i + d, gains.out_limit))
+        return PidTerms(error, p, i, d, min(max(feed_pct + p + i + d, lo), hi))
 
     def _leader_scale(self, lag_cm: float, psi_rad: float) -> float:
         """Slow the leader when the follower lags (``lag_cm`` off its place along the
