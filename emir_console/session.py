@@ -145,8 +145,12 @@ class Session:
             from emir_console.sim.server import serve_in_background
             from emir_console.sim.world import World, WorldConfig
 
+            # The robots start placed for the formation asked for, as ``run`` places them:
+            # started beside in a column, the follower could never see the leader's flank.
+            placed = "beside" if opts.formation is FormationMode.BESIDE else "behind"
+            world_options = {"formation": placed, **opts.sim_world}
             world = World(
-                WorldConfig(robots=tuple(opts.sim_robots), seed=opts.seed, **opts.sim_world)
+                WorldConfig(robots=tuple(opts.sim_robots), seed=opts.seed, **world_options)
             )
             self.server = serve_in_background(world)
             urls = self.server.urls

@@ -43,6 +43,32 @@ def firmware(session: Session, name: str):
     return session.server.world.firmware(name)
 
 
+@pytest.mark.parametrize(
+    ("formation", "place"),
+    [
+        (FormationMode.BEHIND, "behind"),
+        (FormationMode.BESIDE, "left"),
+        (FormationMode.OFF, "behind"),
+    ],
+)
+def test_simulated_robots_start_placed_for_the_formation_asked_for(
+    tmp_path, formation, place
+) -> None:
+    """``emir-console --formation beside`` on simulated robots: started in a column, as
+    they once were whatever the formation, the follower never saw the leader's flank
+    and searched for it until the operator gave up."""
+    session = live_session(tmp_path, formation=formation)
+    try:
+        world = session.server.world
+        x, y = world.pose("red").to_local(world.pose("blue").x_m, world.pose("blue").y_m)
+        if place == "behind":
+            assert x < -0.3 and abs(y) < 0.05
+        else:  # on the leader's left, its right flank 17 cm from the leader's left flank
+            assert abs(x) < 0.05 and y == pytest.approx(0.25 + 0.17, abs=0.02)
+    finally:
+        session.shutdown()
+
+
 async def test_keys_drive_the_leader_and_the_formation_follows(tmp_path) -> None:
     session = live_session(tmp_path)
     app = make_app(session)
