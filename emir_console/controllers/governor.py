@@ -61,10 +61,10 @@ class GovernorConfig:
     stopped it and it fell behind (robustness sweep: 853 guard steps, against 413).
     At 14 (R ≥ 1.14 m) a leader whose wheels curve it unseen (a ±4 % tyre mismatch is
     ±0.8 % of turn at 40 %) tightened its circle past that, the near ray read 12–14 cm
-    at 25–30° of plate, and the guard's fold-back stops set a cycle: four circles
-    behind over 3 cm RMS in the world sweep (worst 3.08), calibrated worst 2.62. At 15
-    (R ≥ 1.67 m): none over 3 cm, worst 2.90 and 1.88 (benchmarks/formation_notes.md,
-    session 18)."""
+    at 25–30° of plate, and the guard's fold-back stops set a cycle: four behind runs
+    over 3 cm RMS in the world sweep, three of them circles (worst 3.08), calibrated
+    worst 2.62. At 15 (R ≥ 1.67 m; with the estimate's edge push): none over 3 cm,
+    worst 2.96 and 1.88 (benchmarks/formation_notes.md, session 18)."""
     behind_edge_margin_cm: float = 2.0
     """…and both rays must hit the plate this far inside its edges."""
     leader_speed_max_pct: float = 80.0
