@@ -73,13 +73,12 @@ def _loop_figures(snap: LoopSnapshot | None, steps: int) -> dict[str, Any]:
 
 def run_simulated(options: RunOptions) -> dict[str, Any]:
     """Run on simulated robots on the virtual clock; returns the summary."""
-    from emir_console.sim.world import World, WorldConfig
+    from emir_console.sim.world import World, WorldConfig, start_placement
 
-    start_formation = "beside" if options.formation is FormationMode.BESIDE else "behind"
     world = World(
         WorldConfig(
             robots=tuple(options.robots),
-            formation=start_formation,
+            formation=start_placement(options.formation),
             seed=options.seed,
             **options.world,
         )

@@ -143,12 +143,11 @@ class Session:
         opts = self.options
         if self.simulated:
             from emir_console.sim.server import serve_in_background
-            from emir_console.sim.world import World, WorldConfig
+            from emir_console.sim.world import World, WorldConfig, start_placement
 
             # The robots start placed for the formation asked for, as ``run`` places them:
             # started beside in a column, the follower could never see the leader's flank.
-            placed = "beside" if opts.formation is FormationMode.BESIDE else "behind"
-            world_options = {"formation": placed, **opts.sim_world}
+            world_options = {"formation": start_placement(opts.formation), **opts.sim_world}
             world = World(
                 WorldConfig(robots=tuple(opts.sim_robots), seed=opts.seed, **world_options)
             )

@@ -35,6 +35,12 @@ from emir_console.sim.sensors import RayBundle, SensorBank, cast_rays, cone_offs
 from emir_console.sim.variation import vary_params
 
 FORMATIONS = ("behind", "beside")
+
+
+def start_placement(formation: str) -> str:
+    """How simulated robots start for a formation (off, behind or beside): side by side
+    beside, else in a column."""
+    return "beside" if formation == "beside" else "behind"
 CONTACT_M = 0.003
 """Bodies closer than this are in contact."""
 RELEASE_M = 0.01
