@@ -301,12 +301,22 @@ def test_beside_a_side_gap_error_does_not_slow_the_leader():
     stayed 4 cm short (robustness draw 57). Behind, the same error is a lag and does.
     Beside, the speed band (``beside_speed_margin_pct``) is left off here: heading in at
     7° on readings that never move, the follower is held at 75 % and its dead-reckoned
-    slip grows, which slows the leader by the slip's own rule (to 0.981), not the gap's."""
+    slip grows, and that slows the leader by the slip's own rule (to 0.995), not the gap's."""
     unbanded = DefaultConfig(beside_speed_margin_pct=None)
     beside = run_pairs(
         DefaultController(unbanded), [(17, 17)] * 3 + [(23, 23)] * 6, mode=BESIDE, leader=(50, 0)
     )
-    assert beside[-1].terms.gap_cm > 20.0 and beside[-1].leader_speed_scale == 1.0
+    cfg = DefaultConfig()
+
+    def scale_for(lag_cm: float) -> float:  # DefaultController._leader_scale's lag rule
+        worst = min(1.0, max(0.0, (abs(lag_cm) - cfg.slow_start_cm) / cfg.slow_span_cm))
+        return round(1.0 - (1.0 - cfg.min_leader_scale) * worst, 3)
+
+    last = beside[-1]
+    assert last.terms.gap_cm > 20.0
+    slip_cm = last.terms.distance.error  # beside, the speed channel's error is the slip
+    assert last.leader_speed_scale == scale_for(slip_cm) > 0.99
+    assert scale_for(last.terms.gap_cm - cfg.reference_gap_cm) < 0.95  # what the gap would ask
     behind = run_pairs(DefaultController(), [(17, 17)] * 3 + [(23, 23)] * 6, leader=(50, 0))
     assert behind[-1].leader_speed_scale < 1.0
 
@@ -759,7 +769,7 @@ def test_an_estimate_whose_rays_miss_the_leader_never_floors_the_throttle() -> N
     assert abs(cmd.speed_pct) <= 15
 
 
-def test_behind_the_pair_bias_prior_follows_the_rangers_calibration():
+def test_the_pair_bias_prior_follows_the_rangers_calibration():
     """Calibrated rangers read alike at the reference gap: a tight prior on the pair's
     differential bias. Uncalibrated, two Sharps' own errors read up to 3 cm apart, and
     the tight prior took that false tilt for the heading (robustness sweep, world
@@ -774,5 +784,7 @@ def test_behind_the_pair_bias_prior_follows_the_rangers_calibration():
     config = DefaultConfig()
     assert bias_sigma(BEHIND, True) == config.noise.pair_bias_sigma_cm == 0.5
     assert bias_sigma(BEHIND, False) == config.uncalibrated_noise.pair_bias_sigma_cm == 2.0
-    # beside keeps its own (a wider one let the bias soak up the edges' corrections)
-    assert bias_sigma(BESIDE, True) == bias_sigma(BESIDE, False) == 1.0
+    # beside, the flank pair: calibrated as tight as behind; uncalibrated its own, which
+    # is narrower than behind's (a wider one let the bias soak up the edges' corrections)
+    assert bias_sigma(BESIDE, True) == config.calibrated_beside_noise.pair_bias_sigma_cm == 0.5
+    assert bias_sigma(BESIDE, False) == config.beside_noise.pair_bias_sigma_cm == 1.0

@@ -99,6 +99,12 @@ class DefaultConfig:
     more than the 10° heading bound), and the follower then steered into the leader.
     The gap's drift while moving tells a real heading from it. (A wider prior, 2 cm,
     let the bias soak up the edges' along-track corrections.)"""
+    calibrated_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=0.5)  # noqa: RUF009 - frozen
+    """Beside, the flank pair calibrated: the calibration fits that pair as it fits the
+    behind pair, and what is left is the same whole-cm rounding (0.5 cm ≈ 2°). With the
+    uncalibrated prior (1 cm) the filter let the bias take up part of each real
+    heading (calibrated sweep, the 324 beside draws: median RMS gap 1.133 → 1.113 cm,
+    better in 178, worst 2.69 → 2.88 cm; benchmarks/formation_notes.md, session 19)."""
     chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
@@ -152,7 +158,16 @@ class DefaultConfig:
     the flank rays read falsely (two Sharps' unequal gains) shifts the estimated heading
     by as much as 10°; with the integral inside the heading bound, a follower so biased
     held a 5 cm side-gap error for a whole run."""
-    lead_s: float = 0.2  # control acts on the estimate this far ahead (wheel lag)
+    lead_s: float = 0.15
+    """Control acts on the estimate this far ahead (the wheels' lag). The look-ahead
+    extrapolates both robots' last commands through the nominal lag, not each plant's
+    own, and beside the heading loop sits close to its limit: a heading gain of 2.0/s,
+    or a look-ahead of 0.3 s, each took the calibrated beside median past 1.4 cm, with
+    the follower yawing back and forth. Measured on the calibrated sweep
+    (324 draws each formation, with ``calibrated_beside_noise``): 0.2 → 0.15 s, median
+    RMS gap behind 1.015 → 0.982 cm, beside 1.133 → 1.110, worst 2.69 → 2.67, lowest
+    leader path 85 → 89 %. At 0.1 s (without that prior) beside 1.105, but one run at
+    3.45 cm and 76 % of its path (benchmarks/formation_notes.md, session 19)."""
     centre_gap: bool = True
     """Behind, the gap held is the plate's centre's, along the follower's heading (the
     formation's place, and what the speed feed-forward already predicts), not the
@@ -271,13 +286,13 @@ class DefaultConfig:
     def filter_noise(
         self, mode: FormationMode, *, calibrated: bool, follows_a_follower: bool
     ) -> FilterNoise:
-        """The estimator's noise for a formation: behind, by the rangers' calibration;
-        beside, the flank prior, without curvature states for a follower of a follower."""
+        """The estimator's noise for a formation, by the rangers' calibration; beside, a
+        follower of a follower's without the curvature states."""
         if mode is FormationMode.BEHIND:
             return self.noise if calibrated else self.uncalibrated_noise
         if mode is FormationMode.BESIDE and follows_a_follower:
             return self.chain_beside_noise
-        return self.beside_noise
+        return self.calibrated_beside_noise if calibrated else self.beside_noise
 
     def geometry(self, mode: FormationMode) -> PairGeometry:
         """The sensing geometry of ``mode``."""
