@@ -311,8 +311,9 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
 
     Unbounded (the counterfactual), the run is worse than short: with the 0.15 s
     look-ahead the follower tangles with its leader and ends pressed against its flank,
-    both side rangers in fold-back, and the world counts 2 collisions there with the
-    guard on (benchmarks/formation_notes.md, session 19: a gap the guard leaves)."""
+    both side rangers under the Sharp's range, creeping on at 1–2 %; the guard holds
+    no such slide, and the world counts 2 collisions there (benchmarks/formation_notes.md,
+    session 19: a gap the guard leaves)."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
