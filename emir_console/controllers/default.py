@@ -101,10 +101,10 @@ class DefaultConfig:
     let the bias soak up the edges' along-track corrections.)"""
     calibrated_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=0.5)  # noqa: RUF009 - frozen
     """Beside, the flank pair calibrated: the calibration fits that pair as it fits the
-    behind pair, and what is left is the same whole-cm rounding (0.5 cm ≈ 2°). With the
-    uncalibrated prior (1 cm) the filter let the bias take up part of each real
-    heading (calibrated sweep, the 324 beside draws: median RMS gap 1.133 → 1.113 cm,
-    better in 178, worst 2.69 → 2.88 cm; benchmarks/formation_notes.md, session 19)."""
+    behind pair, and what is left is the same whole-cm rounding (0.5 cm ≈ 2°). Against
+    the uncalibrated prior (1 cm), on the calibrated sweep's 324 beside draws: median
+    RMS gap 1.133 → 1.113 cm, better in 178, worst 2.69 → 2.88 cm (with the 0.15 s
+    look-ahead 1.110 and 2.67; benchmarks/formation_notes.md, session 19)."""
     chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
