@@ -160,8 +160,9 @@ class DefaultConfig:
     held a 5 cm side-gap error for a whole run."""
     lead_s: float = 0.15
     """Control acts on the estimate this far ahead (the wheels' lag). The look-ahead
-    extrapolates both robots' last commands through the nominal lag, not each plant's
-    own, and beside the heading loop sits close to its limit: a heading gain of 2.0/s,
+    relaxes both robots' last reported rates toward their last commands through the
+    nominal lag, not each plant's own, and beside the heading loop sits close to its
+    limit: a heading gain of 2.0/s,
     or a look-ahead of 0.3 s, each took the calibrated beside median past 1.4 cm, with
     the follower yawing back and forth. Measured on the calibrated sweep
     (324 draws each formation, with ``calibrated_beside_noise``): 0.2 → 0.15 s, median
