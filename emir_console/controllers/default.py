@@ -162,13 +162,13 @@ class DefaultConfig:
     """Control acts on the estimate this far ahead (the wheels' lag). The look-ahead
     relaxes both robots' last reported rates toward their last commands through the
     nominal lag, not each plant's own, and beside the heading loop sits close to its
-    limit: a heading gain of 2.0/s,
-    or a look-ahead of 0.3 s, each took the calibrated beside median past 1.4 cm, with
-    the follower yawing back and forth. Measured on the calibrated sweep
-    (324 draws each formation, with ``calibrated_beside_noise``): 0.2 → 0.15 s, median
-    RMS gap behind 1.015 → 0.982 cm, beside 1.133 → 1.110, worst 2.69 → 2.67, lowest
-    leader path 85 → 89 %. At 0.1 s (without that prior) beside 1.105, but one run at
-    3.45 cm and 76 % of its path (benchmarks/formation_notes.md, session 19)."""
+    limit: a heading gain of 2.0/s, or a look-ahead of 0.3 s, each took the calibrated
+    beside median past 1.4 cm, with the follower yawing back and forth. Measured on the
+    calibrated sweep (324 draws each formation, with ``calibrated_beside_noise``):
+    0.2 → 0.15 s, median RMS gap behind 1.015 → 0.982 cm, beside 1.133 → 1.110, worst
+    2.69 → 2.67, lowest leader path 85 → 89 %. At 0.1 s (without that prior) beside
+    1.105, but one run at 3.45 cm and 76 % of its path (benchmarks/formation_notes.md,
+    session 19)."""
     centre_gap: bool = True
     """Behind, the gap held is the plate's centre's, along the follower's heading (the
     formation's place, and what the speed feed-forward already predicts), not the
@@ -833,7 +833,7 @@ class DefaultController:
         limit = self.config.integral_limit_pct
         lo, hi = -gains.out_limit, gains.out_limit
         if band is not None:
-            lo, hi = max(lo, min(band[0], hi)), min(hi, max(band[1], lo))
+            lo, hi = (clamp(edge, gains.out_limit) for edge in band)
         d = 0.0
         if self._prev_error is not None and dt_s > 0:
             d = gains.kd * (error - self._prev_error) / dt_s
