@@ -301,6 +301,52 @@ def test_behind_the_follower_holds_the_plate_centres_gap(draw) -> None:
     assert gap[0] < 0.9 * gap[1]
 
 
+@pytest.mark.parametrize(
+    "draw",
+    [
+        ("s_curve", "beside", 695476, 826160, 1.4, -2.4, -14.4, 10),  # robustness draw 547
+        ("reverse", "beside", 326730, 111876, -3.5, -2.8, -6.2, 10),  # robustness draw 533
+    ],
+    ids=["draw-547", "draw-533"],
+)
+def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) -> None:
+    """Side by side only the difference of the two robots' unseen drifts (unequal tyres)
+    shows, as a tilt that grows with the distance driven. With the flank pair calibrated
+    that tilt is read truly, and the curvature states' prior is as wide as the plants'
+    tyres (20°/m, ``DefaultConfig.calibrated_beside_noise``); the side-gap integral,
+    which stood in for the drift, keeps a small gain (``calibrated_side_gap_ki_per_s2``).
+    With the nominal prior (8°/m) and the full integral the follower held a wrong
+    heading while the drift was being learned, and the integral overshot.
+
+    The gain is the sweep's (calibrated, 324 beside draws: median RMS gap 1.110 → 0.997
+    cm, better in 263, worst 2.67 → 2.22); these two draws are among the most improved:
+    1.42 → 0.60 and 2.26 → 1.42 cm."""
+    from dataclasses import replace
+
+    from emir_console.calibrate import simulated_calibration
+    from emir_console.formation import DefaultConfig
+
+    calibration = simulated_calibration(
+        ("red", "blue"), FormationMode.BESIDE, seed=draw[2], vary_seed=draw[3]
+    )
+    config = DefaultConfig()
+    assert config.calibrated_beside_noise.unseen_curvature_prior_deg_per_m == 20.0
+    nominal = replace(
+        config,
+        calibrated_beside_noise=replace(
+            config.calibrated_beside_noise, unseen_curvature_prior_deg_per_m=8.0
+        ),
+        calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
+    )
+    learned = run_draw(draw, calibration)
+    slow = run_draw(draw, calibration, config=nominal)
+    for summary in (learned, slow):
+        assert summary["collisions"] == 0
+    assert learned["followers"]["blue"]["truth"]["loss_events"] == 0
+    gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (learned, slow)]
+    assert gap[0] < 0.75 * gap[1]
+
+
 def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place() -> None:
     """Robustness draw 511 (calibrated): started 13.5° yawed, the follower squared up at
     −23 % of turn while its leader set off at 12 %. Its own turn, fed forward at the
@@ -309,11 +355,11 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     ``beside_speed_margin_pct`` of what the leader's motion asks of it, it keeps its
     place and the leader its path.
 
-    Unbounded (the counterfactual), the run is worse than short: with the 0.15 s
-    look-ahead the follower tangles with its leader and ends pressed against its flank,
-    both side rangers under the Sharp's range, creeping on at 1–2 %; the guard holds
-    no such slide, and the world counts 2 collisions there (benchmarks/formation_notes.md,
-    session 19: a gap the guard leaves)."""
+    The band bounds the output whatever winds it up. With the calibrated flank pair's
+    small side-gap integral (``calibrated_side_gap_ki_per_s2``) this draw keeps its
+    path unbounded too (1.70 cm against 1.33 banded); the counterfactual is run with
+    the full gain, which uncalibrated followers keep. Unbounded so, the follower is
+    sent past its place and the leader held (path 8 %)."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -326,7 +372,12 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     rows = load_script(str(COURSES / "s_curve.csv"))
     asked = asked_path_m(rows, vary_params(draw[3], ("red", "blue"))["red"].full_speed_mps)
     banded = run_draw(draw, calibration)
-    unbounded = replace(DefaultConfig(), beside_speed_margin_pct=None)
+    config = DefaultConfig()
+    unbounded = replace(
+        config,
+        beside_speed_margin_pct=None,
+        calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
+    )
     free = run_draw(draw, calibration, config=unbounded)
     assert banded["collisions"] == 0
     assert banded["followers"]["blue"]["truth"]["loss_events"] == 0

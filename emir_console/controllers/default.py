@@ -99,12 +99,26 @@ class DefaultConfig:
     more than the 10° heading bound), and the follower then steered into the leader.
     The gap's drift while moving tells a real heading from it. (A wider prior, 2 cm,
     let the bias soak up the edges' along-track corrections.)"""
-    calibrated_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=0.5)  # noqa: RUF009 - frozen
+    calibrated_beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
+        pair_bias_sigma_cm=0.5, unseen_curvature_prior_deg_per_m=20.0
+    )
     """Beside, the flank pair calibrated: the calibration fits that pair as it fits the
     behind pair, and what is left is the same whole-cm rounding (0.5 cm ≈ 2°). Against
     the uncalibrated prior (1 cm), on the calibrated sweep's 324 beside draws: median
     RMS gap 1.133 → 1.113 cm, better in 178, worst 2.69 → 2.88 cm (with the 0.15 s
-    look-ahead 1.110 and 2.67; benchmarks/formation_notes.md, session 19)."""
+    look-ahead 1.110 and 2.67; benchmarks/formation_notes.md, session 19).
+
+    With a tilt the rays read truly, the curvature states get a prior as wide as the
+    plants' tyres (±4 %: up to 21°/m, σ ≈ 12°/m), not the nominal 8°/m. Side by side
+    only the difference of the two robots' drifts shows, and with the narrow prior a
+    pair drifting 15°/m and −13°/m (draw 325, straight) had learned two thirds of it
+    after 8 s, while the follower held a heading 3–5° wrong and its side gap opened to
+    2.7 cm; with 20°/m it has it in 4 s (RMS gap 1.10 → 0.75 cm). Sweep (324 beside
+    draws, the integral's gain as it was): prior 12, 16, 20, 28: median 1.071, 1.036,
+    1.030, 1.041 cm (from 1.110; 28: one run over 3 cm). Uncalibrated, a start tilt
+    the pair reads falsely is taken for curvature: at 16°/m world draw 235 learned +22
+    and −25°/m where its tyres curve 8 and 10°/m the same way, yawed 45° unseen and
+    held its leader (path 17 %)."""
     chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
@@ -153,6 +167,16 @@ class DefaultConfig:
     heading_max_deg: float = 10.0  # beside: largest heading used to close a side gap
     side_gap_ki_per_s2: float = 0.15
     """Beside: integral gain on the side gap (rate per cm·s), against a steady bias."""
+    calibrated_side_gap_ki_per_s2: float = 0.04
+    """Beside, the flank pair calibrated (and the curvature states on, not a follower of
+    a follower): the integral's gain. What it answers is mostly gone there: the pair
+    reads no false tilt to speak of, and the filter learns each robot's unseen curvature
+    quickly (``calibrated_beside_noise``); what it still did was overshoot, the side gap
+    wound up while the curvature was being learned.
+    Measured on the calibrated sweep's 324 beside draws (with that prior): 0.15 → 0.04,
+    median RMS gap 1.030 → 0.997 cm, mean 1.093 → 1.040, worst 2.35 → 2.22, better in
+    219; 0.08: 1.013, 0.02: 0.998, none: 1.038. Uncalibrated the full gain stays: 0.08
+    there took the world sweep's beside median 1.566 → 1.599 cm."""
     side_bias_max_deg: float = 10.0
     """Beside: the most heading the integral may add past ``heading_max_deg``. A tilt
     the flank rays read falsely (two Sharps' unequal gains) shifts the estimated heading
@@ -294,6 +318,13 @@ class DefaultConfig:
         if mode is FormationMode.BESIDE and follows_a_follower:
             return self.chain_beside_noise
         return self.calibrated_beside_noise if calibrated else self.beside_noise
+
+    def side_gap_ki(self, calibrated: bool, follows_a_follower: bool) -> float:
+        """Beside: the side-gap integral's gain, by the flank pair's calibration (a
+        follower of a follower has no curvature states, and keeps the full integral)."""
+        if calibrated and not follows_a_follower:
+            return self.calibrated_side_gap_ki_per_s2
+        return self.side_gap_ki_per_s2
 
     def geometry(self, mode: FormationMode) -> PairGeometry:
         """The sensing geometry of ``mode``."""
@@ -756,12 +787,13 @@ class DefaultController:
             # The integral answers what the rays cannot tell apart from a heading: two
             # rangers' unequal gains (an apparent tilt) and a robot that curves unseen.
             bias_max = math.radians(cfg.side_bias_max_deg)
+            ki = cfg.side_gap_ki(inputs.rangers_calibrated, inputs.follows_a_follower)
             if abs(v_dir) > cfg.reverse_blend_cm_s:
                 self._side_integral += gap_error * inputs.dt_s
-                bound = bias_max * speed_ref / max(cfg.side_gap_ki_per_s2, 1e-9)
+                bound = bias_max * speed_ref / max(ki, 1e-9)
                 self._side_integral = clamp(self._side_integral, bound)
             side_p = clamp(cfg.side_gap_gain_per_s * gap_error / speed_ref, psi_max)
-            side_i = clamp(cfg.side_gap_ki_per_s2 * self._side_integral / speed_ref, bias_max)
+            side_i = clamp(ki * self._side_integral / speed_ref, bias_max)
             psi_des = blend * (side_p + side_i)
             heading_error = psi - psi_des
             heading_gain = cfg.heading_gain_per_s

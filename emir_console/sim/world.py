@@ -41,6 +41,8 @@ def start_placement(formation: str) -> str:
     """How simulated robots start for a formation (off, behind or beside): side by side
     beside, else in a column."""
     return "beside" if formation == "beside" else "behind"
+
+
 CONTACT_M = 0.003
 """Bodies closer than this are in contact."""
 RELEASE_M = 0.01
