@@ -314,13 +314,14 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
     shows, as a tilt that grows with the distance driven. With the flank pair calibrated
     that tilt is read truly, and the curvature states' prior is as wide as the plants'
     tyres (20°/m, ``DefaultConfig.calibrated_beside_noise``); the side-gap integral,
-    which stood in for the drift, keeps a small gain (``calibrated_side_gap_ki_per_s2``).
+    which stood in for the drift, keeps a small gain within a band of the place
+    (``calibrated_side_gap_ki_per_s2``, ``calibrated_side_gap_integral_band_cm``).
     With the nominal prior (8°/m) and the full integral the follower held a wrong
     heading while the drift was being learned, and the integral overshot.
 
     The gain is the sweep's (calibrated, 324 beside draws: median RMS gap 1.110 → 0.997
     cm, better in 263, worst 2.67 → 2.22); these two draws are among the most improved:
-    1.42 → 0.60 and 2.26 → 1.42 cm."""
+    1.42 → 0.60 and 2.26 → 1.25 cm."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -337,6 +338,7 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
             config.calibrated_beside_noise, unseen_curvature_prior_deg_per_m=8.0
         ),
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
+        calibrated_side_gap_integral_band_cm=None,
     )
     learned = run_draw(draw, calibration)
     slow = run_draw(draw, calibration, config=nominal)
@@ -345,6 +347,34 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
     assert learned["followers"]["blue"]["truth"]["loss_events"] == 0
     gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (learned, slow)]
     assert gap[0] < 0.75 * gap[1]
+
+
+def test_beside_on_calibrated_rangers_a_swing_does_not_wind_the_side_gap_integral() -> None:
+    """Sweep seed 1, draw 451 (calibrated, straight beside): the leader's tyres curve it
+    −20.7°/m, and the follower starts 13° yawed and 4.7 cm close on slow wheels. It
+    swings its side gap out to +11 cm; integrating that swing at the calibrated
+    integral's small gain, the follower then held the side gap 3–3.5 cm short for 10 s
+    while the integral unwound (5.34 cm RMS). Calibrated, the integral runs only within
+    ``calibrated_side_gap_integral_band_cm`` of the place."""
+    from dataclasses import replace
+
+    from emir_console.calibrate import simulated_calibration
+    from emir_console.formation import DefaultConfig
+
+    draw = ("straight", "beside", 148449, 748574, -3.4, -2.7, -13.3, 10)
+    calibration = simulated_calibration(
+        ("red", "blue"), FormationMode.BESIDE, seed=draw[2], vary_seed=draw[3]
+    )
+    banded = run_draw(draw, calibration)
+    wound = run_draw(
+        draw,
+        calibration,
+        config=replace(DefaultConfig(), calibrated_side_gap_integral_band_cm=None),
+    )
+    for summary in (banded, wound):
+        assert summary["collisions"] == 0
+    gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (banded, wound)]
+    assert gap[0] < 2.5 < 4.0 < gap[1]
 
 
 def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place() -> None:
@@ -356,10 +386,11 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     place and the leader its path.
 
     The band bounds the output whatever winds it up. With the calibrated flank pair's
-    small side-gap integral (``calibrated_side_gap_ki_per_s2``) this draw keeps its
-    path unbounded too (1.70 cm against 1.33 banded); the counterfactual is run with
-    the full gain, which uncalibrated followers keep. Unbounded so, the follower is
-    sent past its place and the leader held (path 8 %)."""
+    small, banded side-gap integral (``calibrated_side_gap_ki_per_s2``,
+    ``calibrated_side_gap_integral_band_cm``) this draw keeps its path unbounded too
+    (1.87 cm against 1.34 banded); the counterfactual is run with the full integral,
+    which uncalibrated followers keep. Unbounded so, the follower is sent past its
+    place and the leader held (path 8 %)."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -377,6 +408,7 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
         config,
         beside_speed_margin_pct=None,
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
+        calibrated_side_gap_integral_band_cm=None,
     )
     free = run_draw(draw, calibration, config=unbounded)
     assert banded["collisions"] == 0

@@ -177,6 +177,16 @@ class DefaultConfig:
     median RMS gap 1.030 → 0.997 cm, mean 1.093 → 1.040, worst 2.35 → 2.22, better in
     219; 0.08: 1.013, 0.02: 0.998, none: 1.038. Uncalibrated the full gain stays: 0.08
     there took the world sweep's beside median 1.566 → 1.599 cm."""
+    calibrated_side_gap_integral_band_cm: float | None = 2.0
+    """…and, calibrated, the integral runs only while the side-gap error is within
+    this: a larger one is a swing, not a bias, and the small gain took long to unwind
+    what a swing wound up (sweep seed 1, draw 451: a start 13° yawed swung the side
+    gap out to +11 cm, and the wound-up integral then held it 3–3.5 cm short for 10 s,
+    5.34 cm RMS; banded, 1.71). Uncalibrated there is no band: a false tilt can hold
+    the error past any such band, and the integral is what closes it. Measured (324
+    beside draws each): sweep seed 0, median 0.997 → 0.993 cm, mean 1.040 → 1.035,
+    worst 2.22 → 2.25; seed 1, mean 1.067 → 1.047, worst 5.34 → 2.17 (runs over 3 cm
+    1 → 0); a 3 cm band: seed 1 worst 4.86."""
     side_bias_max_deg: float = 10.0
     """Beside: the most heading the integral may add past ``heading_max_deg``. A tilt
     the flank rays read falsely (two Sharps' unequal gains) shifts the estimated heading
@@ -319,12 +329,15 @@ class DefaultConfig:
             return self.chain_beside_noise
         return self.calibrated_beside_noise if calibrated else self.beside_noise
 
-    def side_gap_ki(self, calibrated: bool, follows_a_follower: bool) -> float:
-        """Beside: the side-gap integral's gain, by the flank pair's calibration (a
-        follower of a follower has no curvature states, and keeps the full integral)."""
+    def side_gap_integral(
+        self, calibrated: bool, follows_a_follower: bool
+    ) -> tuple[float, float | None]:
+        """Beside: the side-gap integral's gain and the error band it runs in (None: any
+        error), by the flank pair's calibration. A follower of a follower has no
+        curvature states, and keeps the full integral."""
         if calibrated and not follows_a_follower:
-            return self.calibrated_side_gap_ki_per_s2
-        return self.side_gap_ki_per_s2
+            return self.calibrated_side_gap_ki_per_s2, self.calibrated_side_gap_integral_band_cm
+        return self.side_gap_ki_per_s2, None
 
     def geometry(self, mode: FormationMode) -> PairGeometry:
         """The sensing geometry of ``mode``."""
@@ -787,8 +800,10 @@ class DefaultController:
             # The integral answers what the rays cannot tell apart from a heading: two
             # rangers' unequal gains (an apparent tilt) and a robot that curves unseen.
             bias_max = math.radians(cfg.side_bias_max_deg)
-            ki = cfg.side_gap_ki(inputs.rangers_calibrated, inputs.follows_a_follower)
-            if abs(v_dir) > cfg.reverse_blend_cm_s:
+            calibrated, chained = inputs.rangers_calibrated, inputs.follows_a_follower
+            ki, band_cm = cfg.side_gap_integral(calibrated, chained)
+            within = band_cm is None or abs(gap_error) <= band_cm
+            if abs(v_dir) > cfg.reverse_blend_cm_s and within:
                 self._side_integral += gap_error * inputs.dt_s
                 bound = bias_max * speed_ref / max(ki, 1e-9)
                 self._side_integral = clamp(self._side_integral, bound)
