@@ -319,8 +319,8 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
     With the nominal prior (8°/m) and the full integral the follower held a wrong
     heading while the drift was being learned, and the integral overshot.
 
-    The gain is the sweep's (calibrated, 324 beside draws: median RMS gap 1.110 → 0.997
-    cm, better in 263, worst 2.67 → 2.22); these two draws are among the most improved:
+    The gain is the sweep's (calibrated, 324 beside draws: median RMS gap 1.110 → 0.993
+    cm, better in 255, worst 2.67 → 2.25); these two draws are among the most improved:
     1.42 → 0.60 and 2.26 → 1.25 cm."""
     from dataclasses import replace
 
