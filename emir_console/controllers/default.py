@@ -113,9 +113,9 @@ class DefaultConfig:
     only the difference of the two robots' drifts shows, and with the narrow prior a
     pair drifting 15°/m and −13°/m (draw 325, straight) had learned two thirds of it
     after 8 s, while the follower held a heading 3–5° wrong and its side gap opened to
-    2.7 cm; with 20°/m it has it in 4 s (RMS gap 1.10 → 0.75 cm). Sweep (324 beside
-    draws, the integral's gain as it was): prior 12, 16, 20, 28: median 1.071, 1.036,
-    1.030, 1.041 cm (from 1.110; 28: one run over 3 cm). Uncalibrated, a start tilt
+    2.7 cm; with 20°/m it has it in 4 s (RMS gap 1.10 → 0.75 cm). With the side-gap
+    integral as it was, the sweep (324 beside draws): prior 12, 16, 20, 28: median
+    1.071, 1.036, 1.030, 1.041 cm (from 1.110; 28: one run over 3 cm). Uncalibrated, a start tilt
     the pair reads falsely is taken for curvature: at 16°/m world draw 235 learned +22
     and −25°/m where its tyres curve 8 and 10°/m the same way, yawed 45° unseen and
     held its leader (path 17 %)."""
@@ -171,12 +171,12 @@ class DefaultConfig:
     """Beside, the flank pair calibrated (and the curvature states on, not a follower of
     a follower): the integral's gain. What it answers is mostly gone there: the pair
     reads no false tilt to speak of, and the filter learns each robot's unseen curvature
-    quickly (``calibrated_beside_noise``); what it still did was overshoot, the side gap
-    wound up while the curvature was being learned.
-    Measured on the calibrated sweep's 324 beside draws (with that prior): 0.15 → 0.04,
-    median RMS gap 1.030 → 0.997 cm, mean 1.093 → 1.040, worst 2.35 → 2.22, better in
-    219; 0.08: 1.013, 0.02: 0.998, none: 1.038. Uncalibrated the full gain stays: 0.08
-    there took the world sweep's beside median 1.566 → 1.599 cm."""
+    quickly (``calibrated_beside_noise``); what it still did was overshoot, wound up
+    while the curvature was being learned. Measured on the calibrated sweep's 324
+    beside draws (with that prior): 0.15 → 0.04, median RMS gap 1.030 → 0.997 cm, mean
+    1.093 → 1.040, worst 2.35 → 2.22, better in 219; 0.08: 1.013, 0.02: 0.998, none:
+    1.038. Uncalibrated the full gain stays: 0.08 there took the world sweep's beside
+    median 1.566 → 1.599 cm."""
     calibrated_side_gap_integral_band_cm: float | None = 2.0
     """…and, calibrated, the integral runs only while the side-gap error is within
     this: a larger one is a swing, not a bias, and the small gain took long to unwind
