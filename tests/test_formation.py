@@ -302,21 +302,17 @@ def test_beside_a_side_gap_error_does_not_slow_the_leader():
     Beside, the speed band (``beside_speed_margin_pct``) is left off here: heading in at
     7° on readings that never move, the follower is held at 75 % and its dead-reckoned
     slip grows, and that slows the leader by the slip's own rule (to 0.995), not the gap's."""
-    unbanded = DefaultConfig(beside_speed_margin_pct=None)
-    beside = run_pairs(
-        DefaultController(unbanded), [(17, 17)] * 3 + [(23, 23)] * 6, mode=BESIDE, leader=(50, 0)
-    )
-    cfg = DefaultConfig()
-
-    def scale_for(lag_cm: float) -> float:  # DefaultController._leader_scale's lag rule
-        worst = min(1.0, max(0.0, (abs(lag_cm) - cfg.slow_start_cm) / cfg.slow_span_cm))
-        return round(1.0 - (1.0 - cfg.min_leader_scale) * worst, 3)
-
+    ctl = DefaultController(DefaultConfig(beside_speed_margin_pct=None))
+    beside = run_pairs(ctl, [(17, 17)] * 3 + [(23, 23)] * 6, mode=BESIDE, leader=(50, 0))
     last = beside[-1]
     assert last.terms.gap_cm > 20.0
-    slip_cm = last.terms.distance.error  # beside, the speed channel's error is the slip
-    assert last.leader_speed_scale == scale_for(slip_cm) > 0.99
-    assert scale_for(last.terms.gap_cm - cfg.reference_gap_cm) < 0.95  # what the gap would ask
+    # The controller's own slow-down rule, asked at its last step's estimate: of the slip
+    # (beside, the speed channel's error) it gave what it sent; of the gap it would not.
+    psi_rad = math.radians(last.terms.relative_heading_deg)
+    slip_cm = last.terms.distance.error
+    assert last.leader_speed_scale == ctl._leader_scale(slip_cm, psi_rad) > 0.99
+    gap_error_cm = last.terms.gap_cm - ctl.config.reference_gap_cm
+    assert ctl._leader_scale(gap_error_cm, psi_rad) < 0.95
     behind = run_pairs(DefaultController(), [(17, 17)] * 3 + [(23, 23)] * 6, leader=(50, 0))
     assert behind[-1].leader_speed_scale < 1.0
 

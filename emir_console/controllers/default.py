@@ -115,10 +115,10 @@ class DefaultConfig:
     after 8 s, while the follower held a heading 3–5° wrong and its side gap opened to
     2.7 cm; with 20°/m it has it in 4 s (RMS gap 1.10 → 0.75 cm). With the side-gap
     integral as it was, the sweep (324 beside draws): prior 12, 16, 20, 28: median
-    1.071, 1.036, 1.030, 1.041 cm (from 1.110; 28: one run over 3 cm). Uncalibrated, a start tilt
-    the pair reads falsely is taken for curvature: at 16°/m world draw 235 learned +22
-    and −25°/m where its tyres curve 8 and 10°/m the same way, yawed 45° unseen and
-    held its leader (path 17 %)."""
+    1.071, 1.036, 1.030, 1.041 cm (from 1.110; 28: one run over 3 cm). Uncalibrated,
+    a start tilt the pair reads falsely is taken for curvature: at 16°/m world draw
+    235 learned +22 and −25°/m where its tyres curve 8 and 10°/m the same way, yawed
+    45° unseen and held its leader (path 17 %)."""
     chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
