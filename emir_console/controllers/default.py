@@ -93,14 +93,30 @@ class DefaultConfig:
     of one gap, which the filter weighs against each other (on the sweep's world
     plants the pair's common offset was 83 % of the variance of each behind run's
     steady gap error, slope −1.0)."""
-    beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0)  # noqa: RUF009 - frozen
+    beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
+        pair_bias_sigma_cm=1.0, odometry_position_sigma_cm_per_sqrt_s=1.0
+    )
     """Beside, the flank pair's tilt bias is estimated with a small prior (1 cm ≈ 4°):
     two Sharps' gain and offset errors can read 2.5–3.5 cm apart (10–14° of false tilt,
     more than the 10° heading bound), and the follower then steered into the leader.
     The gap's drift while moving tells a real heading from it. (A wider prior, 2 cm,
-    let the bias soak up the edges' along-track corrections.)"""
+    let the bias soak up the edges' along-track corrections.)
+
+    That drift is only read as a heading if the motion model does not explain it as
+    noise: beside, the side gap lies across both robots' tracks, and wheels on a
+    counter do not slide sideways, so what moves it is a heading (the pose and the
+    curvature states), not white noise. The odometry's position noise beside is a
+    third of behind's (1 cm/√s, 0.3 with counters, against 3): on the world sweep's
+    324 beside draws the median RMS gap 1.566 → 1.502 cm, runs over 3 cm 4 → 2, worst
+    3.79 → 3.32, better in 212; out of sample (sweep seed 1) 1.643 → 1.590, over 3 cm
+    9 → 4, worst 5.00 → 3.68. Behind it is worse (world 1.148 → 1.203, calibrated
+    0.982 → 1.051; the lateral axis alone, calibrated 1.005): there the gap lies along
+    the tracks, where the robots' speeds differ. 0.5 was better on seed 0 (1.490) and
+    worse out of sample (over 3 cm 6, one path 42 %); 0.25 lost a leader once."""
     calibrated_beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
-        pair_bias_sigma_cm=0.5, unseen_curvature_prior_deg_per_m=20.0
+        pair_bias_sigma_cm=0.5,
+        unseen_curvature_prior_deg_per_m=20.0,
+        odometry_position_sigma_cm_per_sqrt_s=1.0,
     )
     """Beside, the flank pair calibrated: the calibration fits that pair as it fits the
     behind pair, and what is left is the same whole-cm rounding (0.5 cm ≈ 2°). Against
@@ -118,7 +134,11 @@ class DefaultConfig:
     1.071, 1.036, 1.030, 1.041 cm (from 1.110; 28: one run over 3 cm). Uncalibrated,
     a start tilt the pair reads falsely is taken for curvature: at 16°/m world draw
     235 learned +22 and −25°/m where its tyres curve 8 and 10°/m the same way, yawed
-    45° unseen and held its leader (path 17 %)."""
+    45° unseen and held its leader (path 17 %).
+
+    The odometry's position noise is the uncalibrated beside's (1 cm/√s, see
+    ``beside_noise``): calibrated sweep, 324 beside draws, median 0.993 → 0.948 cm,
+    worst 2.25 → 2.03."""
     chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
