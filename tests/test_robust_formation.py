@@ -393,20 +393,21 @@ def test_beside_on_uncalibrated_rangers_the_side_gaps_drift_is_read_as_a_heading
     """World plants, rangers as they come. Draw 117's flank pair reads 4.4 cm apart at
     17 cm (17° of false tilt). Only the side gap's drift while both robots move tells
     that bias from a heading, and the motion model must not explain the drift away as
-    noise: beside the gap lies across both tracks, where wheels do not slide, so the
-    odometry's position noise beside is a third of behind's
-    (``DefaultConfig.beside_noise``). At behind's (3 cm/√s) the bias was 2.8 cm learned
-    after 10 s and the side gap swung +4.5 / −4.0 cm (2.44 cm RMS); at 1 cm/√s, 3.9 cm
-    after 10 s (1.71 RMS). Draw 355 (a circle, started 11.5° yawed): 3.02 → 2.33 cm."""
+    noise: beside the gap lies across both tracks, where wheels on counters do not
+    slide, so the odometry's position noise there is a third of behind's
+    (``DefaultConfig.beside_noise``). At behind's (0.9 cm/√s on counters) the bias was
+    2.8 cm learned after 10 s and the side gap swung +4.5 / −4.0 cm (2.44 cm RMS); at
+    0.3 cm/√s, 3.9 cm after 10 s (1.71 RMS). Draw 355 (a circle, started 11.5°
+    yawed): 3.02 → 2.33 cm."""
     from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
 
     config = DefaultConfig()
-    assert config.beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
+    assert config.beside_noise.counter_position_sigma_cm_per_sqrt_s == 0.3
     behinds = replace(
         config,
-        beside_noise=replace(config.beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0),
+        beside_noise=replace(config.beside_noise, counter_position_sigma_cm_per_sqrt_s=None),
     )
     read = run_draw(draw)
     noise = run_draw(draw, config=behinds)
@@ -429,11 +430,11 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     small, banded side-gap integral (``calibrated_side_gap_ki_per_s2``,
     ``calibrated_side_gap_integral_band_cm``) this draw keeps its path unbounded too
     (1.52 cm against 1.45 banded); the counterfactual is run with the full integral,
-    which uncalibrated followers keep. With the beside odometry noise (1 cm/√s,
-    ``DefaultConfig.beside_noise``) the estimate here is good enough that even so the
-    follower keeps its place (2.45 cm, path 90 %); the band is for an estimate that is
-    wrong, so the counterfactual also runs on behind's (3 cm/√s), the estimate this
-    draw had: unbounded, the follower is sent past its place and the leader held
+    which uncalibrated followers keep. With the beside odometry noise (0.3 cm/√s on
+    counters, ``DefaultConfig.beside_noise``) the estimate here is good enough that even
+    so the follower keeps its place (2.45 cm, path 90 %); the band is for an estimate
+    that is wrong, so the counterfactual also runs on behind's (0.9 cm/√s), the
+    estimate this draw had: unbounded, the follower is sent past its place and the leader held
     (path 8 %; banded 1.45 cm, path 97 %)."""
     from dataclasses import replace
 
@@ -454,7 +455,7 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,
         calibrated_beside_noise=replace(
-            config.calibrated_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
+            config.calibrated_beside_noise, counter_position_sigma_cm_per_sqrt_s=None
         ),
     )
     free = run_draw(draw, calibration, config=unbounded)
