@@ -329,33 +329,3 @@ def test_the_pairs_common_offset_is_weighed_against_the_rear_ranger(offset_sigma
     flt.reset()  # a loss: the offsets are the rangers', they outlive the leader
     flt.initialize(19, 19)
     assert flt.gap_cm() == pytest.approx(19.0 - 2.0 * share, abs=0.3)
-
-
-@pytest.mark.parametrize(
-    ("on_counters", "expected_sigma"),
-    [(True, 0.3), (False, 3.0 * 0.6)],
-    ids=["counters", "rates"],
-)
-def test_on_counters_the_position_noise_is_its_own(on_counters, expected_sigma):
-    """Beside, with both robots on their counters, the odometry's white position noise is
-    ``counter_position_sigma_cm_per_sqrt_s``, unscaled; otherwise the general σ × the
-    tracks' scale (a command model's lag errors need the wider one)."""
-    from dataclasses import replace
-
-    from emir_console.controllers.estimation import FilterNoise
-
-    noise = replace(
-        FilterNoise(),
-        counter_position_sigma_cm_per_sqrt_s=0.3,
-        odometry_slip_fraction=0.0,
-        curvature_states=False,
-        unseen_curvature_deg_per_m=0.0,
-    )
-    flt = LeaderPoseFilter(beside_geometry(30.0, 25.0, 14.0, 17.0), noise)
-    flt.initialize(17, 17)
-    before = flt.cov.copy()
-    flt.predict_motion((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.0, 0.6, on_counters=on_counters)
-    grown = flt.cov - before
-    # Standing still: the pose only gains the white noise, σ² per second.
-    assert grown[0, 0] == pytest.approx(expected_sigma**2 * 2.0)
-    assert grown[1, 1] == pytest.approx(expected_sigma**2 * 2.0)

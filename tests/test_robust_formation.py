@@ -357,7 +357,7 @@ def test_beside_on_calibrated_rangers_a_swing_does_not_wind_the_side_gap_integra
     while the integral unwound (5.34 cm RMS). Calibrated, the integral runs only within
     ``calibrated_side_gap_integral_band_cm`` of the place (1.71 cm). Since the beside
     odometry's position noise is a third of behind's (``DefaultConfig.beside_noise``)
-    the swing is smaller and so is what the band saves: 1.64 cm banded, 2.75 without."""
+    the swing is smaller and so is what the band saves: 2.14 cm banded, 2.98 without."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -393,21 +393,20 @@ def test_beside_on_uncalibrated_rangers_the_side_gaps_drift_is_read_as_a_heading
     """World plants, rangers as they come. Draw 117's flank pair reads 4.4 cm apart at
     17 cm (17° of false tilt). Only the side gap's drift while both robots move tells
     that bias from a heading, and the motion model must not explain the drift away as
-    noise: beside the gap lies across both tracks, where wheels on counters do not
-    slide, so the odometry's position noise there is a third of behind's
-    (``DefaultConfig.beside_noise``). At behind's (0.9 cm/√s on counters) the bias was
-    2.8 cm learned after 10 s and the side gap swung +5.0 / −4.4 cm (2.44 cm RMS); at
-    0.3 cm/√s, 3.5 cm after 10 s, +4.6 / −3.3 cm (2.01 RMS). Draw 355 (a circle,
-    started 11.5° yawed): 3.02 → 2.38 cm."""
+    noise: beside the gap lies across both tracks, where wheels do not slide, so the
+    odometry's position noise beside is a third of behind's
+    (``DefaultConfig.beside_noise``). At behind's (3 cm/√s) the bias was 2.8 cm learned
+    after 10 s and the side gap swung +4.5 / −4.0 cm (2.44 cm RMS); at 1 cm/√s, 3.9 cm
+    after 10 s (1.71 RMS). Draw 355 (a circle, started 11.5° yawed): 3.02 → 2.33 cm."""
     from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
 
     config = DefaultConfig()
-    assert config.beside_noise.counter_position_sigma_cm_per_sqrt_s == 0.3
+    assert config.beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
     behinds = replace(
         config,
-        beside_noise=replace(config.beside_noise, counter_position_sigma_cm_per_sqrt_s=None),
+        beside_noise=replace(config.beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0),
     )
     read = run_draw(draw)
     noise = run_draw(draw, config=behinds)
@@ -415,7 +414,7 @@ def test_beside_on_uncalibrated_rangers_the_side_gaps_drift_is_read_as_a_heading
         assert summary["collisions"] == 0
     assert read["followers"]["blue"]["truth"]["loss_events"] == 0
     gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (read, noise)]
-    assert gap[0] < 0.9 * gap[1]
+    assert gap[0] < 0.85 * gap[1]
 
 
 def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place() -> None:
@@ -429,9 +428,13 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     The band bounds the output whatever winds it up. With the calibrated flank pair's
     small, banded side-gap integral (``calibrated_side_gap_ki_per_s2``,
     ``calibrated_side_gap_integral_band_cm``) this draw keeps its path unbounded too
-    (1.76 cm against 1.41 banded); the counterfactual is run with the full integral,
-    which uncalibrated followers keep. Unbounded so, the follower is sent past its
-    place and the leader held (path 8 %)."""
+    (1.52 cm against 1.45 banded); the counterfactual is run with the full integral,
+    which uncalibrated followers keep. With the beside odometry noise (1 cm/√s,
+    ``DefaultConfig.beside_noise``) the estimate here is good enough that even so the
+    follower keeps its place (2.45 cm, path 90 %); the band is for an estimate that is
+    wrong, so the counterfactual also runs on behind's (3 cm/√s), the estimate this
+    draw had: unbounded, the follower is sent past its place and the leader held
+    (path 8 %; banded 1.45 cm, path 97 %)."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -450,6 +453,9 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
         beside_speed_margin_pct=None,
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,
+        calibrated_beside_noise=replace(
+            config.calibrated_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
+        ),
     )
     free = run_draw(draw, calibration, config=unbounded)
     assert banded["collisions"] == 0

@@ -94,7 +94,7 @@ class DefaultConfig:
     plants the pair's common offset was 83 % of the variance of each behind run's
     steady gap error, slope −1.0)."""
     beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
-        pair_bias_sigma_cm=1.0, counter_position_sigma_cm_per_sqrt_s=0.3
+        pair_bias_sigma_cm=1.0, odometry_position_sigma_cm_per_sqrt_s=1.0
     )
     """Beside, the flank pair's tilt bias is estimated with a small prior (1 cm ≈ 4°):
     two Sharps' gain and offset errors can read 2.5–3.5 cm apart (10–14° of false tilt,
@@ -105,22 +105,21 @@ class DefaultConfig:
     That drift is only read as a heading if the motion model does not explain it as
     noise: beside, the side gap lies across both robots' tracks, and wheels on a
     counter do not slide sideways, so what moves it is a heading (the pose and the
-    curvature states), not white noise. With both robots on their counters the
-    odometry's position noise beside is a third of behind's (0.3 cm/√s against 0.9,
-    ``counter_position_sigma_cm_per_sqrt_s``): on the world sweep's
+    curvature states), not white noise. The odometry's position noise beside is a
+    third of behind's (1 cm/√s, 0.3 with counters, against 3): on the world sweep's
     324 beside draws the median RMS gap 1.566 → 1.502 cm, runs over 3 cm 4 → 2, worst
     3.79 → 3.32, better in 212; out of sample (sweep seed 1) 1.643 → 1.590, over 3 cm
     9 → 4, worst 5.00 → 3.68. Behind it is worse (world 1.148 → 1.203, calibrated
     0.982 → 1.051; the lateral axis alone, calibrated 1.005): there the gap lies along
-    the tracks, where the robots' speeds differ. 0.15 was better on seed 0 (1.490) and
-    worse out of sample (over 3 cm 6, one path 42 %); 0.075 lost a leader once.
-    Without counters the tracks are the command model's, whose lag errors the noise
-    must cover: a third of it there (the 30-digit status form, `formation.py`) took
-    the worst beside run 0.94 → 2.05 cm, so it stays."""
+    the tracks, where the robots' speeds differ. 0.5 was better on seed 0 (1.490) and
+    worse out of sample (over 3 cm 6, one path 42 %); 0.25 lost a leader once. Seen
+    to cost: `formation.py`'s 30-digit status form beside, worst 0.94 → 2.05 cm (its
+    azimuth field is a counter here too; holding the old noise off counters alone did
+    not change that row, and moved the sweep's tail the wrong way)."""
     calibrated_beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
         pair_bias_sigma_cm=0.5,
         unseen_curvature_prior_deg_per_m=20.0,
-        counter_position_sigma_cm_per_sqrt_s=0.3,
+        odometry_position_sigma_cm_per_sqrt_s=1.0,
     )
     """Beside, the flank pair calibrated: the calibration fits that pair as it fits the
     behind pair, and what is left is the same whole-cm rounding (0.5 cm ≈ 2°). Against
@@ -140,9 +139,9 @@ class DefaultConfig:
     235 learned +22 and −25°/m where its tyres curve 8 and 10°/m the same way, yawed
     45° unseen and held its leader (path 17 %).
 
-    The odometry's position noise on counters is the uncalibrated beside's (0.3
-    cm/√s, see ``beside_noise``): calibrated sweep, 324 beside draws, median 0.993 →
-    0.948 cm, worst 2.25 → 2.03."""
+    The odometry's position noise is the uncalibrated beside's (1 cm/√s, see
+    ``beside_noise``): calibrated sweep, 324 beside draws, median 0.993 → 0.948 cm,
+    worst 2.25 → 2.03."""
     chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
@@ -370,9 +369,6 @@ class DefaultConfig:
         return build(*args, self.reference_gap_cm)
 
 
-_COUNTER_NOISE_SCALE = 0.3
-"""The odometry's noise scale when a robot's track comes from its counters (or azimuth)."""
-
 BACK_RANGER = 5
 """ff, the rear-centre ranger (status field order aa … ff; the spec's default layout)."""
 
@@ -497,10 +493,10 @@ class DefaultController:
 
     def _noise_scale(self) -> float:
         """Process noise by the quality of both tracks (counters ≪ rates < commands)."""
-        worst = _COUNTER_NOISE_SCALE
+        worst = 0.3
         for odo in (self._own, self._leader):
             if "counter" in odo.sources or "azimuth" in odo.sources:
-                q = _COUNTER_NOISE_SCALE
+                q = 0.3
             elif odo.rates_alive and "reported" in odo.sources:
                 q = 0.6
             else:
@@ -561,14 +557,7 @@ class DefaultController:
         if t_f is not None:
             if flt.initialized and self._anchor_s is not None:
                 d_own, d_lead = self._since_anchor(t_f)
-                scale = self._noise_scale()
-                flt.predict_motion(
-                    d_own,
-                    d_lead,
-                    t_f - self._anchor_s,
-                    scale,
-                    on_counters=scale <= _COUNTER_NOISE_SCALE,
-                )
+                flt.predict_motion(d_own, d_lead, t_f - self._anchor_s, self._noise_scale())
             self._anchor_s = t_f
             self._anchor_poses = (self._own.pose_at(t_f), self._leader.pose_at(t_f))
             readings = self._readings(tel, inputs.mode)

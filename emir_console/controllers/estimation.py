@@ -219,9 +219,6 @@ class FilterNoise:
     initial_along_sigma_cm: float = 3.0
     odometry_position_sigma_cm_per_sqrt_s: float = 3.0
     """With odometry increments (``predict_motion``), scaled by their quality."""
-    counter_position_sigma_cm_per_sqrt_s: float | None = None
-    """The same when both robots' increments come from their counters (``predict_motion``'s
-    ``on_counters``), unscaled; None: ``odometry_position_sigma_cm_per_sqrt_s`` × the scale."""
     odometry_heading_sigma_deg_per_sqrt_s: float = 1.0
     odometry_slip_fraction: float = 0.03
     """Position noise per cm travelled (counter quantisation, scale errors)."""
@@ -403,20 +400,14 @@ class LeaderPoseFilter:
             self._generic_update(lambda st: st[2], rpsi, sigma, self.noise.aligned_gate_sigma)
 
     def predict_motion(
-        self,
-        follower: State,
-        leader: State,
-        dt_s: float,
-        noise_scale: float = 1.0,
-        on_counters: bool = False,
+        self, follower: State, leader: State, dt_s: float, noise_scale: float = 1.0
     ) -> None:
         """Move the estimate by both robots' odometry increments (each in its own frame).
 
         The leader's pose becomes inverse(follower) ∘ pose ∘ leader: exact rigid
         motion, so the follower's own turning swings the leader sideways as it
         really does. ``noise_scale`` < 1 says the increments came from
-        counters rather than from commands; ``on_counters``, that both did (see
-        ``FilterNoise.counter_position_sigma_cm_per_sqrt_s``).
+        counters rather than from commands.
         """
         if not self.initialized or dt_s <= 0:
             return
@@ -442,10 +433,7 @@ class LeaderPoseFilter:
             jac[:3, 5] = (np.array(moved(self.state, k_f, k_l + step)) - base) / step
         travel = abs(follower[0]) + abs(leader[0])
         turn = abs(follower[2]) + abs(leader[2])
-        sigma_pos = n.odometry_position_sigma_cm_per_sqrt_s * noise_scale
-        if on_counters and n.counter_position_sigma_cm_per_sqrt_s is not None:
-            sigma_pos = n.counter_position_sigma_cm_per_sqrt_s
-        q_pos = sigma_pos**2 * dt_s
+        q_pos = (n.odometry_position_sigma_cm_per_sqrt_s * noise_scale) ** 2 * dt_s
         q_pos += (n.odometry_slip_fraction * travel) ** 2
         q_psi = (math.radians(n.odometry_heading_sigma_deg_per_sqrt_s) * noise_scale) ** 2 * dt_s
         q_psi += (n.odometry_turn_fraction * turn) ** 2
