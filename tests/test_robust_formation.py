@@ -396,7 +396,7 @@ def test_beside_on_uncalibrated_rangers_the_side_gaps_drift_is_read_as_a_heading
     noise: beside the gap lies across both tracks, where wheels do not slide, so the
     odometry's position noise beside is a third of behind's
     (``DefaultConfig.beside_noise``). At behind's (3 cm/√s) the bias was 2.8 cm learned
-    after 10 s and the side gap swung +4.5 / −4.0 cm (2.44 cm RMS); at 1 cm/√s, 3.9 cm
+    after 10 s and the side gap swung +5.0 / −4.4 cm (2.44 cm RMS); at 1 cm/√s, 3.9 cm
     after 10 s (1.71 RMS). Draw 355 (a circle, started 11.5° yawed): 3.02 → 2.33 cm."""
     from dataclasses import replace
 

@@ -108,14 +108,15 @@ class DefaultConfig:
     curvature states), not white noise. The odometry's position noise beside is a
     third of behind's (1 cm/√s, 0.3 with counters, against 3): on the world sweep's
     324 beside draws the median RMS gap 1.566 → 1.502 cm, runs over 3 cm 4 → 2, worst
-    3.79 → 3.32, better in 212; out of sample (sweep seed 1) 1.643 → 1.590, over 3 cm
+    3.79 → 3.32, better in 212; on the sweep drawn with seed 1, 1.643 → 1.590, over 3 cm
     9 → 4, worst 5.00 → 3.68. Behind it is worse (world 1.148 → 1.203, calibrated
     0.982 → 1.051; the lateral axis alone, calibrated 1.005): there the gap lies along
     the tracks, where the robots' speeds differ. 0.5 was better on seed 0 (1.490) and
-    worse out of sample (over 3 cm 6, one path 42 %); 0.25 lost a leader once. Seen
-    to cost: `formation.py`'s 30-digit status form beside, worst 0.94 → 2.05 cm (its
-    azimuth field is a counter here too; holding the old noise off counters alone did
-    not change that row, and moved the sweep's tail the wrong way)."""
+    worse on seed 1 (over 3 cm 6, one path 42 %); 0.25 lost a leader once. Seen
+    to cost: `formation.py`'s 30-digit status form beside, worst 0.94 → 2.05 cm. (Holding
+    the old noise for tracks off counters left that row as it was, the odometry's
+    noise scale counting its azimuth with the counters, and moved the sweep's tail the
+    wrong way: 40b7cbf, reverted.)"""
     calibrated_beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
         pair_bias_sigma_cm=0.5,
         unseen_curvature_prior_deg_per_m=20.0,
