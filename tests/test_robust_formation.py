@@ -184,6 +184,51 @@ def test_a_chain_of_ten_beside_holds_its_stops_and_reverses(course: str, seed: i
         assert truth["loss_events"] == 0, name
 
 
+def test_a_chain_of_ten_beside_backs_up_with_every_follower_reading_its_drift() -> None:
+    """Beside, every follower's odometry has the low position noise of the first
+    (``DefaultConfig.chain_beside_noise``, as ``beside_noise``). With the first
+    follower's alone lowered, this chain (reverse, seed 2) had its ninth follower 2.88
+    cm off and its head at 82 % of the pair's path; with every follower's, no follower
+    is over 0.9 cm."""
+    from dataclasses import replace
+
+    from emir_console.formation import DefaultConfig
+
+    config = DefaultConfig()
+    assert config.chain_beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
+    summary = run_simulated(
+        RunOptions(
+            script=load_script(COURSES / "reverse.csv"),
+            robots=tuple(f"r{k}" for k in range(10)),
+            formation=FormationMode.BESIDE,
+            seed=2,
+        )
+    )
+    first_only = run_simulated(
+        RunOptions(
+            script=load_script(COURSES / "reverse.csv"),
+            robots=tuple(f"r{k}" for k in range(10)),
+            formation=FormationMode.BESIDE,
+            seed=2,
+            controller_configs={
+                "default": replace(
+                    config,
+                    chain_beside_noise=replace(
+                        config.chain_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
+                    ),
+                )
+            },
+        )
+    )
+    for run in (summary, first_only):
+        assert run["collisions"] == 0
+    worst = [
+        max(f["truth"]["gap_error_cm"]["rms"] for f in run["followers"].values())
+        for run in (summary, first_only)
+    ]
+    assert worst[0] < 1.5 < 2.5 < worst[1]
+
+
 def test_backing_up_on_unequal_tyres_steers_by_the_learned_drift() -> None:
     """The follower's tyres differ (its encoders miss a curve of a few °/m). Backing up,
     the lateral law's P term alone answered that drift with a steady offset, and the

@@ -143,7 +143,9 @@ class DefaultConfig:
     The odometry's position noise is the uncalibrated beside's (1 cm/√s, see
     ``beside_noise``): calibrated sweep, 324 beside draws, median 0.993 → 0.948 cm,
     worst 2.25 → 2.03."""
-    chain_beside_noise: FilterNoise = FilterNoise(pair_bias_sigma_cm=1.0, curvature_states=False)  # noqa: RUF009 - frozen
+    chain_beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
+        pair_bias_sigma_cm=1.0, curvature_states=False, odometry_position_sigma_cm_per_sqrt_s=1.0
+    )
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
     transients the motion model's lag does not follow; as curvature they compounded
@@ -151,7 +153,13 @@ class DefaultConfig:
     with them in every follower no course within 3 cm, worst 6.08 cm, the head's path
     down to 31 %; without them past the first, 4 of 6, worst 3.92). The first keeps them:
     on the varied plants of the two-robot sweep they are worth the beside worst run
-    5.27 → 4.10 cm (seed 1: 6.11 → 4.49)."""
+    5.27 → 4.10 cm (seed 1: 6.11 → 4.49).
+
+    The odometry's position noise is the first follower's (1 cm/√s, ``beside_noise``):
+    with the first follower's alone lowered, the chain's beside reverse row went 1.24 →
+    2.88 cm (follower 9, its head's path 90 → 82 % of the pair's); with every follower's,
+    `chain.py --formation beside`: every row 0.75–0.96 cm (0.89–1.76 before), reverse
+    0.88, the head's path 89–96 %."""
     speed: PidGains = PidGains(kp=3.0, ki=0.6, kd=0.0, out_limit=100.0)  # noqa: RUF009 - frozen
     """Speed channel: % per cm of gap error (behind) or along-track slip (beside)."""
     integral_limit_pct: float = 15.0
