@@ -92,6 +92,20 @@ def test_hard_course_on_a_varied_plant_holds_the_formation(
     assert summary["leader_path_m"] >= 0.8 * asked_path_m(rows, leader.full_speed_mps)
 
 
+def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:
+    """A chain of ``robots`` (robot k follows robot k − 1) on a standard course, nominal
+    plants, through the real loop on the virtual clock."""
+    return run_simulated(
+        RunOptions(
+            script=load_script(COURSES / f"{course}.csv"),
+            robots=tuple(f"r{k}" for k in range(robots)),
+            formation=FormationMode(formation),
+            seed=seed,
+            controller_configs={} if config is None else {"default": config},
+        )
+    )
+
+
 @pytest.mark.parametrize(
     ("course", "formation"),
     [("reverse", "behind"), ("s_curve", "beside")],
@@ -101,14 +115,7 @@ def test_a_chain_of_six_holds_formation(course: str, formation: str) -> None:
     travel from the chain's head: read from its predecessor's swinging command, the
     chain's worst follower erred 8.3 cm (reverse behind) and 35 cm with six loss events
     (S-curve beside) on these very runs."""
-    summary = run_simulated(
-        RunOptions(
-            script=load_script(COURSES / f"{course}.csv"),
-            robots=tuple(f"r{k}" for k in range(6)),
-            formation=FormationMode(formation),
-            seed=0,
-        )
-    )
+    summary = run_chain(course, formation, seed=0, robots=6)
     assert summary["collisions"] == 0
     for name, follower in summary["followers"].items():
         truth = follower["truth"]
@@ -120,14 +127,7 @@ def test_a_chain_of_ten_behind_holds_its_s_curve() -> None:
     """Each follower leads the next: its turn is shaped for its successor. Unshaped, a
     follower spun at 30 % to find its predecessor, the one behind lost its swinging
     plate, and on this run the worst follower erred 5.0 cm with two loss events."""
-    summary = run_simulated(
-        RunOptions(
-            script=load_script(COURSES / "s_curve.csv"),
-            robots=tuple(f"r{k}" for k in range(10)),
-            formation=FormationMode.BEHIND,
-            seed=4,
-        )
-    )
+    summary = run_chain("s_curve", "behind", seed=4)
     assert summary["collisions"] == 0
     assert summary["governor_steps"].get("link", 0) > 0
     for name, follower in summary["followers"].items():
@@ -169,14 +169,7 @@ def test_a_chain_of_ten_beside_holds_its_stops_and_reverses(course: str, seed: i
     predecessor's command alone the speed swings grew down the chain: on these runs the
     worst follower erred 3.92 cm with 2 loss events (stop and go) and 3.54 cm with 1
     (reverse)."""
-    summary = run_simulated(
-        RunOptions(
-            script=load_script(COURSES / f"{course}.csv"),
-            robots=tuple(f"r{k}" for k in range(10)),
-            formation=FormationMode.BESIDE,
-            seed=seed,
-        )
-    )
+    summary = run_chain(course, "beside", seed)
     assert summary["collisions"] == 0
     for name, follower in summary["followers"].items():
         truth = follower["truth"]
@@ -196,29 +189,17 @@ def test_a_chain_of_ten_beside_backs_up_with_every_follower_reading_its_drift() 
 
     config = DefaultConfig()
     assert config.chain_beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
-    summary = run_simulated(
-        RunOptions(
-            script=load_script(COURSES / "reverse.csv"),
-            robots=tuple(f"r{k}" for k in range(10)),
-            formation=FormationMode.BESIDE,
-            seed=2,
-        )
-    )
-    first_only = run_simulated(
-        RunOptions(
-            script=load_script(COURSES / "reverse.csv"),
-            robots=tuple(f"r{k}" for k in range(10)),
-            formation=FormationMode.BESIDE,
-            seed=2,
-            controller_configs={
-                "default": replace(
-                    config,
-                    chain_beside_noise=replace(
-                        config.chain_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
-                    ),
-                )
-            },
-        )
+    summary = run_chain("reverse", "beside", seed=2)
+    first_only = run_chain(
+        "reverse",
+        "beside",
+        seed=2,
+        config=replace(
+            config,
+            chain_beside_noise=replace(
+                config.chain_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
+            ),
+        ),
     )
     for run in (summary, first_only):
         assert run["collisions"] == 0
