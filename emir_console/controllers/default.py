@@ -53,6 +53,9 @@ from emir_console.controllers.types import (
 from emir_console.protocol import Telemetry
 
 _GUARD = GuardConfig()
+_BESIDE_ODOMETRY_SIGMA_CM_PER_SQRT_S = 1.0
+"""Beside, every follower's odometry position noise: a third of behind's (the reason and
+the sweep: ``DefaultConfig.beside_noise``)."""
 """The guard's defaults: the search keeps clear of what the guard would veto."""
 
 
@@ -94,7 +97,8 @@ class DefaultConfig:
     plants the pair's common offset was 83 % of the variance of each behind run's
     steady gap error, slope −1.0)."""
     beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
-        pair_bias_sigma_cm=1.0, odometry_position_sigma_cm_per_sqrt_s=1.0
+        pair_bias_sigma_cm=1.0,
+        odometry_position_sigma_cm_per_sqrt_s=_BESIDE_ODOMETRY_SIGMA_CM_PER_SQRT_S,
     )
     """Beside, the flank pair's tilt bias is estimated with a small prior (1 cm ≈ 4°):
     two Sharps' gain and offset errors can read 2.5–3.5 cm apart (10–14° of false tilt,
@@ -120,7 +124,7 @@ class DefaultConfig:
     calibrated_beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
         pair_bias_sigma_cm=0.5,
         unseen_curvature_prior_deg_per_m=20.0,
-        odometry_position_sigma_cm_per_sqrt_s=1.0,
+        odometry_position_sigma_cm_per_sqrt_s=_BESIDE_ODOMETRY_SIGMA_CM_PER_SQRT_S,
     )
     """Beside, the flank pair calibrated: the calibration fits that pair as it fits the
     behind pair, and what is left is the same whole-cm rounding (0.5 cm ≈ 2°). Against
@@ -144,7 +148,9 @@ class DefaultConfig:
     ``beside_noise``): calibrated sweep, 324 beside draws, median 0.993 → 0.948 cm,
     worst 2.25 → 2.03."""
     chain_beside_noise: FilterNoise = FilterNoise(  # noqa: RUF009 - frozen
-        pair_bias_sigma_cm=1.0, curvature_states=False, odometry_position_sigma_cm_per_sqrt_s=1.0
+        pair_bias_sigma_cm=1.0,
+        curvature_states=False,
+        odometry_position_sigma_cm_per_sqrt_s=_BESIDE_ODOMETRY_SIGMA_CM_PER_SQRT_S,
     )
     """Beside, a follower whose predecessor is a follower: the same, without the curvature
     states. Its predecessor's corrections (heading in, surges along the track) are
