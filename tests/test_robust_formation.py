@@ -106,6 +106,22 @@ def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=N
     )
 
 
+def previous_side_gap_loop(config):
+    """``config`` on the beside side-gap loop before 2026-12-24 (gain 0.6, bound 10°,
+    the heading worked out down to 5 cm/s, no placement prior): the loop the beside
+    noise settings were measured on. On today's loop some of their draws no longer
+    need them, and a counterfactual there would show nothing."""
+    from dataclasses import replace
+
+    return replace(
+        config,
+        side_gap_gain_per_s=0.6,
+        heading_max_deg=10.0,
+        side_gap_speed_floor_cm_s=5.0,
+        beside_start_aligned_sigma_deg=None,
+    )
+
+
 @pytest.mark.parametrize(
     ("course", "formation"),
     [("reverse", "behind"), ("s_curve", "beside")],
@@ -182,32 +198,30 @@ def test_a_chain_of_ten_beside_backs_up_with_every_follower_reading_its_drift() 
     (``DefaultConfig.chain_beside_noise``, as ``beside_noise``). With the first
     follower's alone lowered, this chain (reverse, seed 2) had its ninth follower 2.88
     cm off and its head at 82 % of the pair's path; with every follower's, no follower
-    is over 0.9 cm."""
+    is over 0.9 cm. That was on the side-gap loop of the time; today's (stiffer, with
+    a floor under the speed it works the heading out for) holds this chain within
+    1.1 cm either way, so the counterfactual runs on the old loop."""
     from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
 
     config = DefaultConfig()
     assert config.chain_beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
-    summary = run_chain("reverse", "beside", seed=2)
-    first_only = run_chain(
-        "reverse",
-        "beside",
-        seed=2,
-        config=replace(
-            config,
-            chain_beside_noise=replace(
-                config.chain_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
-            ),
+    old_loop = previous_side_gap_loop(config)
+    first_only = replace(
+        old_loop,
+        chain_beside_noise=replace(
+            config.chain_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
         ),
     )
-    for run in (summary, first_only):
+    runs = [run_chain("reverse", "beside", seed=2, config=c) for c in (None, old_loop, first_only)]
+    for run in runs:
         assert run["collisions"] == 0
     worst = [
-        max(f["truth"]["gap_error_cm"]["rms"] for f in run["followers"].values())
-        for run in (summary, first_only)
+        max(f["truth"]["gap_error_cm"]["rms"] for f in run["followers"].values()) for run in runs
     ]
-    assert worst[0] < 1.5 < 2.5 < worst[1]
+    assert worst[0] < 1.5
+    assert worst[1] < 1.5 < 2.5 < worst[2]
 
 
 def test_backing_up_on_unequal_tyres_steers_by_the_learned_drift() -> None:
@@ -347,7 +361,9 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
 
     The gain is the sweep's (calibrated, 324 beside draws: median RMS gap 1.110 → 0.993
     cm, better in 255, worst 2.67 → 2.25); these two draws are among the most improved:
-    1.42 → 0.60 and 2.26 → 1.25 cm."""
+    1.42 → 0.60 and 2.26 → 1.25 cm. That was on the side-gap loop of the time
+    (``previous_side_gap_loop``), and the counterfactual runs there; today's loop must
+    do no worse."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -358,21 +374,22 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
     )
     config = DefaultConfig()
     assert config.calibrated_beside_noise.unseen_curvature_prior_deg_per_m == 20.0
+    old_loop = previous_side_gap_loop(config)
     nominal = replace(
-        config,
+        old_loop,
         calibrated_beside_noise=replace(
             config.calibrated_beside_noise, unseen_curvature_prior_deg_per_m=8.0
         ),
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,
     )
-    learned = run_draw(draw, calibration)
-    slow = run_draw(draw, calibration, config=nominal)
-    for summary in (learned, slow):
+    runs = [run_draw(draw, calibration, config=c) for c in (None, old_loop, nominal)]
+    for summary in runs:
         assert summary["collisions"] == 0
-    assert learned["followers"]["blue"]["truth"]["loss_events"] == 0
-    gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (learned, slow)]
-    assert gap[0] < 0.75 * gap[1]
+        assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
+    today, learned, slow = (s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in runs)
+    assert learned < 0.75 * slow
+    assert today < slow
 
 
 def test_beside_on_calibrated_rangers_a_swing_does_not_wind_the_side_gap_integral() -> None:
@@ -423,24 +440,48 @@ def test_beside_on_uncalibrated_rangers_the_side_gaps_drift_is_read_as_a_heading
     odometry's position noise beside is a third of behind's
     (``DefaultConfig.beside_noise``). At behind's (3 cm/√s) the bias was 2.8 cm learned
     after 10 s and the side gap swung +5.0 / −4.4 cm (2.44 cm RMS); at 1 cm/√s, 3.9 cm
-    after 10 s (1.71 RMS). Draw 355 (a circle, started 11.5° yawed): 3.02 → 2.33 cm."""
+    after 10 s (1.71 RMS). Draw 355 (a circle, started 11.5° yawed): 3.02 → 2.33 cm.
+    Both were measured on the side-gap loop of the time (``previous_side_gap_loop``),
+    and the counterfactual runs there; today's loop must do no worse than that."""
     from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
 
     config = DefaultConfig()
     assert config.beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
+    old_loop = previous_side_gap_loop(config)
     behinds = replace(
-        config,
+        old_loop,
         beside_noise=replace(config.beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0),
     )
-    read = run_draw(draw)
-    noise = run_draw(draw, config=behinds)
-    for summary in (read, noise):
+    runs = [run_draw(draw, config=c) for c in (None, old_loop, behinds)]
+    for summary in runs:
         assert summary["collisions"] == 0
-    assert read["followers"]["blue"]["truth"]["loss_events"] == 0
-    gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (read, noise)]
-    assert gap[0] < 0.85 * gap[1]
+        assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
+    today, read, noise = (s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in runs)
+    assert read < 0.85 * noise
+    assert today < noise
+
+
+def test_beside_a_false_tilt_at_a_crawl_does_not_turn_the_follower_away() -> None:
+    """Robustness draw 357 (world plants, key steps beside, started 7.5° yawed): the
+    flank pair reads 4.4 cm apart at 17 cm, and the leader sets off at 12 %. On the
+    side-gap loop before (gain 0.6, heading bound 10°, the heading worked out down to
+    5 cm/s, no placement prior) the follower was asked the whole bound for a 2.4 cm
+    error at a crawl, turned to +30° and swung the side gap −6 / +9 cm: 3.27 cm RMS, the
+    sweep's worst but one. On today's (``side_gap_gain_per_s`` and the three after it)
+    it stays within 3 cm."""
+    from emir_console.formation import DefaultConfig
+
+    draw = ("key_steps", "beside", 662241, 548057, 2.5, -2.2, -7.5, 10)
+    before = previous_side_gap_loop(DefaultConfig())
+    today, old = run_draw(draw), run_draw(draw, config=before)
+    for summary in (today, old):
+        assert summary["collisions"] == 0
+        assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
+    gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (today, old)]
+    assert gap[0] < 3.0
+    assert gap[1] > 1.1 * gap[0]
 
 
 def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place() -> None:
@@ -459,8 +500,9 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     ``DefaultConfig.beside_noise``) the estimate here is good enough that even so the
     follower keeps its place (2.45 cm, path 90 %); the band is for an estimate that is
     wrong, so the counterfactual also runs on behind's (3 cm/√s), the estimate this
-    draw had: unbounded, the follower is sent past its place and the leader held
-    (path 8 %; banded 1.45 cm, path 97 %)."""
+    draw had, and on the side-gap loop of the time (``previous_side_gap_loop``; on
+    today's the unbounded follower keeps its path here too): unbounded, the follower is
+    sent past its place and the leader held (path 8 %; banded 1.45 cm, path 97 %)."""
     from dataclasses import replace
 
     from emir_console.calibrate import simulated_calibration
@@ -475,7 +517,7 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     banded = run_draw(draw, calibration)
     config = DefaultConfig()
     unbounded = replace(
-        config,
+        previous_side_gap_loop(config),
         beside_speed_margin_pct=None,
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,

@@ -201,8 +201,35 @@ class DefaultConfig:
     seeds: every course failed, 8 collisions. These were measured before the first
     follower's own-turn share (``beside_own_turn_share``); with it, 0.35 leaves 3 runs
     over 3 cm, all backing up (worst 7.72 cm, 4 loss events; p50 1.02)."""
-    side_gap_gain_per_s: float = 0.6  # beside: rate the side-gap error is closed by heading in
-    heading_max_deg: float = 10.0  # beside: largest heading used to close a side gap
+    side_gap_gain_per_s: float = 0.8
+    """Beside: the rate the side-gap error is closed at by heading in (the heading asked
+    is this × error / speed), with the three settings below. The heading loop under it
+    runs at 1.5/s (``heading_gain_per_s``), and this outer loop has to stay well below
+    that: s² + 1.5 s + 1.5·g is damped 0.79 at 0.6, 0.68 at 0.8 and 0.61 at 1.0, before
+    the wheels' lag and the loop's period take their share. Measured on the world
+    sweep's 324 beside draws (median RMS gap, runs over 3 cm, worst): 0.6 (before)
+    1.502 cm, 2, 3.32; 0.8 alone 1.372, 3, 3.44; 1.0 alone 1.353, 3, 3.94; **0.8 with the
+    14° bound, the start prior and the 10 cm/s floor: 1.367, 0, 2.80**; 1.0 with them
+    1.322, 1, 3.38. On the sweep drawn with seed 1 (324 other beside draws): 1.590 →
+    1.445, over 3 cm 4 → 0, worst 3.68 → 2.99, none short of 80 % path (1 before).
+    Calibrated: 0.948 → 0.923, worst 2.03 → 1.94. Fresh plants (``plants.py``, 120 runs):
+    p50 1.13 → 1.02, worst 2.78 → 2.24; calibrated 0.45 → 0.41, worst 1.18 → 1.02.
+    Why not 1.0: ``formation.py``'s stiffer wheel loop (speed_kp 1.5) beside went
+    0.55 → 3.31 cm worst and 4 of 6 rows at 1.0 (0.64, 6 of 6 at 0.8), and the fast
+    wheels 0.51 → 1.20: the sweep's plants are only as quick as the nominal one or
+    slower, and a real robot's loop may be quicker."""
+    side_gap_speed_floor_cm_s: float = 10.0
+    """…and the least speed that heading is worked out for (the formation's speed
+    below it). At a crawl the side gap closes too slowly to need a heading, but the
+    heading asked grows as 1/speed: at 5 cm/s world draw 357 (a flank pair reading
+    4.4 cm apart, the leader setting off at 12 %) was asked the whole 14° for a 2.4 cm
+    error, turned to +30° by the time the leader was at 25 %, and swung the side gap
+    −7 / +5 cm (3.00 cm RMS; 2.74 at 10 cm/s). 15 cm/s: median 1.434 (world sweep)."""
+    heading_max_deg: float = 14.0
+    """Beside: the largest heading the side-gap P term asks for (10° before). With the
+    other three settings of ``side_gap_gain_per_s``, on the world sweep's beside draws:
+    10°, median 1.386 cm and 2 runs over 3 cm (worst 3.42); 14°, 1.367 and none. 18°
+    (measured with a gain of 1.0 and a 5 cm/s floor): 2 over, 2 short of 80 % path."""
     side_gap_ki_per_s2: float = 0.15
     """Beside: integral gain on the side gap (rate per cm·s), against a steady bias."""
     calibrated_side_gap_ki_per_s2: float = 0.04
@@ -321,6 +348,17 @@ class DefaultConfig:
     start_aligned_sigma_deg: float | None = 1.5
     """Behind: the followers are placed in formation, parallel to their predecessor within
     this (None: no such assumption); see ``LeaderPoseFilter.initialize``."""
+    beside_start_aligned_sigma_deg: float | None = 8.0
+    """Beside, the same prior, wider: the robots are placed side by side and roughly
+    parallel (the sweeps start within ±15° yaw, σ 8.7°). An uncalibrated flank pair's
+    tilt is the heading plus the pair's bias, and at the first lock nothing else tells
+    the two apart; with this prior a part of a large tilt is taken as bias from the
+    start, before the side gap's drift has confirmed it (gated at 2.5 σ, 20°). It
+    matters with the stiffer side-gap loop: alone, on the world sweep, 1.502 → 1.504
+    cm, runs over 3 cm 2 → 3; without it but with the other three, 1.378 and 2 over
+    (worst 3.16; with it 1.367, none). Measured with a gain of 1.0 and a 5 cm/s floor,
+    4° against 8°: on that sweep none over against none, on the seed-1 sweep 5 over and
+    3 short of path against 1 and 1."""
     speed_gains: bool = True
     """The speed feed-forward takes each robot's own speed per %, learned from its path
     counter (``RobotOdometry.speed_gain``): the leader's speed is its command times its
@@ -596,12 +634,14 @@ class DefaultController:
             elif self._consistent_start() and (
                 self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps
             ):
-                first = (
-                    not self._ever_locked
-                    and not self._turned
-                    and inputs.mode is FormationMode.BEHIND
-                )
-                aligned = cfg.start_aligned_sigma_deg if first else None
+                first = not self._ever_locked and not self._turned
+                aligned = None
+                if first:
+                    aligned = (
+                        cfg.start_aligned_sigma_deg
+                        if inputs.mode is FormationMode.BEHIND
+                        else cfg.beside_start_aligned_sigma_deg
+                    )
                 s1, s2 = self._start_pair()
                 flt.initialize(s1, s2, aligned)
                 self._ever_locked = True
@@ -833,7 +873,7 @@ class DefaultController:
             lateral_arm = qy
         else:
             # Close the side gap by heading in (sign follows the direction of travel).
-            speed_ref = max(abs(v_dir), 5.0)
+            speed_ref = max(abs(v_dir), cfg.side_gap_speed_floor_cm_s)
             psi_max = math.radians(cfg.heading_max_deg)
             # The integral answers what the rays cannot tell apart from a heading: two
             # rangers' unequal gains (an apparent tilt) and a robot that curves unseen.
