@@ -210,10 +210,11 @@ class DefaultConfig:
     sweep's 324 beside draws (median RMS gap, runs over 3 cm, worst): 0.6 (before)
     1.502 cm, 2, 3.32; 0.8 alone 1.372, 3, 3.44; 1.0 alone 1.353, 3, 3.94; **0.8 with the
     14° bound, the start prior and the 10 cm/s floor: 1.367, 0, 2.80**; 1.0 with them
-    1.322, 1, 3.38. On the sweep drawn with seed 1 (324 other beside draws): 1.590 →
-    1.445, over 3 cm 4 → 0, worst 3.68 → 2.99, none short of 80 % path (1 before).
-    Calibrated: 0.948 → 0.923, worst 2.03 → 1.94. Fresh plants (``plants.py``, 120 runs):
-    p50 1.13 → 1.02, worst 2.78 → 2.24; calibrated 0.45 → 0.41, worst 1.18 → 1.02.
+    1.322, 1, 3.38 (and a loss event). On the sweep drawn with seed 1 (324 other
+    beside draws): 1.590 → 1.445, over 3 cm 4 → 0, worst 3.68 → 2.99, none short of
+    80 % path (1 before). Calibrated: 0.948 → 0.923, worst 2.03 → 1.94 (seed 1: 1.030
+    → 0.983). Fresh plants (``plants.py``, 120 runs): p50 1.13 → 1.02, worst 2.78 →
+    2.24; calibrated 0.45 → 0.41, worst 1.18 → 1.02.
     Why not 1.0: ``formation.py``'s stiffer wheel loop (speed_kp 1.5) beside went
     0.55 → 3.31 cm worst and 4 of 6 rows at 1.0 (0.64, 6 of 6 at 0.8), and the fast
     wheels 0.51 → 1.20: the sweep's plants are only as quick as the nominal one or
