@@ -468,8 +468,8 @@ def test_beside_a_false_tilt_at_a_crawl_does_not_turn_the_follower_away() -> Non
     flank pair reads 4.4 cm apart at 17 cm, and the leader sets off at 12 %. On the
     side-gap loop before (gain 0.6, heading bound 10°, the heading worked out down to
     5 cm/s, no placement prior) the follower was asked the whole bound for a 2.4 cm
-    error at a crawl, turned to +30° and swung the side gap −6 / +9 cm: 3.27 cm RMS, the
-    sweep's worst but one. On today's (``side_gap_gain_per_s`` and the three after it)
+    error at a crawl, turned to +33° and swung the side gap −6.6 / +6.7 cm: 3.27 cm RMS,
+    the sweep's worst but one. On today's (``side_gap_gain_per_s`` and the three after it)
     it stays within 3 cm."""
     from emir_console.formation import DefaultConfig
 
