@@ -406,6 +406,12 @@ class DefaultConfig:
             return self.chain_beside_noise
         return self.calibrated_beside_noise if calibrated else self.beside_noise
 
+    def start_aligned_sigma(self, mode: FormationMode) -> float | None:
+        """The "placed parallel" prior at a follower's first lock, by formation (°)."""
+        if mode is FormationMode.BEHIND:
+            return self.start_aligned_sigma_deg
+        return self.beside_start_aligned_sigma_deg
+
     def side_gap_integral(
         self, calibrated: bool, follows_a_follower: bool
     ) -> tuple[float, float | None]:
@@ -636,13 +642,7 @@ class DefaultController:
                 self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps
             ):
                 first = not self._ever_locked and not self._turned
-                aligned = None
-                if first:
-                    aligned = (
-                        cfg.start_aligned_sigma_deg
-                        if inputs.mode is FormationMode.BEHIND
-                        else cfg.beside_start_aligned_sigma_deg
-                    )
+                aligned = cfg.start_aligned_sigma(inputs.mode) if first else None
                 s1, s2 = self._start_pair()
                 flt.initialize(s1, s2, aligned)
                 self._ever_locked = True
