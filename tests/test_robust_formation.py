@@ -122,6 +122,15 @@ def previous_side_gap_loop(config):
     )
 
 
+def on_previous_loop_with(config, noise: str, **fields):
+    """``previous_side_gap_loop(config)`` with ``fields`` of its ``noise`` (the name of
+    one of its FilterNoise settings) changed: an earlier setting's counterfactual."""
+    from dataclasses import replace
+
+    changed = replace(getattr(config, noise), **fields)
+    return replace(previous_side_gap_loop(config), **{noise: changed})
+
+
 @pytest.mark.parametrize(
     ("course", "formation"),
     [("reverse", "behind"), ("s_curve", "beside")],
@@ -201,18 +210,14 @@ def test_a_chain_of_ten_beside_backs_up_with_every_follower_reading_its_drift() 
     is over 0.9 cm. That was on the side-gap loop of the time; today's (stiffer, with
     a floor under the speed it works the heading out for) holds this chain within
     1.1 cm either way, so the counterfactual runs on the old loop."""
-    from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
 
     config = DefaultConfig()
     assert config.chain_beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
     old_loop = previous_side_gap_loop(config)
-    first_only = replace(
-        old_loop,
-        chain_beside_noise=replace(
-            config.chain_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
-        ),
+    first_only = on_previous_loop_with(
+        config, "chain_beside_noise", odometry_position_sigma_cm_per_sqrt_s=3.0
     )
     runs = [run_chain("reverse", "beside", seed=2, config=c) for c in (None, old_loop, first_only)]
     for run in runs:
@@ -376,9 +381,8 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
     assert config.calibrated_beside_noise.unseen_curvature_prior_deg_per_m == 20.0
     old_loop = previous_side_gap_loop(config)
     nominal = replace(
-        old_loop,
-        calibrated_beside_noise=replace(
-            config.calibrated_beside_noise, unseen_curvature_prior_deg_per_m=8.0
+        on_previous_loop_with(
+            config, "calibrated_beside_noise", unseen_curvature_prior_deg_per_m=8.0
         ),
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,
@@ -443,16 +447,14 @@ def test_beside_on_uncalibrated_rangers_the_side_gaps_drift_is_read_as_a_heading
     after 10 s (1.71 RMS). Draw 355 (a circle, started 11.5° yawed): 3.02 → 2.33 cm.
     Both were measured on the side-gap loop of the time (``previous_side_gap_loop``),
     and the counterfactual runs there; today's loop must do no worse than that."""
-    from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
 
     config = DefaultConfig()
     assert config.beside_noise.odometry_position_sigma_cm_per_sqrt_s == 1.0
     old_loop = previous_side_gap_loop(config)
-    behinds = replace(
-        old_loop,
-        beside_noise=replace(config.beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0),
+    behinds = on_previous_loop_with(
+        config, "beside_noise", odometry_position_sigma_cm_per_sqrt_s=3.0
     )
     runs = [run_draw(draw, config=c) for c in (None, old_loop, behinds)]
     for summary in runs:
@@ -517,13 +519,12 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
     banded = run_draw(draw, calibration)
     config = DefaultConfig()
     unbounded = replace(
-        previous_side_gap_loop(config),
+        on_previous_loop_with(
+            config, "calibrated_beside_noise", odometry_position_sigma_cm_per_sqrt_s=3.0
+        ),
         beside_speed_margin_pct=None,
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,
-        calibrated_beside_noise=replace(
-            config.calibrated_beside_noise, odometry_position_sigma_cm_per_sqrt_s=3.0
-        ),
     )
     free = run_draw(draw, calibration, config=unbounded)
     assert banded["collisions"] == 0
