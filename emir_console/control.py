@@ -457,6 +457,8 @@ class ControlLoop:
                         leader_turn_added_pct=turn_added if k == 1 else 0,
                     )
                 )
+                if result.notice:
+                    self._event(now_s, "warning", f"{name}: {result.notice}")
                 cmd = (result.speed_pct, result.rotation_pct)
                 drive_cmd = cmd
                 if k + 1 < len(self.links) and self.config.governor:
@@ -707,12 +709,22 @@ class ControlLoop:
 
     def _apply(self, now_s: float, intent: Intent) -> None:
         if isinstance(intent, SetFormation):
+            # Straight from one formation to the other, the controllers were stepped all
+            # along: they may keep what still holds (where the robots are).
+            direct = (
+                self._broken is None
+                and FormationMode.OFF not in (self._formation, intent.mode)
+                and intent.mode is not self._formation
+            )
             if self._broken is not None:
                 self._disarm()  # re-arming a broken formation starts from a neutral stick
             self._formation = intent.mode
             self._broken = None
             for controller in self._controllers:
-                controller.reset()
+                if direct:
+                    controller.switch_formation()
+                else:
+                    controller.reset()
             self._governor.reset()
             self._follower_states = []
             self._event(now_s, "info", f"formation {intent.mode}")

@@ -386,6 +386,37 @@ def test_beside_a_follower_with_its_nose_across_the_leaders_path_stops_the_leade
     assert sent.args()[0] > 0
 
 
+def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> None:
+    """behind → beside: the follower's controller keeps where its leader is and says, as
+    a warning naming it, where to place it. Through "off" nothing is kept: the leader
+    drove unwatched."""
+
+    def switched(via_off: bool):
+        clock, endpoints, links, _stick, loop = rig(2, start_armed=True)
+        endpoints[1].distances = (90, 17, 17, 90, 90, 90)  # on the plate, behind; nothing else
+        loop.post(SetFormation(FormationMode.BEHIND))
+        for _ in range(5):
+            tick(clock, links, loop)
+        if via_off:
+            loop.post(SetFormation(FormationMode.OFF))
+            tick(clock, links, loop)
+        loop.post(SetFormation(FormationMode.BESIDE))
+        for _ in range(3):
+            snap = tick(clock, links, loop)
+        return snap.robots[1], [e.message for e in snap.events if e.level == "warning"]
+
+    follower, events = switched(via_off=False)
+    assert follower.command is None  # stopped
+    assert "place this follower on its left" in follower.terms.reason
+    assert [e for e in events if e.startswith("blue: ")] == [
+        "blue: " + follower.terms.reason + " (the leader is held)"
+    ]
+    follower, events = switched(via_off=True)
+    assert follower.command is None
+    assert follower.terms.reason == "leader not in view of both sensors"
+    assert not any(e.startswith("blue: ") for e in events)
+
+
 # ------------------------------------------------------------ failsafes, one by one
 
 

@@ -10,6 +10,7 @@ from emir_console.controllers.estimation import (
     behind_geometry,
     beside_geometry,
     ray_hit,
+    turn_to_face,
 )
 
 
@@ -329,3 +330,31 @@ def test_the_pairs_common_offset_is_weighed_against_the_rear_ranger(offset_sigma
     flt.reset()  # a loss: the offsets are the rangers', they outlive the leader
     flt.initialize(19, 19)
     assert flt.gap_cm() == pytest.approx(19.0 - 2.0 * share, abs=0.3)
+
+
+def test_turn_to_face_finds_the_smallest_turn_that_shows_the_face_or_none() -> None:
+    """Turning on the spot changes where the rays point, never which of the leader's
+    faces is toward the follower."""
+    behind, beside = (
+        behind_geometry(30.0, 25.0, 14.0, 17.0),
+        beside_geometry(30.0, 25.0, 14.0, 17.0),
+    )
+    reach, ranges = math.radians(90), (10.0, 80.0)
+    assert turn_to_face(behind, behind.reference, reach, ranges) == 0.0
+    assert turn_to_face(beside, beside.reference, reach, ranges) == 0.0
+    assert turn_to_face(beside, behind.reference, reach, ranges) is None  # leader ahead
+    assert turn_to_face(behind, beside.reference, reach, ranges) is None  # on the right
+
+    def seen_after_turning(state, turn_deg: float):
+        """``state`` as the follower sees it after it turned by ``turn_deg`` (+ left)."""
+        a = math.radians(-turn_deg)
+        x, y, psi = state
+        return (math.cos(a) * x - math.sin(a) * y, math.sin(a) * x + math.cos(a) * y, psi + a)
+
+    right_60 = seen_after_turning(behind.reference, -60)  # the leader now lies to the left
+    turn = turn_to_face(behind, right_60, reach, ranges)
+    assert turn is not None and 30 < math.degrees(turn) < 60
+    assert turn_to_face(behind, right_60, math.radians(20), ranges) is None  # out of reach
+    left_40 = seen_after_turning(beside.reference, 40)
+    turn = turn_to_face(beside, left_40, reach, ranges)
+    assert turn is not None and -40 < math.degrees(turn) < -10

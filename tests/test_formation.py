@@ -279,6 +279,60 @@ def test_default_lost_leader_stops_then_searches_toward_its_last_bearing():
     assert back[-1].speed_pct > 20
 
 
+def turned_status(s1: int, s2: int, mode: FormationMode, azimuth_deg: float) -> Telemetry:
+    """``status`` with the follower's azimuth (its heading as its encoders count it)."""
+    return dataclasses.replace(status(s1, s2, mode), azimuth_deg=azimuth_deg % 360)
+
+
+def test_default_switched_formation_holds_where_no_turn_can_show_the_leader():
+    """Locked on behind, then switched to beside: the leader is ahead, and no turn on
+    the spot shows its left side to the right-side pair. The follower holds still (a
+    stray flank reading is not chased) and says, once, where to place it."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5)
+    beside = run_pairs(ctl, [(0, 0), (0, 30), (0, 0), (0, 0)], mode=BESIDE, t0=1.0)
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in beside)
+    assert all(c.terms.state is ControlState.LEADER_LOST for c in beside)
+    assert all(c.leader_speed_scale == 0.0 for c in beside)
+    notices = [c.notice for c in beside if c.notice]
+    assert len(notices) == 1
+    assert "ahead" in notices[0] and "place this follower on its left" in notices[0]
+    # Riding beside, switched to behind: the leader is on the right, its rear plate
+    # out of reach of the front pair.
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5, mode=BESIDE)
+    behind = run_pairs(ctl, [(0, 0), (40, 0), (0, 0)], t0=1.0)
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in behind)
+    assert "on the right" in behind[0].terms.reason and "behind it" in behind[0].terms.reason
+
+
+def test_default_switched_back_turns_toward_where_both_tracks_carry_the_leader():
+    """Locked on behind, switched to beside, the follower turned 48° right (its azimuth
+    counts it), switched back: both tracks carry the last fix, so it turns left,
+    toward the leader, stops turning once a turn would no longer help, and locks on."""
+    ctl = DefaultController()
+    t = 0.0
+    for _ in range(5):
+        ctl.step(inputs(turned_status(17, 17, BEHIND, 0.0), t=t))
+        t += 0.2
+    for k in range(9):
+        ctl.step(inputs(turned_status(0, 0, BESIDE, -6.0 * k), t=t, mode=BESIDE))
+        t += 0.2
+    azimuth, turns = -48.0, []
+    for _ in range(40):
+        seen = (17, 17) if abs(azimuth) <= 12 else (0, 0)  # both rays on the plate
+        cmd = ctl.step(inputs(turned_status(*seen, BEHIND, azimuth), t=t))
+        if cmd.terms.state is not ControlState.LEADER_LOST:
+            break
+        turns.append(cmd.rotation_pct)
+        azimuth += 4.0 * (cmd.rotation_pct > 0) - 4.0 * (cmd.rotation_pct < 0)
+        t += 0.2
+    assert turns[0] == ctl.config.search_rotation_pct  # left, toward the leader
+    assert all(r >= 0 for r in turns)  # never away from it
+    assert cmd.terms.state is not ControlState.LEADER_LOST, "it must lock on again"
+    assert abs(azimuth) <= 12
+
+
 def test_default_never_drives_without_ever_seeing_the_leader():
     cmds = run_pairs(DefaultController(), [(90, 90)] * 5, leader=(60, 0))
     assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in cmds)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from emir_console.controllers import reversing
 from emir_console.controllers.estimation import (
@@ -18,6 +18,7 @@ from emir_console.controllers.estimation import (
     behind_geometry,
     beside_geometry,
     max_pair_difference_cm,
+    turn_to_face,
 )
 from emir_console.controllers.guard import GuardConfig
 from emir_console.controllers.odometry import (
@@ -502,6 +503,30 @@ class DefaultController:
         self._one_ray_side = 0.0
         """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
         self._turn = reversing.LeaderTurnScale()
+        self._fix: tuple[State, State, State] | None = None
+        """The newest locked estimate and both tracks' poses it refers to (None: not
+        locked on): what a switch of formation carries over."""
+        self._switch_fix: tuple[State, State, State] | None = None
+        """Switched from the other formation: its last fix, which both tracks carry to
+        now, until the first lock in this one (None: not switched)."""
+        self._switch_told = False
+        """The operator was told where to place the follower after the switch."""
+
+    def switch_formation(self) -> None:
+        """The operator switched formation with the robots stepped all along: start the
+        new formation afresh, but keep both robots' tracks and the last fix on the leader.
+
+        From them the follower knows where its leader is: it turns toward it if a turn
+        on the spot would show the new pair the leader's face, and otherwise holds
+        still and says where the leader is. Afresh, a follower behind its leader
+        switched to beside saw nothing on its flank; a stray reading (a wall) sent the
+        beside search turning it away, and back behind it could not find its leader
+        again, with the leader held (operator check, session 22)."""
+        fix = self._fix if self._fix is not None else self._switch_fix
+        kept = (self._own, self._leader, self._leader_packet)
+        self.reset()
+        self._own, self._leader, self._leader_packet = kept
+        self._switch_fix = fix
 
     # -- motion -------------------------------------------------------------
 
@@ -595,7 +620,8 @@ class DefaultController:
     def step(self, inputs: FollowerInputs) -> FollowerCommand:
         cfg = self.config
         if inputs.mode is not self._mode:
-            self.reset()
+            if self._mode is not None:
+                self.switch_formation()
             self._mode = inputs.mode
             noise = cfg.filter_noise(
                 inputs.mode,
@@ -612,6 +638,7 @@ class DefaultController:
             return self._emit(stopped("no status from the follower yet"), inputs.now_s)
         if inputs.telemetry_age_s > cfg.stale_after_s:
             flt.reset()
+            self._fix = None
             reason = f"follower status is {inputs.telemetry_age_s:.1f} s old"
             return self._emit(stopped(reason, leader_speed_scale=0.0), inputs.now_s)
         if t_f is not None:
@@ -641,13 +668,17 @@ class DefaultController:
             elif self._consistent_start() and (
                 self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps
             ):
-                first = not self._ever_locked and not self._turned
+                # Placed in formation: not after a search turned it, nor after a switch.
+                first = not self._ever_locked and not self._turned and self._switch_fix is None
                 aligned = cfg.start_aligned_sigma(inputs.mode) if first else None
                 s1, s2 = self._start_pair()
                 flt.initialize(s1, s2, aligned)
                 self._ever_locked = True
                 self._last_seen_s = inputs.now_s
                 self._lost_since_s = None
+            if flt.initialized:
+                self._fix = (flt.state, *self._anchor_poses)
+                self._switch_fix = None
         lost_reason = self._lost_reason(inputs.now_s)
         too_near = self._too_near(tel, inputs.mode)
         if too_near is not None and (lost_reason is not None or not flt.initialized):
@@ -752,6 +783,9 @@ class DefaultController:
                 self._valid_pairs = 0
                 self._recent_pairs = []
             flt.reset()
+            self._fix = None
+        if self._switch_fix is not None:
+            return self._search_after_switch(now_s, tel)
         if cfg.single_ray_search and self._one_ray_side != 0.0:
             # One ray sees the leader, the other does not: it lies toward the seeing ray
             # (behind: the left ray → turn left; beside: the front ray → turn left, which
@@ -781,6 +815,61 @@ class DefaultController:
             self._lost_since_s = now_s
             reason += "; backing off to turn"
         return _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason)
+
+    def _search_after_switch(self, now_s: float, tel: Telemetry) -> FollowerCommand:
+        """Just switched formation: turn toward where both tracks carry the leader, if a
+        turn within the search's reach shows the new pair its face; else hold still
+        and say where it is (the follower must be moved, not turned: beside from
+        behind, behind from beside). Stray single rays are not followed."""
+        cfg, flt = self.config, self._filter
+        assert flt is not None and self._switch_fix is not None and self._lost_since_s is not None
+        leader = self._carried_fix(self._switch_fix, now_s)
+        reach_rad = cfg.search_rotation_pct * cfg.rad_s_per_pct * cfg.search_time_s
+        turn = turn_to_face(flt.geometry, leader, reach_rad, (cfg.range_min_cm, cfg.range_max_cm))
+        rotation, notice = 0, None
+        if self._valid_pairs > 0:
+            reason = "switched formation: acquiring the leader; holding still"
+        elif turn is None:
+            reason = f"switched formation: {self._out_of_reach(leader)}"
+            if not self._switch_told:
+                notice, self._switch_told = f"{reason} (the leader is held)", True
+        elif turn == 0.0:
+            reason = "switched formation: the leader should be in view; waiting for both rays"
+        elif now_s - self._lost_since_s >= cfg.search_time_s:
+            reason = "switched formation: search timed out"
+        else:
+            rotation = cfg.search_rotation_pct if turn > 0 else -cfg.search_rotation_pct
+            side = "left" if turn > 0 else "right"
+            reason = f"switched formation: turning {side} toward the leader"
+        speed = 0
+        if rotation and self._mode is FormationMode.BEHIND and self._too_near_to_turn(tel):
+            speed, rotation = -cfg.escape_speed_pct, 0
+            reason += "; backing off to turn"
+        command = _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason)
+        return replace(command, notice=notice)
+
+    def _carried_fix(self, fix: tuple[State, State, State], t_s: float) -> State:
+        """A fix's leader pose, moved to ``t_s`` by both tracks."""
+        state, own_at, leader_at = fix
+        d_own = between(own_at, self._own.pose_at(t_s))
+        d_lead = between(leader_at, self._leader.pose_at(t_s))
+        return _carried(state, d_own, d_lead)
+
+    def _out_of_reach(self, leader: State) -> str:
+        """Where the leader is, and where this formation needs the follower placed."""
+        x, y, _ = leader
+        bearing = math.degrees(math.atan2(y, x))
+        if abs(bearing) <= 45:
+            where = "ahead"
+        elif abs(bearing) >= 135:
+            where = "behind"
+        else:
+            where = "on the left" if bearing > 0 else "on the right"
+        place = "behind it" if self._mode is FormationMode.BEHIND else "on its left"
+        return (
+            f"the leader is {where} ({math.hypot(x, y):.0f} cm), out of reach of a turn: "
+            f"place this follower {place}"
+        )
 
     def _too_near_to_turn(self, tel: Telemetry) -> bool:
         """A front ranger (aa, bb, cc) reads something within ``search_clear_cm``."""

@@ -178,6 +178,43 @@ def back_hit(geometry: PairGeometry, state: State) -> tuple[float, float] | None
     return ray_hit(geometry.back_ray, geometry.follower_face, inverse(state))
 
 
+def turn_to_face(
+    geometry: PairGeometry,
+    state: State,
+    reach_rad: float,
+    range_cm: tuple[float, float],
+    step_rad: float = math.radians(2.0),
+) -> float | None:
+    """The smallest turn on the spot (rad, + left) after which both rays meet the
+    formation's face within ``range_cm``, with the leader at ``state``; None if no
+    turn within ±``reach_rad`` does (the follower must move, not turn, to see it).
+
+    Turning cannot change which of the leader's faces is toward the follower, only
+    where the rays point: from behind its rear plate, no turn shows the rays of the
+    right-side pair the leader's left flank (they meet the plate edge-on, or its
+    rear); from beside, no turn shows the front pair the rear plate.
+    """
+    low, high = range_cm
+    steps = int(reach_rad / step_rad)
+    for k in sorted(range(-steps, steps + 1), key=abs):
+        phi = k * step_rad
+        c, s = math.cos(phi), math.sin(phi)
+        x, y, psi = state
+        turned = (c * x + s * y, -s * x + c * y, psi - phi)  # the leader, seen after it
+        ok = True
+        for ray in geometry.rays:
+            if associate(ray, geometry, turned, margin_cm=0.0) is not geometry.surface:
+                ok = False
+                break
+            hit = ray_hit(ray, geometry.surface, turned)
+            if hit is None or not low <= hit[0] <= high:
+                ok = False
+                break
+        if ok:
+            return phi
+    return None
+
+
 def _face_name(geometry: PairGeometry, face: Surface) -> str:
     """ "rear", "front", "left" or "right" for one of the leader's other faces."""
     if face.tangent_x == 0.0:

@@ -117,6 +117,10 @@ class ThesisController:
         self._bearing_deg = 0.0
         self._last_command = (0, 0)
 
+    def switch_formation(self) -> None:
+        """The thesis keeps nothing across a switch (it reads one pair or the other)."""
+        self.reset()
+
     def bearing_deg(self, s1_cm: int, s2_cm: int) -> float:
         """α from one pair of readings, including the 65 cm rule."""
         cfg = self.config

@@ -166,6 +166,10 @@ class FollowerCommand:
     """A turn (%) the loop should add to the leader's while the pair backs up behind:
     the leader's turn moves the follower sideways in the leader's frame at once, which
     the follower's own steering cannot do backing up without losing the plate."""
+    notice: str | None = None
+    """Something the operator must act on, said once (the loop raises it as a warning
+    event with the follower's name): e.g. after a switch of formation, where to place
+    the follower."""
 
 
 class Controller(Protocol):
@@ -176,6 +180,12 @@ class Controller(Protocol):
     def step(self, inputs: FollowerInputs) -> FollowerCommand: ...
 
     def reset(self) -> None: ...
+
+    def switch_formation(self) -> None:
+        """The operator switched straight from one formation to the other, the robots
+        stepped all along: forget the formation's state; keep what still holds (where
+        the robots are) if the controller has any."""
+        ...
 
 
 def clamp(value: float, limit: float) -> float:
