@@ -115,3 +115,54 @@ def test_separation_of_rectangles() -> None:
     assert separation_m(a, c) < 0
     wall = [(0.2, -1.0), (0.2, 1.0)]
     assert separation_m(a, wall) == pytest.approx(0.05)
+
+
+def test_a_radio_latency_delays_both_ways_and_loses_no_motion() -> None:
+    """50 ms each way: a command reaches the robot 50 ms after it is written, its status
+    reaches the console 50 ms after it was sent, and driven the same it goes as far."""
+    from emir_console.protocol import FrameParser
+
+    def drive(latency_s: float):
+        world = World(robots=("red",), radio_latency_s=latency_s)
+        world.write("red", P.telemetry(True))
+        world.step(0.5)
+        world.read("red")
+        received_at = None
+        for k in range(150):  # 1.5 s, the move re-sent every 0.2 s
+            if k % 20 == 0:
+                world.write("red", P.move(50, 0))
+            world.step(0.01)
+            if received_at is None and world.commands_received("red") > 1:
+                received_at = world.now_s
+        return received_at, world
+
+    prompt, world0 = drive(0.0)
+    late, world = drive(0.05)
+    assert prompt is not None and late is not None
+    assert late - prompt == pytest.approx(0.05, abs=0.011)
+    assert world0.pose("red").x_m > 0.1
+    # The same motion, no later than the latency (the firmware latches commands on its
+    # own clock): no wheel travel is lost when a delayed command arrives.
+    world.step(0.05)
+    assert world0.pose("red").x_m - 1e-4 <= world.pose("red").x_m
+    assert world.pose("red").x_m <= world0.pose("red").x_m + 0.15 * 0.05 + 1e-3
+    # status: what the robot sends arrives 50 ms later, none of it lost
+    fast, slow = World(robots=("red",)), World(robots=("red",), radio_latency_s=0.05)
+    counts = []
+    for world in (fast, slow):
+        world.write("red", P.telemetry(True))
+        parser, frames = FrameParser(), []
+        for _ in range(100):
+            world.step(0.01)
+            frames.append(len(parser.feed(world.read("red"))))
+        counts.append(frames)
+    # "telemetry on" reaches the robot 50 ms late and each status comes back 50 ms
+    # after it is sent: the stream is the same, 100 ms later.
+    by = [[sum(c[:k]) for k in range(101)] for c in counts]
+    assert by[0][30] >= 3 and by[1][30] < by[0][30]
+    assert all(by[1][k + 10] == by[0][k] for k in range(10, 90))
+
+
+def test_radio_latency_is_checked() -> None:
+    with pytest.raises(ValueError, match=r"radio_latency_s must be 0\.\.1 s, got -0\.1"):
+        World(robots=("red",), radio_latency_s=-0.1)

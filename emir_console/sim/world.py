@@ -15,6 +15,7 @@ firmware.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -88,6 +89,10 @@ class WorldConfig:
     :func:`~emir_console.sim.variation.vary_params` (seed, robots); None = nominal."""
     max_step_s: float = 0.01
     """Largest physics sub-step."""
+    radio_latency_s: float = 0.0
+    """Each way, the radio's delay: bytes written reach the robot, and bytes it sends
+    reach the console, this much later (Bluetooth serial: tens of milliseconds). The
+    console cannot see it: its packets are older than they look."""
 
     def __post_init__(self) -> None:
         if not self.robots:
@@ -98,6 +103,8 @@ class WorldConfig:
             raise ValueError(f"formation must be behind or beside, got {self.formation!r}")
         if self.max_step_s <= 0:
             raise ValueError("max_step_s must be > 0")
+        if not 0.0 <= self.radio_latency_s <= 1.0:
+            raise ValueError(f"radio_latency_s must be 0..1 s, got {self.radio_latency_s!r}")
         if self.vary_seed is not None and (
             isinstance(self.vary_seed, bool)
             or not isinstance(self.vary_seed, int)
@@ -230,6 +237,11 @@ class World:
             bank = SensorBank(params.sharp, np.random.default_rng(seeds[i]))
             self._robots.append(_Robot(i, name, params, pose, fw, bank))
         self._by_name = {r.name: r for r in self._robots}
+        self._to_robot: dict[str, deque[tuple[float, bytes]]] = {n: deque() for n in config.robots}
+        self._from_robot: dict[str, deque[tuple[float, bytes]]] = {
+            n: deque() for n in config.robots
+        }
+        """With a radio latency: bytes in flight, each with the time it arrives."""
         walls = list(config.walls)
         if config.arena_size_m is not None:
             walls += self._arena_walls(*config.arena_size_m)
@@ -303,12 +315,29 @@ class World:
         self._robot(name).pose = pose
 
     def write(self, name: str, data: bytes) -> None:
-        """Bytes from the console to robot ``name``, arriving now."""
-        self._robot(name).firmware.receive(bytes(data), self.now_s)
+        """Bytes from the console to robot ``name``, arriving now (or after the latency)."""
+        robot = self._robot(name)
+        if self.config.radio_latency_s > 0:
+            self._to_robot[name].append((self.now_s + self.config.radio_latency_s, bytes(data)))
+            return
+        robot.firmware.receive(bytes(data), self.now_s)
 
     def read(self, name: str) -> bytes:
-        """Bytes robot ``name`` has sent since the last read."""
-        return self._robot(name).firmware.read()
+        """Bytes robot ``name`` has sent since the last read (that have arrived)."""
+        robot = self._robot(name)
+        if self.config.radio_latency_s <= 0:
+            return robot.firmware.read()
+        self._radio_out(robot)
+        arrived, flight = bytearray(), self._from_robot[name]
+        while flight and flight[0][0] <= self.now_s + 1e-12:
+            arrived += flight.popleft()[1]
+        return bytes(arrived)
+
+    def _radio_out(self, robot: _Robot) -> None:
+        """Put what the robot has sent by now in flight."""
+        sent = robot.firmware.read()
+        if sent:
+            self._from_robot[robot.name].append((self.now_s + self.config.radio_latency_s, sent))
 
     def commands_received(self, name: str) -> int:
         return self._robot(name).firmware.commands_total
@@ -345,6 +374,14 @@ class World:
         blocked = self._resolve_contacts(old, new)
         for r, pose in zip(robots, new, strict=True):
             r.pose = pose
+        if self.config.radio_latency_s > 0:
+            # In flight, by the substep: what has arrived by t reaches the robot at t
+            # (its firmware is there already, so no wheel travel goes uncounted).
+            for r in robots:
+                self._radio_out(r)
+                flight = self._to_robot[r.name]
+                while flight and flight[0][0] <= t + 1e-12:
+                    r.firmware.receive(flight.popleft()[1], t)
         for i in blocked:
             robots[i].firmware.drive.block()
         due = [r for r in robots if t >= r.next_sample_s - 1e-12]
