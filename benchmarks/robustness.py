@@ -133,8 +133,8 @@ def make_draw(sweep_seed: int, index: int) -> Draw:
     )
 
 
-def world_options(draw: Draw, mode: str) -> dict[str, Any]:
-    """The WorldConfig options of a draw."""
+def world_options(draw: Draw, mode: str, radio_latency_s: float = 0.0) -> dict[str, Any]:
+    """The WorldConfig options of a draw (``radio_latency_s``: each way; benchmarks/latency.py)."""
     world: dict[str, Any] = {
         "start_gap_error_cm": draw.start_gap_error_cm,
         "start_lateral_error_cm": draw.start_lateral_error_cm,
@@ -142,6 +142,8 @@ def world_options(draw: Draw, mode: str) -> dict[str, Any]:
     }
     if mode in ("world", "calibrated"):
         world["vary_seed"] = draw.vary_seed
+    if radio_latency_s > 0:
+        world["radio_latency_s"] = radio_latency_s
     return world
 
 
@@ -159,7 +161,14 @@ def asked_path_m(
 # ------------------------------------------------------------------- runs
 
 
-def reproduce(draw: Draw, controller: str, guard: bool, mode: str, sweep_seed: int) -> str:
+def reproduce(
+    draw: Draw,
+    controller: str,
+    guard: bool,
+    mode: str,
+    sweep_seed: int,
+    radio_latency_s: float = 0.0,
+) -> str:
     """An ``emir-console run --headless`` line for one run, and the exact rerun here."""
     offset = (draw.start_gap_error_cm, draw.start_lateral_error_cm, draw.start_heading_error_deg)
     parts = [
@@ -176,12 +185,20 @@ def reproduce(draw: Draw, controller: str, guard: bool, mode: str, sweep_seed: i
         parts.append("--calibrate")
     if not guard:
         parts.append("--no-guard")
+    if radio_latency_s > 0:
+        parts.append(f"--radio-latency {radio_latency_s * 1000:g}")
     rerun = f"python benchmarks/robustness.py --seed {sweep_seed} --rerun {draw.index}"
     rerun += f" --controller {controller}" + ("" if guard else " --no-guard")
     if mode == "nominal":
         rerun += " --nominal-plants"
     if mode == "calibrated":
         rerun += " --calibrated"
+    if radio_latency_s > 0:
+        rerun = (
+            f"python benchmarks/latency.py --seed {sweep_seed} --rerun {draw.index}"
+            f" --latency-ms {radio_latency_s * 1000:g}"
+            + (" --calibrated" if mode == "calibrated" else "")
+        )
     return f"{' '.join(parts)}\n{rerun}"
 
 
@@ -191,12 +208,16 @@ def _total(counts: Any) -> int:
     return int(sum(v for v in counts.values() if isinstance(v, int | float)))
 
 
-def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
-    """One simulated run of a draw; returns a flat record of its figures."""
-    draw, controller, guard, mode, sweep_seed = task
+def run_one(
+    task: tuple[Draw, str, bool, str, int] | tuple[Draw, str, bool, str, int, float],
+) -> dict[str, Any]:
+    """One simulated run of a draw; returns a flat record of its figures (a sixth item in
+    ``task``: the radio's latency each way, s)."""
+    draw, controller, guard, mode, sweep_seed = task[:5]
+    radio_latency_s = float(task[5]) if len(task) > 5 else 0.0  # type: ignore[misc]
     script = course_script(draw.course)
     mapping = LeaderMapping(turn_limit_pct=draw.turn_limit_pct)
-    world = world_options(draw, mode)
+    world = world_options(draw, mode, radio_latency_s)
     started = time.perf_counter()
     calibration = (
         simulated_calibration(
@@ -255,7 +276,8 @@ def run_one(task: tuple[Draw, str, bool, str, int]) -> dict[str, Any]:
         "governor_steps_by_robot": summary.get("governor_steps"),
         "broken": summary.get("broken"),
         "wall_s": round(wall_s, 3),
-        "reproduce": reproduce(draw, controller, guard, mode, sweep_seed),
+        "radio_latency_ms": round(radio_latency_s * 1000, 3),
+        "reproduce": reproduce(draw, controller, guard, mode, sweep_seed, radio_latency_s),
     }
 
 

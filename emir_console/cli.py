@@ -171,12 +171,14 @@ def _mapping(args: argparse.Namespace) -> LeaderMapping:
 
 
 def _world_options(args: argparse.Namespace, *, simulated: bool) -> dict[str, object]:
-    """WorldConfig options from --vary and --start-offset; raises ConfigError."""
-    given = [
-        f
-        for f, v in (("--vary", args.vary), ("--start-offset", args.start_offset))
-        if v is not None
-    ]
+    """WorldConfig options from --vary, --start-offset and --radio-latency; raises
+    ConfigError."""
+    flags = (
+        ("--vary", args.vary),
+        ("--start-offset", args.start_offset),
+        ("--radio-latency", getattr(args, "radio_latency", None)),
+    )
+    given = [f for f, v in flags if v is not None]
     if not simulated and given:
         flags = " and ".join(given)
         verb = "apply" if len(given) > 1 else "applies"
@@ -293,8 +295,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 for link in started:
                     link.close()
         else:
-            vary = _world_options(args, simulated=True).get("vary_seed")
-            stages = measure_simulated(plan, seed=args.seed, vary_seed=vary)
+            world = _world_options(args, simulated=True)
+            if "radio_latency_s" in world:
+                return _fail(
+                    "--radio-latency does not apply to calibrate: the robots stand still and"
+                    " each status is read for itself; drop --radio-latency"
+                )
+            stages = measure_simulated(plan, seed=args.seed, vary_seed=world.get("vary_seed"))
         fits = fit(plan, stages)
     except (ConfigError, CalibrationError, LinkError) as exc:
         return _fail(str(exc))

@@ -180,6 +180,7 @@ def _run_simulated(options: RunOptions, world, links, clock, bus: _RunBus | None
         "duration_s": round(duration_s, 3),
         "seed": options.seed,
         "vary": world.config.vary_seed,
+        "radio_latency_ms": round(world.config.radio_latency_s * 1000, 3),
         "followers": figures.summary(),
         "collisions": world.collisions,
         "leader_path_m": round(leader_path_m, 3),
@@ -336,4 +337,7 @@ def _recorder(options: RunOptions, source: str) -> Recorder | None:
     vary = options.world.get("vary_seed")
     if not options.ports and vary is not None:  # nominal logs stay as they were
         config["vary"] = vary
+    latency_s = options.world.get("radio_latency_s")
+    if not options.ports and latency_s:
+        config["radio_latency_ms"] = round(latency_s * 1000, 3)
     return Recorder(options.log, robots, source=source, config=config)

@@ -9,7 +9,12 @@ import pytest
 
 from emir_console import protocol as p
 from emir_console.cli import main
-from emir_console.sim.options import join_negative_values, parse_start_offset, parse_vary_seed
+from emir_console.sim.options import (
+    join_negative_values,
+    parse_radio_latency,
+    parse_start_offset,
+    parse_vary_seed,
+)
 from tests.conftest import STATUS, FakeRobot
 
 
@@ -92,6 +97,7 @@ def test_run_and_sim_offer_vary_and_start_offset(capsys, sub: str) -> None:
     status, out, _ = run(capsys, sub, "--help")
     assert status == 0
     assert "--vary SEED" in out and "--start-offset GAP_CM,LATERAL_CM,HEADING_DEG" in out
+    assert "--radio-latency MS" in out
 
 
 @pytest.mark.parametrize(
@@ -192,3 +198,23 @@ def test_a_closed_pipe_ends_run_quietly(tmp_path) -> None:
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0
     assert b"Traceback" not in err and b"BrokenPipe" not in err
+
+
+def test_radio_latency_values() -> None:
+    assert parse_radio_latency(None) is None
+    assert parse_radio_latency(" 30 ") == 0.03 and parse_radio_latency("0") == 0.0
+    for bad, why in (("-5", "out of range"), ("1500", "out of range"), ("nan", "out of range")):
+        with pytest.raises(ValueError, match=why):
+            parse_radio_latency(bad)
+
+
+def test_radio_latency_applies_only_where_a_radio_is_simulated(tmp_path, capsys) -> None:
+    status, _, err = run(capsys, "calibrate", "--radio-latency", "30")
+    assert status == 2 and "--radio-latency does not apply to calibrate" in err
+    script = tmp_path / "s.csv"
+    script.write_text("t,x,y\n0,0,0\n1,0,0\n", encoding="utf-8")
+    status, _, err = run(
+        capsys, "run", "--headless", "--script", str(script), "--port", "red=/dev/null",
+        "--radio-latency", "30",
+    )  # fmt: skip
+    assert status == 2 and "--radio-latency applies only to simulated robots" in err

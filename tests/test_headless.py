@@ -247,6 +247,21 @@ def test_vary_and_start_offset_from_the_command_line(tmp_path: Path, capsys, wor
     assert header["config"]["vary"] == 3
 
 
+def test_a_radio_latency_from_the_command_line(tmp_path: Path, capsys, worlds) -> None:
+    log = tmp_path / "run.jsonl"
+    argv = ("--script", script(tmp_path, SHORT), "--log", str(log), "--radio-latency", "40")
+    status, out, err = run_cli(capsys, *argv)
+    assert status == 0, err
+    assert json.loads(out)["radio_latency_ms"] == 40.0
+    (world,) = worlds
+    assert world.config.radio_latency_s == 0.04
+    header = json.loads(log.read_text(encoding="utf-8").splitlines()[0])
+    assert header["config"]["radio_latency_ms"] == 40.0
+    status, out, err = run_cli(capsys, "--script", script(tmp_path, SHORT), "--radio-latency", "2s")
+    assert status == 2 and out == ""
+    assert "--radio-latency '2s' is not a number; give milliseconds each way, 0..1000" in err
+
+
 def test_a_nominal_log_says_nothing_of_variation(tmp_path: Path) -> None:
     log = tmp_path / "run.jsonl"
     run_simulated(RunOptions(script=parse_script(SHORT), log=log))

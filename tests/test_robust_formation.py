@@ -50,9 +50,12 @@ def asked_path_m(rows, full_speed_mps: float) -> float:
     )
 
 
-def run_draw(draw, calibration=None, controller: str = "default", config=None) -> dict:
+def run_draw(
+    draw, calibration=None, controller: str = "default", config=None, radio_latency_s=0.0
+) -> dict:
     """One draw of DRAWS through the real loop on the virtual clock (``calibration``:
-    the robots' ranger corrections, as ``run --calibrate`` measures them)."""
+    the robots' ranger corrections, as ``run --calibrate`` measures them;
+    ``radio_latency_s``: the radio's delay each way, unknown to the console)."""
     course, formation, seed, vary, gap, lateral, heading, turn = draw
     return run_simulated(
         RunOptions(
@@ -66,6 +69,7 @@ def run_draw(draw, calibration=None, controller: str = "default", config=None) -
                 "start_gap_error_cm": gap,
                 "start_lateral_error_cm": lateral,
                 "start_heading_error_deg": heading,
+                "radio_latency_s": radio_latency_s,
             },
             calibration=calibration or {},
             controller_configs={} if config is None else {controller: config},
@@ -90,6 +94,19 @@ def test_hard_course_on_a_varied_plant_holds_the_formation(
     # shaping is allowed, standing still is not
     leader = vary_params(vary, ("red", "blue"))["red"]
     assert summary["leader_path_m"] >= 0.8 * asked_path_m(rows, leader.full_speed_mps)
+
+
+@pytest.mark.parametrize("draw", [DRAWS[4], DRAWS[5], DRAWS[3]], ids=lambda d: f"{d[0]}-{d[1]}")
+def test_over_a_slow_radio_the_formation_stays_safe(draw) -> None:
+    """100 ms each way, which the console is not told of: every command acts, and every
+    status is read, later than the loop thinks. The formation may hold less well
+    (benchmarks/latency.py measures how much); it may not collide or lose the leader."""
+    summary = run_draw(draw, radio_latency_s=0.1)
+    truth = summary["followers"]["blue"]["truth"]
+    assert summary["radio_latency_ms"] == 100.0
+    assert summary["collisions"] == 0
+    assert truth["loss_events"] == 0
+    assert truth["gap_error_cm"]["rms"] < 3.0
 
 
 def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:

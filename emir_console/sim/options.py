@@ -1,9 +1,9 @@
 """Command-line options for a simulated world, shared by ``run`` and ``sim``.
 
-Pure text handling (no I/O): ``--vary SEED`` and ``--start-offset
-GAP_CM,LATERAL_CM,HEADING_DEG`` become :class:`~emir_console.sim.world.WorldConfig`
-keyword options. A bad value raises :class:`ValueError` whose message names
-the value and the fix.
+Pure text handling (no I/O): ``--vary SEED``, ``--start-offset
+GAP_CM,LATERAL_CM,HEADING_DEG`` and ``--radio-latency MS`` become
+:class:`~emir_console.sim.world.WorldConfig` keyword options. A bad value raises
+:class:`ValueError` whose message names the value and the fix.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from emir_console.sim.world import WorldConfig
 
 START_OFFSET_EXAMPLE = "5,-3,10"
 MAX_HEADING_DEG = 180.0
+MAX_RADIO_LATENCY_MS = 1000.0
 _NEGATIVE = re.compile(r"-[\d.]")
 _DEFAULT_GAP_CM = WorldConfig.__dataclass_fields__["gap_cm"].default
 
@@ -37,6 +38,12 @@ def add_world_options(parser: argparse.ArgumentParser) -> None:
         help="each follower's start error: extra gap (cm), offset across the formation (cm;"
         " behind + = left, beside + = ahead) and heading (deg, + = counter-clockwise),"
         f" e.g. {START_OFFSET_EXAMPLE} (default 0,0,0)",
+    )
+    parser.add_argument(
+        "--radio-latency",
+        metavar="MS",
+        help="delay each simulated robot's radio by MS milliseconds each way (commands and"
+        " status; Bluetooth serial adds tens of ms), 0..1000 (default 0)",
     )
 
 
@@ -112,11 +119,29 @@ def parse_start_offset(
     }
 
 
+def parse_radio_latency(text: str | None, option: str = "--radio-latency") -> float | None:
+    """The radio's delay each way, in seconds, from milliseconds (None stays None)."""
+    if text is None:
+        return None
+    usage = f"give milliseconds each way, 0..{MAX_RADIO_LATENCY_MS:g}, e.g. {option} 30"
+    try:
+        ms = float(str(text).strip())
+    except ValueError:
+        raise ValueError(f"{option} {text!r} is not a number; {usage}") from None
+    if not (math.isfinite(ms) and 0.0 <= ms <= MAX_RADIO_LATENCY_MS):
+        raise ValueError(f"{option} {text!r} is out of range; {usage}")
+    return ms / 1000.0
+
+
 def world_options(args: argparse.Namespace) -> dict[str, Any]:
-    """WorldConfig keyword options from ``--vary`` and ``--start-offset`` (empty: nominal)."""
+    """WorldConfig keyword options from ``--vary``, ``--start-offset`` and
+    ``--radio-latency`` (empty: nominal)."""
     world: dict[str, Any] = {}
     seed = parse_vary_seed(getattr(args, "vary", None))
     if seed is not None:
         world["vary_seed"] = seed
     world.update(parse_start_offset(getattr(args, "start_offset", None)))
+    latency_s = parse_radio_latency(getattr(args, "radio_latency", None))
+    if latency_s is not None:
+        world["radio_latency_s"] = latency_s
     return world
