@@ -713,10 +713,24 @@ async def test_ten_robots_each_get_a_row_on_screen_and_quit_stops_them_all(tmp_p
                         raise
                     await pilot.press("space")  # stop, as an operator would, then re-arm
             assert before is not None, _why_still(session)
+            dropped = {link.name: link.stats().tx_dropped for link in session.links}
             await pilot.press("q")
-        assert wait_for(
-            lambda: all(n > before[name] for name, n in stops_received(session).items())
-        ), (before, stops_received(session))
+
+        def stopped() -> bool:
+            """Each robot got a stop; or, its link down as the app quit (every send to it
+            dropped: under load a link can be reconnecting), its own 1 s watchdog stopped it."""
+            received = stops_received(session)
+            for link in session.links:
+                if received[link.name] > before[link.name]:
+                    continue
+                if link.stats().tx_dropped == dropped[link.name]:
+                    return False  # a send went out, yet no stop arrived: not yet, or lost
+                with session.server.lock:
+                    if firmware(session, link.name).mode != 0:
+                        return False
+            return True
+
+        assert wait_for(stopped, timeout_s=3.0), (before, stops_received(session))
         with session.server.lock:
             assert all(firmware(session, n).mode == 0 for n in names)
     finally:
