@@ -109,6 +109,55 @@ def test_over_a_slow_radio_the_formation_stays_safe(draw) -> None:
     assert truth["gap_error_cm"]["rms"] < 3.0
 
 
+def test_behind_to_beside_and_back_while_driving_finds_the_leader_again() -> None:
+    """On simulated robots through the real loop: driving behind at Y +40, the operator
+    presses beside, then behind. Beside, the follower (behind its leader) holds still,
+    the leader is held, and a warning says where to place it; back behind, it locks on
+    and drives again, and nothing touches."""
+    import functools
+
+    from emir_console.control import ControlLoop, LoopConfig, SetFormation
+    from emir_console.joystick import ScriptedJoystick, ScriptRow
+    from emir_console.link import VirtualLink
+    from emir_console.sim.world import World, WorldConfig
+
+    world = World(WorldConfig(robots=("red", "blue"), formation="behind", seed=4))
+    clock = lambda: world.now_s  # noqa: E731 - the loop's clock is the world's
+    links = [
+        VirtualLink(n, functools.partial(world.write, n), functools.partial(world.read, n), clock)
+        for n in ("red", "blue")
+    ]
+    script = [ScriptRow(0, 0, 0), ScriptRow(1, 0, 40), ScriptRow(20, 0, 40)]
+    loop = ControlLoop(
+        links,
+        ScriptedJoystick(script),
+        LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
+        clock=clock,
+    )
+    beside, back, warnings = [], [], []
+    for step in range(90):  # 18 s at 5 Hz
+        if step == 25:
+            loop.post(SetFormation(FormationMode.BESIDE))
+        if step == 45:
+            loop.post(SetFormation(FormationMode.BEHIND))
+        snap = loop.step(world.now_s)
+        warnings += [e.message for e in snap.events if e.level == "warning"]
+        (beside if 27 <= step < 45 else back if step >= 60 else []).append(snap)
+        for _ in range(20):
+            world.step(0.01)
+            for link in links:
+                link.pump()
+    loop.stop_all_robots()
+    assert world.collisions == 0
+    assert all(s.robots[1].command is None for s in beside)  # held still
+    assert all(s.leader_command == (0, 0) for s in beside)  # the leader held
+    assert any(w.startswith("blue: switched formation: the leader is ahead") for w in warnings)
+    assert all(s.robots[1].terms.state.value != "leader lost" for s in back)
+    assert all(s.leader_command[0] > 30 for s in back)
+    truth = world.formation_error("blue", "red", "behind")
+    assert abs(truth.gap_cm - 17.0) < 2.0
+
+
 def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:
     """A chain of ``robots`` (robot k follows robot k − 1) on a standard course, nominal
     plants, through the real loop on the virtual clock."""

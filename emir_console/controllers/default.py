@@ -519,7 +519,7 @@ class DefaultController:
         From them the follower knows where its leader is: it turns toward it if a turn
         on the spot would show the new pair the leader's face, and otherwise holds
         still and says where the leader is. Afresh, a follower behind its leader
-        switched to beside saw nothing on its flank; a stray reading (a wall) sent the
+        switched to beside saw nothing on its flank; a stray flank reading sent the
         beside search turning it away, and back behind it could not find its leader
         again, with the leader held (operator check, session 22)."""
         fix = self._fix if self._fix is not None else self._switch_fix
