@@ -28,25 +28,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import robustness as rb  # the sweep's draws, runs and targets: one definition
 
-SWEEP_DRAWS = 648
-"""The world sweep's draws (robustness.py's default)."""
+from emir_console.sim.options import parse_radio_latency
 
 
 def _run(task: tuple[int, int, float, str]) -> dict[str, Any]:
-    seed, index, latency_s, mode = task
-    return rb.run_one((rb.make_draw(seed, index), "default", True, mode, seed, latency_s))
+    seed, index, latency_ms, mode = task
+    draw = rb.make_draw(seed, index)
+    record = rb.run_one((draw, "default", True, mode, seed, latency_ms / 1000))
+    return {**record, "latency_ms": latency_ms}  # as asked, to group by
 
 
 def _latencies(text: str) -> list[float]:
+    """Milliseconds each way, comma-separated; each checked as ``--radio-latency`` is."""
+    parts = [part for part in text.split(",") if part.strip()]
+    if not parts:
+        raise SystemExit(f"--latency-ms {text!r}: give milliseconds each way, e.g. 0,30,60")
     try:
-        values = [float(part) for part in text.split(",") if part.strip()]
-    except ValueError:
-        raise SystemExit(
-            f"--latency-ms {text!r}: give milliseconds each way, comma-separated, e.g. 0,30,60"
-        ) from None
-    if not values or any(not 0 <= v <= 1000 for v in values):
-        raise SystemExit(f"--latency-ms {text!r}: each value must be 0..1000 ms")
-    return values
+        return [1000 * (parse_radio_latency(part, "--latency-ms") or 0.0) for part in parts]
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+
+
+def _gap(r: dict[str, Any]) -> str:
+    return rb._cm(math.nan if r["gap_rms_cm"] is None else r["gap_rms_cm"])
+
+
+def _rerun_line(r: dict[str, Any]) -> str:
+    return r["reproduce"].splitlines()[-1]
 
 
 def report(runs: list[dict[str, Any]], latencies_ms: Sequence[float]) -> bool:
@@ -54,37 +62,39 @@ def report(runs: list[dict[str, Any]], latencies_ms: Sequence[float]) -> bool:
     ok = True
     for ms in latencies_ms:
         for formation in ("behind", "beside"):
-            rows = [r for r in runs if r["radio_latency_ms"] == ms and r["formation"] == formation]
+            rows = [r for r in runs if r["latency_ms"] == ms and r["formation"] == formation]
             if not rows:
+                print(f"FAIL  {ms:5g} ms  {formation:6s} no runs")
+                ok = False
                 continue
-            gaps = [float("inf") if r["gap_rms_cm"] is None else r["gap_rms_cm"] for r in rows]
+            gaps = [math.inf if r["gap_rms_cm"] is None else r["gap_rms_cm"] for r in rows]
             paths = [0.0 if r["path_share"] is None else r["path_share"] for r in rows]
             over = sum(g > rb.TARGET_GAP_MAX_CM for g in gaps)
-            short = sum(p < rb.TARGET_PATH_SHARE for p in paths)
+            short = [r for r, p in zip(rows, paths, strict=True) if p < rb.TARGET_PATH_SHARE]
             collisions = sum(r["collisions"] for r in rows)
-            losses = sum(r["loss_events_truth"] + r["loss_events_measured"] for r in rows)
-            row_ok = over == 0 and short == 0 and collisions == 0 and losses == 0
+            losses = sum(r["loss_events_truth"] for r in rows)  # by truth, as robustness.py
+            row_ok = over == 0 and not short and collisions == 0 and losses == 0
             ok &= row_ok
             print(
                 f"{'PASS' if row_ok else 'FAIL'}  {ms:5g} ms  {formation:6s} {len(rows)} runs:"
                 f" RMS gap median {statistics.median(gaps):.2f}, worst {max(gaps):.2f} cm,"
                 f" over {rb.TARGET_GAP_MAX_CM:g} cm {over}; path lowest {min(paths):.0%},"
-                f" short of {rb.TARGET_PATH_SHARE:.0%} {short}; collisions {collisions};"
+                f" short of {rb.TARGET_PATH_SHARE:.0%} {len(short)}; collisions {collisions};"
                 f" loss events {losses}"
             )
-            for r in sorted(rows, key=lambda r: -(r["gap_rms_cm"] or float("inf")))[:2]:
+            for r in rb.worst(rows, 2):
                 print(
-                    f"        {r['gap_rms_cm']:.2f} cm, path {r['path_share']:.0%}: draw"
-                    f" {r['index']} ({r['course']})  {r['reproduce'].splitlines()[-1]}"
+                    f"        {_gap(r)} cm, path {rb._pct(r['path_share'])}: draw {r['index']}"
+                    f" ({r['course']})  {_rerun_line(r)}"
                 )
-            for r in [r for r in rows if (r["path_share"] or 0) < rb.TARGET_PATH_SHARE][:2]:
+            for r in short[:2]:
                 print(
-                    f"        short: path {r['path_share']:.0%}, draw {r['index']}"
-                    f" ({r['course']})  {r['reproduce'].splitlines()[-1]}"
+                    f"        short: path {rb._pct(r['path_share'])}, draw {r['index']}"
+                    f" ({r['course']})  {_rerun_line(r)}"
                 )
     print(
         f"targets (robustness.py's): RMS gap ≤ {rb.TARGET_GAP_MAX_CM:g} cm in every run, path ≥"
-        f" {rb.TARGET_PATH_SHARE:.0%}, 0 collisions, 0 loss events; the median"
+        f" {rb.TARGET_PATH_SHARE:.0%}, 0 collisions, 0 loss events (by truth); the median"
         f" ≤ {rb.TARGET_GAP_MEDIAN_CM:g} cm is the full sweep's target, shown here per latency"
     )
     return ok
@@ -97,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="the sweep's seed (0)")
     parser.add_argument("--calibrated", action="store_true", help="rangers calibrated first")
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--rerun", type=int, metavar="INDEX", help="one draw; print its record")
+    parser.add_argument("--rerun", type=int, metavar="INDEX", help="one draw; print its figures")
     args = parser.parse_args(argv)
     if args.every < 1 or math.gcd(args.every, len(rb.CELLS)) != 1:
         parser.error(
@@ -109,23 +119,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     mode = "calibrated" if args.calibrated else "world"
     if args.rerun is not None:
         for ms in latencies:
-            r = _run((args.seed, args.rerun, ms / 1000, mode))
+            r = _run((args.seed, args.rerun, ms, mode))
             print(
                 f"{ms:g} ms: draw {r['index']} {r['course']} {r['formation']}: RMS gap"
-                f" {r['gap_rms_cm']:.2f} cm, path {r['path_share']:.0%}, collisions"
+                f" {_gap(r)} cm, path {rb._pct(r['path_share'])}, collisions"
                 f" {r['collisions']}, loss events {r['loss_events_truth']}"
             )
         return 0
-    tasks = [
-        (args.seed, index, ms / 1000, mode)
-        for ms in latencies
-        for index in range(0, SWEEP_DRAWS, args.every)
-    ]
+    indices = range(0, rb.DEFAULT_RUNS, args.every)
+    tasks = [(args.seed, index, ms, mode) for ms in latencies for index in indices]
     with multiprocessing.Pool(args.jobs) as pool:
         runs = pool.map(_run, tasks, chunksize=4)
     rangers = "calibrated first" if args.calibrated else "as measured"
     print(
-        f"robustness sweep seed {args.seed}, every {args.every}th of {SWEEP_DRAWS} draws,"
+        f"robustness sweep seed {args.seed}, every {args.every}th of {rb.DEFAULT_RUNS} draws,"
         f" varied plants, rangers {rangers}, radio latency each way; default controller,"
         f" guard on ({Path(__file__).name})"
     )

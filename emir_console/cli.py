@@ -284,6 +284,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         plan = Plan(tuple(robots), FormationMode(args.formation), tuple(distances), args.samples)
         config_path = Path(args.config) if args.config else default_config_path()
         existing = load_config(config_path).calibration if ports else {}
+        world = _world_options(args, simulated=not ports)
+        if "radio_latency_s" in world:
+            return _fail(
+                "--radio-latency does not apply to calibrate: the robots stand still and"
+                " each status is read for itself; drop --radio-latency"
+            )
         if ports:
             links = [RobotLink(url, name=name) for name, url in ports.items()]
             started = []
@@ -295,12 +301,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 for link in started:
                     link.close()
         else:
-            world = _world_options(args, simulated=True)
-            if "radio_latency_s" in world:
-                return _fail(
-                    "--radio-latency does not apply to calibrate: the robots stand still and"
-                    " each status is read for itself; drop --radio-latency"
-                )
             stages = measure_simulated(plan, seed=args.seed, vary_seed=world.get("vary_seed"))
         fits = fit(plan, stages)
     except (ConfigError, CalibrationError, LinkError) as exc:

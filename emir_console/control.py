@@ -458,7 +458,8 @@ class ControlLoop:
                     )
                 )
                 if result.notice:
-                    self._event(now_s, "warning", f"{name}: {result.notice}")
+                    ahead = self.links[k - 1].name
+                    self._event(now_s, "warning", f"{name} (on {ahead}): {result.notice}")
                 cmd = (result.speed_pct, result.rotation_pct)
                 drive_cmd = cmd
                 if k + 1 < len(self.links) and self.config.governor:
@@ -726,7 +727,13 @@ class ControlLoop:
                 else:
                     controller.reset()
             self._governor.reset()
-            self._follower_states = []
+            # A direct switch holds the leader until each follower has answered in the
+            # new formation (the governor steps the leader first, on the last answers).
+            self._follower_states = (
+                [FollowerState(link.name, speed_scale=0.0) for link in self.links[1:]]
+                if direct
+                else []
+            )
             self._event(now_s, "info", f"formation {intent.mode}")
         elif isinstance(intent, SetController):
             make_controller(intent.name)  # validates the name before switching

@@ -211,6 +211,9 @@ def test_radio_latency_values() -> None:
 def test_radio_latency_applies_only_where_a_radio_is_simulated(tmp_path, capsys) -> None:
     status, _, err = run(capsys, "calibrate", "--radio-latency", "30")
     assert status == 2 and "--radio-latency does not apply to calibrate" in err
+    ports = ("--port", "red=/dev/rfcomm40", "--port", "blue=/dev/rfcomm41")
+    status, _, err = run(capsys, "calibrate", *ports, "--radio-latency", "30")
+    assert status == 2 and "--radio-latency applies only to simulated robots" in err
     script = tmp_path / "s.csv"
     script.write_text("t,x,y\n0,0,0\n1,0,0\n", encoding="utf-8")
     status, _, err = run(

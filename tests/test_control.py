@@ -408,13 +408,13 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
     follower, events = switched(via_off=False)
     assert follower.command is None  # stopped
     assert "place this follower on its left" in follower.terms.reason
-    assert [e for e in events if e.startswith("blue: ")] == [
-        "blue: " + follower.terms.reason + " (the leader is held)"
+    assert [e for e in events if e.startswith("blue ")] == [
+        "blue (on red): " + follower.terms.reason + " (the leader is held)"
     ]
     follower, events = switched(via_off=True)
     assert follower.command is None
     assert follower.terms.reason == "leader not in view of both sensors"
-    assert not any(e.startswith("blue: ") for e in events)
+    assert not any(e.startswith("blue ") for e in events)
 
 
 # ------------------------------------------------------------ failsafes, one by one

@@ -351,10 +351,15 @@ def test_turn_to_face_finds_the_smallest_turn_that_shows_the_face_or_none() -> N
         x, y, psi = state
         return (math.cos(a) * x - math.sin(a) * y, math.sin(a) * x + math.cos(a) * y, psi + a)
 
+    # Turned away from the reference pose, the way back points the pair at the middle
+    # of the face (not at the first turn that shows it, where a ray grazes its edge).
     right_60 = seen_after_turning(behind.reference, -60)  # the leader now lies to the left
     turn = turn_to_face(behind, right_60, reach, ranges)
-    assert turn is not None and 30 < math.degrees(turn) < 60
+    assert turn is not None and math.degrees(turn) == pytest.approx(60, abs=2)
     assert turn_to_face(behind, right_60, math.radians(20), ranges) is None  # out of reach
     left_40 = seen_after_turning(beside.reference, 40)
     turn = turn_to_face(beside, left_40, reach, ranges)
-    assert turn is not None and -40 < math.degrees(turn) < -10
+    assert turn is not None and math.degrees(turn) == pytest.approx(-40, abs=2)
+    # Within reach of the face's near edge only, it aims at the middle of what it reaches.
+    edge = turn_to_face(behind, right_60, math.radians(56), ranges)
+    assert edge is not None and 50 < math.degrees(edge) < 56

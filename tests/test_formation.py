@@ -306,6 +306,43 @@ def test_default_switched_formation_holds_where_no_turn_can_show_the_leader():
     assert "on the right" in behind[0].terms.reason and "behind it" in behind[0].terms.reason
 
 
+def test_default_switched_formation_does_not_start_on_what_is_not_the_leader():
+    """Behind, then beside: the right-side pair reads a wall at 30 cm, steadily. It is
+    a consistent pair, but not where both tracks carry the leader (47 cm ahead): no
+    estimate starts on it, nothing moves, and the warning says what to do."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5)
+    cmds = run_pairs(ctl, [(30, 30)] * 8, mode=BESIDE, t0=1.0)
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in cmds)
+    assert all(c.terms.state is ControlState.LEADER_LOST for c in cmds)
+    assert all(c.leader_speed_scale == 0.0 for c in cmds)
+    assert "the rangers read 30/30 cm, not the leader" in cmds[-1].terms.reason
+    assert "then select beside again" in cmds[-1].terms.reason
+    notices = [c.notice for c in cmds if c.notice]
+    assert len(notices) == 1  # said once (the first words: out of reach, or not the leader)
+    # Placed by hand and selected again (the loop resets the controller): it starts.
+    ctl.reset()
+    again = run_pairs(ctl, [(17, 17)] * 4, mode=BESIDE, t0=3.0)
+    assert again[-1].terms.state is not ControlState.LEADER_LOST
+
+
+def test_default_switched_back_says_so_when_the_leader_is_not_where_it_was():
+    """Switched back to behind with the leader in view by the tracks, but the rays read
+    nothing (the leader was carried away): after the search's time it says so, once,
+    and holds; it never turns or drives."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5)
+    run_pairs(ctl, [(0, 0)] * 3, mode=BESIDE, t0=1.0)
+    cmds = run_pairs(ctl, [(0, 0)] * 30, t0=1.6)
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in cmds)
+    assert "waiting for both rays" in cmds[0].terms.reason
+    notices = [c.notice for c in cmds if c.notice]
+    assert notices == [
+        "switched formation: the rays do not find the leader where it was: place this"
+        " follower behind it, then select behind again (the leader is held)"
+    ]
+
+
 def test_default_switched_back_turns_toward_where_both_tracks_carry_the_leader():
     """Locked on behind, switched to beside, the follower turned 48° right (its azimuth
     counts it), switched back: both tracks carry the last fix, so it turns left,

@@ -134,7 +134,7 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again() -> Non
         LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
         clock=clock,
     )
-    beside, back, warnings = [], [], []
+    beside, switched_back, back, warnings = [], [], [], []
     for step in range(90):  # 18 s at 5 Hz
         if step == 25:
             loop.post(SetFormation(FormationMode.BESIDE))
@@ -142,16 +142,20 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again() -> Non
             loop.post(SetFormation(FormationMode.BEHIND))
         snap = loop.step(world.now_s)
         warnings += [e.message for e in snap.events if e.level == "warning"]
-        (beside if 27 <= step < 45 else back if step >= 60 else []).append(snap)
+        if step == 45:
+            switched_back.append(snap)
+        (beside if 25 <= step < 45 else back if step >= 60 else []).append(snap)
         for _ in range(20):
             world.step(0.01)
             for link in links:
                 link.pump()
     loop.stop_all_robots()
     assert world.collisions == 0
-    assert all(s.robots[1].command is None for s in beside)  # held still
-    assert all(s.leader_command == (0, 0) for s in beside)  # the leader held
-    assert any(w.startswith("blue: switched formation: the leader is ahead") for w in warnings)
+    assert all(s.robots[1].command is None for s in beside[1:])  # held still
+    # the leader held from the switch's own step on, and again as it switches back
+    assert all(s.leader_command == (0, 0) for s in beside + switched_back)
+    told = "blue (on red): switched formation: the leader is ahead"
+    assert any(w.startswith(told) for w in warnings)
     assert all(s.robots[1].terms.state.value != "leader lost" for s in back)
     assert all(s.leader_command[0] > 30 for s in back)
     truth = world.formation_error("blue", "red", "behind")

@@ -18,6 +18,7 @@ from emir_console.controllers.estimation import (
     behind_geometry,
     beside_geometry,
     max_pair_difference_cm,
+    rays_read_face,
     turn_to_face,
 )
 from emir_console.controllers.guard import GuardConfig
@@ -309,6 +310,12 @@ class DefaultConfig:
     """Not yet locked, with one ray on the leader: turn toward that ray's side."""
     search_rotation_pct: int = 15
     search_time_s: float = 4.0
+    switch_aim_deg: float = 3.0
+    """After a switch of formation, turning toward the leader stops this near the middle
+    of the turns that show the new pair its face."""
+    switch_fit_cm: float = 10.0
+    """After a switch, a start pair must read within this of what the carried leader
+    would give each ray (odometry over a switch errs by a few cm; a wall does not fit)."""
     search_clear_rangers: tuple[int, ...] = _GUARD.front
     """Behind, the front rangers (aa, bb, cc: the guard's ``front``) that must read clear
     of the leader before the search turns: turning, the front corners swing…"""
@@ -511,6 +518,12 @@ class DefaultController:
         now, until the first lock in this one (None: not switched)."""
         self._switch_told = False
         """The operator was told where to place the follower after the switch."""
+        self._switched = False
+        """This formation began with a switch from the other (not placed in it)."""
+        self._switch_refused: tuple[float, float] | None = None
+        """After a switch, a start pair that did not fit where the leader is (s1, s2)."""
+        self._switch_waiting_since_s: float | None = None
+        """After a switch, since when the rays should see the leader but do not."""
 
     def switch_formation(self) -> None:
         """The operator switched formation with the robots stepped all along: start the
@@ -527,6 +540,7 @@ class DefaultController:
         self.reset()
         self._own, self._leader, self._leader_packet = kept
         self._switch_fix = fix
+        self._switched = True
 
     # -- motion -------------------------------------------------------------
 
@@ -638,7 +652,7 @@ class DefaultController:
             return self._emit(stopped("no status from the follower yet"), inputs.now_s)
         if inputs.telemetry_age_s > cfg.stale_after_s:
             flt.reset()
-            self._fix = None
+            self._fix = self._switch_fix = None  # the tracks may have missed motion
             reason = f"follower status is {inputs.telemetry_age_s:.1f} s old"
             return self._emit(stopped(reason, leader_speed_scale=0.0), inputs.now_s)
         if t_f is not None:
@@ -668,18 +682,27 @@ class DefaultController:
             elif self._consistent_start() and (
                 self._lost_since_s is None or self._valid_pairs >= cfg.reacquire_steps
             ):
-                # Placed in formation: not after a search turned it, nor after a switch.
-                first = not self._ever_locked and not self._turned and self._switch_fix is None
-                aligned = cfg.start_aligned_sigma(inputs.mode) if first else None
                 s1, s2 = self._start_pair()
-                flt.initialize(s1, s2, aligned)
-                self._ever_locked = True
-                self._last_seen_s = inputs.now_s
-                self._lost_since_s = None
-            if flt.initialized:
-                self._fix = (flt.state, *self._anchor_poses)
-                self._switch_fix = None
+                if self._switch_fix is not None and not self._fits_switch_fix(s1, s2, t_f):
+                    # Just switched: the pair reads something that is not where both
+                    # tracks carry the leader (a wall, another robot). Not a start.
+                    self._switch_refused = (s1, s2)
+                else:
+                    # Placed in formation: not after a search turned it, nor after a switch.
+                    first = not self._ever_locked and not self._turned and not self._switched
+                    aligned = cfg.start_aligned_sigma(inputs.mode) if first else None
+                    flt.initialize(s1, s2, aligned)
+                    self._ever_locked = True
+                    self._last_seen_s = inputs.now_s
+                    self._lost_since_s = None
+                    self._switch_fix = None
         lost_reason = self._lost_reason(inputs.now_s)
+        # What a switch of formation carries over: the newest estimate not declared lost.
+        self._fix = (
+            (flt.state, *self._anchor_poses)
+            if flt.initialized and lost_reason is None and self._anchor_s is not None
+            else None
+        )
         too_near = self._too_near(tel, inputs.mode)
         if too_near is not None and (lost_reason is not None or not flt.initialized):
             return self._emit(too_near, inputs.now_s)
@@ -820,33 +843,75 @@ class DefaultController:
         """Just switched formation: turn toward where both tracks carry the leader, if a
         turn within the search's reach shows the new pair its face; else hold still
         and say where it is (the follower must be moved, not turned: beside from
-        behind, behind from beside). Stray single rays are not followed."""
+        behind, behind from beside). Stray single rays are not followed, nor pairs
+        that read something other than the leader. Each way it cannot find the leader
+        ends in holding still, the leader held, with one warning: place the follower,
+        then select the formation again (which starts it afresh)."""
         cfg, flt = self.config, self._filter
         assert flt is not None and self._switch_fix is not None and self._lost_since_s is not None
         leader = self._carried_fix(self._switch_fix, now_s)
-        reach_rad = cfg.search_rotation_pct * cfg.rad_s_per_pct * cfg.search_time_s
-        turn = turn_to_face(flt.geometry, leader, reach_rad, (cfg.range_min_cm, cfg.range_max_cm))
-        rotation, notice = 0, None
-        if self._valid_pairs > 0:
+        place = self._placement()
+        again = f"place this follower {place}, then select {self._mode} again"
+        remaining_s = max(cfg.search_time_s - (now_s - self._lost_since_s), 0.0)
+        reach_rad = cfg.search_rotation_pct * cfg.rad_s_per_pct * remaining_s
+        ranges = (cfg.range_min_cm, cfg.range_max_cm)
+        turn = turn_to_face(flt.geometry, leader, reach_rad, ranges)
+        rotation, stuck = 0, False
+        if self._switch_refused is not None:
+            s1, s2 = self._switch_refused
+            where = self._where(leader)
+            reason = (
+                f"switched formation: the rangers read {s1:.0f}/{s2:.0f} cm, not the leader"
+                f" ({where}): {again}"
+            )
+            stuck = True
+        elif self._valid_pairs > 0:
             reason = "switched formation: acquiring the leader; holding still"
-        elif turn is None:
-            reason = f"switched formation: {self._out_of_reach(leader)}"
-            if not self._switch_told:
-                notice, self._switch_told = f"{reason} (the leader is held)", True
-        elif turn == 0.0:
-            reason = "switched formation: the leader should be in view; waiting for both rays"
-        elif now_s - self._lost_since_s >= cfg.search_time_s:
-            reason = "switched formation: search timed out"
-        else:
+        elif turn is not None and abs(turn) > math.radians(cfg.switch_aim_deg):
+            self._switch_waiting_since_s = None
             rotation = cfg.search_rotation_pct if turn > 0 else -cfg.search_rotation_pct
-            side = "left" if turn > 0 else "right"
-            reason = f"switched formation: turning {side} toward the leader"
+            reason = (
+                f"switched formation: turning {'left' if turn > 0 else 'right'} toward the leader"
+            )
+        elif turn is not None:
+            if self._switch_waiting_since_s is None:
+                self._switch_waiting_since_s = now_s
+            waited_s = now_s - self._switch_waiting_since_s
+            reason = "switched formation: the leader should be in view; waiting for both rays"
+            if waited_s >= cfg.search_time_s:
+                reason = (
+                    f"switched formation: the rays do not find the leader where it was: {again}"
+                )
+                stuck = True
+        elif not self._turned:
+            reason = f"switched formation: {self._where(leader)}, out of reach of a turn: {again}"
+            stuck = True
+        else:
+            reason = f"switched formation: search timed out, the leader not found: {again}"
+            stuck = True
+        notice = None
+        if stuck and not self._switch_told:
+            notice, self._switch_told = f"{reason} (the leader is held)", True
         speed = 0
         if rotation and self._mode is FormationMode.BEHIND and self._too_near_to_turn(tel):
             speed, rotation = -cfg.escape_speed_pct, 0
+            self._lost_since_s = now_s  # the search's time starts afresh, as in _search
             reason += "; backing off to turn"
         command = _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason)
         return replace(command, notice=notice)
+
+    def _fits_switch_fix(self, s1_cm: float, s2_cm: float, t_s: float) -> bool:
+        """Both rays read what the carried leader would give them, within
+        ``switch_fit_cm`` (after a switch, a start must be the leader)."""
+        assert self._switch_fix is not None and self._filter is not None
+        leader = self._carried_fix(self._switch_fix, t_s)
+        cfg = self.config
+        expected = rays_read_face(self._filter.geometry, leader, (0.0, math.inf))
+        if expected is None:
+            return False
+        return all(
+            abs(r - e) <= cfg.switch_fit_cm for r, e in zip((s1_cm, s2_cm), expected, strict=True)
+        )
 
     def _carried_fix(self, fix: tuple[State, State, State], t_s: float) -> State:
         """A fix's leader pose, moved to ``t_s`` by both tracks."""
@@ -855,8 +920,8 @@ class DefaultController:
         d_lead = between(leader_at, self._leader.pose_at(t_s))
         return _carried(state, d_own, d_lead)
 
-    def _out_of_reach(self, leader: State) -> str:
-        """Where the leader is, and where this formation needs the follower placed."""
+    def _where(self, leader: State) -> str:
+        """Where the leader is, as the operator sees it from the follower."""
         x, y, _ = leader
         bearing = math.degrees(math.atan2(y, x))
         if abs(bearing) <= 45:
@@ -865,11 +930,11 @@ class DefaultController:
             where = "behind"
         else:
             where = "on the left" if bearing > 0 else "on the right"
-        place = "behind it" if self._mode is FormationMode.BEHIND else "on its left"
-        return (
-            f"the leader is {where} ({math.hypot(x, y):.0f} cm), out of reach of a turn: "
-            f"place this follower {place}"
-        )
+        return f"the leader is {where} ({math.hypot(x, y):.0f} cm centre to centre)"
+
+    def _placement(self) -> str:
+        """Where this formation needs the follower placed."""
+        return "behind it" if self._mode is FormationMode.BEHIND else "on its left"
 
     def _too_near_to_turn(self, tel: Telemetry) -> bool:
         """A front ranger (aa, bb, cc) reads something within ``search_clear_cm``."""

@@ -185,34 +185,59 @@ def turn_to_face(
     range_cm: tuple[float, float],
     step_rad: float = math.radians(2.0),
 ) -> float | None:
-    """The smallest turn on the spot (rad, + left) after which both rays meet the
-    formation's face within ``range_cm``, with the leader at ``state``; None if no
-    turn within ±``reach_rad`` does (the follower must move, not turn, to see it).
+    """A turn on the spot (rad, + left) that points the pair at the middle of the
+    leader's face, with the leader at ``state``: the middle of the span of turns after
+    which both rays meet the formation's face within ``range_cm`` (the span nearest no
+    turn, within ±``reach_rad``); None if no turn within reach does (the follower must
+    move, not turn, to see it). Aimed at the span's edge, a degree of odometry error
+    would leave one ray off the face.
 
     Turning cannot change which of the leader's faces is toward the follower, only
     where the rays point: from behind its rear plate, no turn shows the rays of the
     right-side pair the leader's left flank (they meet the plate edge-on, or its
     rear); from beside, no turn shows the front pair the rear plate.
     """
+    steps = int(max(reach_rad, 0.0) / step_rad)
+    seen = [
+        k for k in range(-steps, steps + 1) if _sees_face(geometry, state, k * step_rad, range_cm)
+    ]
+    if not seen:
+        return None
+    nearest = min(seen, key=abs)
+    low = high = nearest
+    while low - 1 in seen:
+        low -= 1
+    while high + 1 in seen:
+        high += 1
+    return (low + high) / 2 * step_rad
+
+
+def _sees_face(
+    geometry: PairGeometry, state: State, turn_rad: float, range_cm: tuple[float, float]
+) -> bool:
+    """Both rays meet the formation's face within ``range_cm`` after the follower turns
+    by ``turn_rad`` on the spot, the leader at ``state`` before it."""
+    c, s = math.cos(turn_rad), math.sin(turn_rad)
+    x, y, psi = state
+    turned = (c * x + s * y, -s * x + c * y, psi - turn_rad)  # the leader, seen after it
+    return rays_read_face(geometry, turned, range_cm) is not None
+
+
+def rays_read_face(
+    geometry: PairGeometry, state: State, range_cm: tuple[float, float]
+) -> tuple[float, float] | None:
+    """The ranges both rays read on the formation's face with the leader at ``state``,
+    or None if either meets another face first, misses, or reads outside ``range_cm``."""
     low, high = range_cm
-    steps = int(reach_rad / step_rad)
-    for k in sorted(range(-steps, steps + 1), key=abs):
-        phi = k * step_rad
-        c, s = math.cos(phi), math.sin(phi)
-        x, y, psi = state
-        turned = (c * x + s * y, -s * x + c * y, psi - phi)  # the leader, seen after it
-        ok = True
-        for ray in geometry.rays:
-            if associate(ray, geometry, turned, margin_cm=0.0) is not geometry.surface:
-                ok = False
-                break
-            hit = ray_hit(ray, geometry.surface, turned)
-            if hit is None or not low <= hit[0] <= high:
-                ok = False
-                break
-        if ok:
-            return phi
-    return None
+    ranges = []
+    for ray in geometry.rays:
+        if associate(ray, geometry, state, margin_cm=0.0) is not geometry.surface:
+            return None
+        hit = ray_hit(ray, geometry.surface, state)
+        if hit is None or not low <= hit[0] <= high:
+            return None
+        ranges.append(hit[0])
+    return ranges[0], ranges[1]
 
 
 def _face_name(geometry: PairGeometry, face: Surface) -> str:

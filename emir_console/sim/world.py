@@ -23,7 +23,7 @@ import numpy as np
 
 from emir_console.controllers.types import REFERENCE_GAP_CM
 from emir_console.robots import robot_colour
-from emir_console.sim.firmware import Firmware
+from emir_console.sim.firmware import OUTPUT_BUFFER_BYTES, Firmware
 from emir_console.sim.model import (
     Pose,
     RobotParams,
@@ -336,8 +336,14 @@ class World:
     def _radio_out(self, robot: _Robot) -> None:
         """Put what the robot has sent by now in flight."""
         sent = robot.firmware.read()
-        if sent:
-            self._from_robot[robot.name].append((self.now_s + self.config.radio_latency_s, sent))
+        if not sent:
+            return
+        flight = self._from_robot[robot.name]
+        flight.append((self.now_s + self.config.radio_latency_s, sent))
+        # A reader that lags gets no more than the firmware itself would keep for it.
+        held = sum(len(data) for _, data in flight)
+        while held > OUTPUT_BUFFER_BYTES and len(flight) > 1:
+            held -= len(flight.popleft()[1])
 
     def commands_received(self, name: str) -> int:
         return self._robot(name).firmware.commands_total
@@ -378,10 +384,10 @@ class World:
             # In flight, by the substep: what has arrived by t reaches the robot at t
             # (its firmware is there already, so no wheel travel goes uncounted).
             for r in robots:
-                self._radio_out(r)
                 flight = self._to_robot[r.name]
                 while flight and flight[0][0] <= t + 1e-12:
                     r.firmware.receive(flight.popleft()[1], t)
+                self._radio_out(r)
         for i in blocked:
             robots[i].firmware.drive.block()
         due = [r for r in robots if t >= r.next_sample_s - 1e-12]
