@@ -673,6 +673,7 @@ class DefaultController:
                 self._recent_pairs = [*self._recent_pairs, readings][-window:]  # type: ignore[list-item]
             else:
                 self._recent_pairs = []
+                self._switch_refused = None  # what it read is gone
             one = [r is not None for r in readings]
             self._one_ray_side = 0.0 if one[0] == one[1] else (1.0 if one[0] else -1.0)
             if flt.initialized:
