@@ -343,6 +343,20 @@ def test_default_switched_back_says_so_when_the_leader_is_not_where_it_was():
     ]
 
 
+def test_default_switching_back_and_forth_before_a_lock_keeps_the_leader():
+    """behind → beside → behind → beside, a step each, no lock in between: the first fix
+    is carried through every switch; back behind, the follower locks on."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5)
+    run_pairs(ctl, [(0, 0)], mode=BESIDE, t0=1.0)
+    run_pairs(ctl, [(0, 0)], t0=1.2)  # behind, nothing read yet
+    last = run_pairs(ctl, [(0, 30)], mode=BESIDE, t0=1.4)[-1]
+    assert (last.speed_pct, last.rotation_pct) == (0, 0)
+    assert "the leader is ahead (47 cm" in last.terms.reason
+    back = run_pairs(ctl, [(17, 17)] * 4, t0=1.6)
+    assert back[-1].terms.state is not ControlState.LEADER_LOST
+
+
 def test_default_switched_back_turns_toward_where_both_tracks_carry_the_leader():
     """Locked on behind, switched to beside, the follower turned 48° right (its azimuth
     counts it), switched back: both tracks carry the last fix, so it turns left,

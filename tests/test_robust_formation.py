@@ -109,11 +109,12 @@ def test_over_a_slow_radio_the_formation_stays_safe(draw) -> None:
     assert truth["gap_error_cm"]["rms"] < 3.0
 
 
-def test_behind_to_beside_and_back_while_driving_finds_the_leader_again() -> None:
+@pytest.mark.parametrize("robots", [("red", "blue"), ("red", "blue", "yellow")])
+def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) -> None:
     """On simulated robots through the real loop: driving behind at Y +40, the operator
-    presses beside, then behind. Beside, the follower (behind its leader) holds still,
-    the leader is held, and a warning says where to place it; back behind, it locks on
-    and drives again, and nothing touches."""
+    presses beside, then behind. Beside, each follower (behind its predecessor) holds
+    still, the leader is held, and a warning says where to place it; back behind, each
+    locks on and drives again, and nothing touches (a pair, and a chain of three)."""
     import functools
 
     from emir_console.control import ControlLoop, LoopConfig, SetFormation
@@ -121,11 +122,11 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again() -> Non
     from emir_console.link import VirtualLink
     from emir_console.sim.world import World, WorldConfig
 
-    world = World(WorldConfig(robots=("red", "blue"), formation="behind", seed=4))
+    world = World(WorldConfig(robots=robots, formation="behind", seed=4))
     clock = lambda: world.now_s  # noqa: E731 - the loop's clock is the world's
     links = [
         VirtualLink(n, functools.partial(world.write, n), functools.partial(world.read, n), clock)
-        for n in ("red", "blue")
+        for n in robots
     ]
     script = [ScriptRow(0, 0, 0), ScriptRow(1, 0, 40), ScriptRow(20, 0, 40)]
     loop = ControlLoop(
@@ -151,15 +152,17 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again() -> Non
                 link.pump()
     loop.stop_all_robots()
     assert world.collisions == 0
-    assert all(s.robots[1].command is None for s in beside[1:])  # held still
+    followers = range(1, len(robots))
+    assert all(s.robots[k].command is None for s in beside[1:] for k in followers)  # held
     # the leader held from the switch's own step on, and again as it switches back
     assert all(s.leader_command == (0, 0) for s in beside + switched_back)
-    told = "blue (on red): switched formation: the leader is ahead"
-    assert any(w.startswith(told) for w in warnings)
-    assert all(s.robots[1].terms.state.value != "leader lost" for s in back)
+    for k in followers:
+        told = f"{robots[k]} (on {robots[k - 1]}): switched formation: the leader is ahead"
+        assert any(w.startswith(told) for w in warnings)
+        assert all(s.robots[k].terms.state.value != "leader lost" for s in back)
+        truth = world.formation_error(robots[k], robots[k - 1], "behind")
+        assert abs(truth.gap_cm - 17.0) < 2.0
     assert all(s.leader_command[0] > 30 for s in back)
-    truth = world.formation_error("blue", "red", "behind")
-    assert abs(truth.gap_cm - 17.0) < 2.0
 
 
 def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:
