@@ -727,11 +727,11 @@ class ControlLoop:
                 else:
                     controller.reset()
             self._governor.reset()
-            # A direct switch holds the leader until each follower has answered in the
-            # new formation (the governor steps the leader first, on the last answers).
+            # A formation (re)started holds the leader until each follower has answered
+            # in it (the governor steps the leader first, on the last answers).
             self._follower_states = (
                 [FollowerState(link.name, speed_scale=0.0) for link in self.links[1:]]
-                if direct
+                if intent.mode is not FormationMode.OFF
                 else []
             )
             self._event(now_s, "info", f"formation {intent.mode}")

@@ -386,6 +386,21 @@ def test_beside_a_follower_with_its_nose_across_the_leaders_path_stops_the_leade
     assert sent.args()[0] > 0
 
 
+def test_a_formation_started_while_driving_holds_the_leader_until_the_followers_answer() -> None:
+    """Formation off, the leader driven at Y 40; then behind: on that step the followers
+    have not answered yet, so the leader is held (it was driven for one step before)."""
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True, governor=True)
+    endpoints[1].distances = (90, 17, 17, 90, 90, 90)
+    stick.y = 40
+    for _ in range(3):
+        snap = tick(clock, links, loop)
+    assert snap.leader_command[0] > 0  # formation off: driven as asked
+    loop.post(SetFormation(FormationMode.BEHIND))
+    snap = tick(clock, links, loop)
+    assert snap.leader_command == (0, 0)
+    assert any("held" in g for g in snap.governor)
+
+
 def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> None:
     """behind → beside: the follower's controller keeps where its leader is and says, as
     a warning naming it, where to place it. Through "off" nothing is kept: the leader
