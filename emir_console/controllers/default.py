@@ -510,9 +510,9 @@ class DefaultController:
         self._one_ray_side = 0.0
         """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
         self._turn = reversing.LeaderTurnScale()
-        self._fix: tuple[State, State, State] | None = None
-        """The newest locked estimate and both tracks' poses it refers to (None: not
-        locked on): what a switch of formation carries over."""
+        self._trusted = False
+        """At the last step the estimate was locked on and not declared lost: then it,
+        with both tracks' poses at its anchor, is what a switch of formation carries."""
         self._switch_fix: tuple[State, State, State] | None = None
         """Switched from the other formation: its last fix, which both tracks carry to
         now, until the first lock in this one (None: not switched)."""
@@ -535,7 +535,10 @@ class DefaultController:
         switched to beside saw nothing on its flank; a stray flank reading sent the
         beside search turning it away, and back behind it could not find its leader
         again, with the leader held (operator check, session 22)."""
-        fix = self._fix if self._fix is not None else self._switch_fix
+        flt = self._filter
+        fix = self._switch_fix
+        if self._trusted and flt is not None and flt.initialized:
+            fix = (flt.state, *self._anchor_poses)
         kept = (self._own, self._leader, self._leader_packet)
         self.reset()
         self._own, self._leader, self._leader_packet = kept
@@ -652,7 +655,7 @@ class DefaultController:
             return self._emit(stopped("no status from the follower yet"), inputs.now_s)
         if inputs.telemetry_age_s > cfg.stale_after_s:
             flt.reset()
-            self._fix = self._switch_fix = None  # the tracks may have missed motion
+            self._trusted, self._switch_fix = False, None  # the tracks may have missed motion
             reason = f"follower status is {inputs.telemetry_age_s:.1f} s old"
             return self._emit(stopped(reason, leader_speed_scale=0.0), inputs.now_s)
         if t_f is not None:
@@ -698,12 +701,7 @@ class DefaultController:
                     self._lost_since_s = None
                     self._switch_fix = None
         lost_reason = self._lost_reason(inputs.now_s)
-        # What a switch of formation carries over: the newest estimate not declared lost.
-        self._fix = (
-            (flt.state, *self._anchor_poses)
-            if flt.initialized and lost_reason is None and self._anchor_s is not None
-            else None
-        )
+        self._trusted = flt.initialized and lost_reason is None and self._anchor_s is not None
         too_near = self._too_near(tel, inputs.mode)
         if too_near is not None and (lost_reason is not None or not flt.initialized):
             return self._emit(too_near, inputs.now_s)
@@ -807,7 +805,6 @@ class DefaultController:
                 self._valid_pairs = 0
                 self._recent_pairs = []
             flt.reset()
-            self._fix = None
         if self._switch_fix is not None:
             return self._search_after_switch(now_s, tel)
         if cfg.single_ray_search and self._one_ray_side != 0.0:
@@ -829,13 +826,20 @@ class DefaultController:
             reason += "; search timed out"
         elif searching:
             reason += "; searching " + ("left" if rotation > 0 else "right")
+        return self._search_turn(rotation, reason, now_s, tel)
+
+    def _search_turn(
+        self, rotation: int, reason: str, now_s: float, tel: Telemetry
+    ) -> FollowerCommand:
+        """A search's turn on the spot, or, behind, a straight back-off first when a front
+        ranger reads the leader too near to turn."""
         speed = 0
         if rotation and self._mode is FormationMode.BEHIND and self._too_near_to_turn(tel):
             # The search turn would swing a front corner into the leader, and the guard
             # vetoes it: the follower would wait, and hold its leader, for ever
             # (robustness seed 1, draw 76: started 11 cm off the leader's corner, the
             # leader never moved). Back straight off first; the search starts afresh.
-            speed, rotation = -cfg.escape_speed_pct, 0
+            speed, rotation = -self.config.escape_speed_pct, 0
             self._lost_since_s = now_s
             reason += "; backing off to turn"
         return _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason)
@@ -893,13 +897,7 @@ class DefaultController:
         notice = None
         if stuck and not self._switch_told:
             notice, self._switch_told = f"{reason} (the leader is held)", True
-        speed = 0
-        if rotation and self._mode is FormationMode.BEHIND and self._too_near_to_turn(tel):
-            speed, rotation = -cfg.escape_speed_pct, 0
-            self._lost_since_s = now_s  # the search's time starts afresh, as in _search
-            reason += "; backing off to turn"
-        command = _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason)
-        return replace(command, notice=notice)
+        return replace(self._search_turn(rotation, reason, now_s, tel), notice=notice)
 
     def _fits_switch_fix(self, s1_cm: float, s2_cm: float, t_s: float) -> bool:
         """Both rays read what the carried leader would give them, within

@@ -198,12 +198,12 @@ def turn_to_face(
     rear); from beside, no turn shows the front pair the rear plate.
     """
     steps = int(max(reach_rad, 0.0) / step_rad)
-    seen = [
+    seen = {
         k for k in range(-steps, steps + 1) if _sees_face(geometry, state, k * step_rad, range_cm)
-    ]
+    }
     if not seen:
         return None
-    nearest = min(seen, key=abs)
+    nearest = min(seen, key=lambda k: (abs(k), k))  # a tie: the right turn, as before
     low = high = nearest
     while low - 1 in seen:
         low -= 1
