@@ -478,8 +478,10 @@ class ControlLoop:
                     )  # fmt: skip
                     drive_cmd = (bounded, drive_cmd[1])
                 check = self._guarded(
-                    k, now_s, telemetry, fresh, drive_cmd, pair, (overtake,) if overtake else ()
-                )
+                    k, now_s, telemetry, fresh, drive_cmd,
+                    None if result.moving_to_place else pair,
+                    (overtake,) if overtake else (),
+                )  # fmt: skip
                 held = "; ".join(check.actions) if check.holds_formation else None
                 states.append(
                     FollowerState(

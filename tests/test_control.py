@@ -20,7 +20,7 @@ from emir_console.control import (
     StopAll,
     TurnOff,
 )
-from emir_console.formation import FormationMode
+from emir_console.formation import DefaultConfig, FormationMode
 from emir_console.joystick import JoystickReading, KeyboardJoystick
 from emir_console.link import VirtualLink
 
@@ -80,7 +80,7 @@ class StickAt:
         return JoystickReading(self.x, self.y, self.name)
 
 
-def rig(n: int = 2, **config):
+def rig(n: int = 2, controller_configs: dict[str, object] | None = None, **config):
     clock = Clock()
     endpoints = [Endpoint() for _ in range(n)]
     names = ["red", "blue", "yellow"][:n]
@@ -88,7 +88,9 @@ def rig(n: int = 2, **config):
         VirtualLink(name, e.write, e.read, clock) for name, e in zip(names, endpoints, strict=True)
     ]
     stick = StickAt()
-    loop = ControlLoop(links, stick, LoopConfig(**config), clock=clock)
+    loop = ControlLoop(
+        links, stick, LoopConfig(**config), clock=clock, controller_configs=controller_configs
+    )
     return clock, endpoints, links, stick, loop
 
 
@@ -402,12 +404,13 @@ def test_a_formation_started_while_driving_holds_the_leader_until_the_followers_
 
 
 def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> None:
-    """behind → beside: the follower's controller keeps where its leader is and says, as
-    a warning naming it, where to place it. Through "off" nothing is kept: the leader
-    drove unwatched."""
+    """behind → beside: the follower's controller keeps where its leader is and drives to
+    the leader's left, the leader held (or, with the move off, says as a warning naming
+    it where to place it). Through "off" nothing is kept: the leader drove unwatched."""
 
-    def switched(via_off: bool):
-        clock, endpoints, links, _stick, loop = rig(2, start_armed=True)
+    def switched(via_off: bool, move: bool = False):
+        configs = {} if move else {"default": DefaultConfig(move_after_switch=False)}
+        clock, endpoints, links, _stick, loop = rig(2, start_armed=True, controller_configs=configs)
         endpoints[1].distances = (90, 17, 17, 90, 90, 90)  # on the plate, behind; nothing else
         loop.post(SetFormation(FormationMode.BEHIND))
         for _ in range(5):
@@ -429,6 +432,12 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
     follower, events = switched(via_off=True)
     assert follower.command is None
     assert follower.terms.reason == "leader not in view of both sensors"
+    assert not any(e.startswith("blue ") for e in events)
+    # As shipped: it turns on the spot to drive out to the leader's left, the leader
+    # held, past the guard (its blind timers do not bound a planned move).
+    follower, events = switched(via_off=False, move=True)
+    assert follower.command == (0, 15)
+    assert follower.terms.reason.startswith("switched formation: moving on its left, leg 1")
     assert not any(e.startswith("blue ") for e in events)
 
 

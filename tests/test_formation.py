@@ -285,10 +285,11 @@ def turned_status(s1: int, s2: int, mode: FormationMode, azimuth_deg: float) -> 
 
 
 def test_default_switched_formation_holds_where_no_turn_can_show_the_leader():
-    """Locked on behind, then switched to beside: the leader is ahead, and no turn on
-    the spot shows its left side to the right-side pair. The follower holds still (a
-    stray flank reading is not chased) and says, once, where to place it."""
-    ctl = DefaultController()
+    """Locked on behind, then switched to beside, with the move to the new place off:
+    the leader is ahead, and no turn on the spot shows its left side to the right-side
+    pair. The follower holds still (a stray flank reading is not chased) and says,
+    once, where to place it."""
+    ctl = DefaultController(DefaultConfig(move_after_switch=False))
     run_pairs(ctl, [(17, 17)] * 5)
     beside = run_pairs(ctl, [(0, 0), (0, 30), (0, 0), (0, 0)], mode=BESIDE, t0=1.0)
     assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in beside)
@@ -299,7 +300,7 @@ def test_default_switched_formation_holds_where_no_turn_can_show_the_leader():
     assert "ahead" in notices[0] and "place this follower on its left" in notices[0]
     # Riding beside, switched to behind: the leader is on the right, its rear plate
     # out of reach of the front pair.
-    ctl = DefaultController()
+    ctl = DefaultController(DefaultConfig(move_after_switch=False))
     run_pairs(ctl, [(17, 17)] * 5, mode=BESIDE)
     behind = run_pairs(ctl, [(0, 0), (40, 0), (0, 0)], t0=1.0)
     assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in behind)
@@ -329,8 +330,9 @@ def test_default_switched_formation_does_not_start_on_what_is_not_the_leader():
 def test_default_switched_back_says_so_when_the_leader_is_not_where_it_was():
     """Switched back to behind with the leader in view by the tracks, but the rays read
     nothing (the leader was carried away): after the search's time it says so, once,
-    and holds; it never turns or drives."""
-    ctl = DefaultController()
+    and holds; it never turns or drives. (The move to beside is off: on it, the
+    follower would have turned away before the switch back.)"""
+    ctl = DefaultController(DefaultConfig(move_after_switch=False))
     run_pairs(ctl, [(17, 17)] * 5)
     run_pairs(ctl, [(0, 0)] * 3, mode=BESIDE, t0=1.0)
     cmds = run_pairs(ctl, [(0, 0)] * 30, t0=1.6)
@@ -345,8 +347,9 @@ def test_default_switched_back_says_so_when_the_leader_is_not_where_it_was():
 
 def test_default_switching_back_and_forth_before_a_lock_keeps_the_leader():
     """behind → beside → behind → beside, a step each, no lock in between: the first fix
-    is carried through every switch; back behind, the follower locks on."""
-    ctl = DefaultController()
+    is carried through every switch; back behind, the follower locks on. (With the
+    move to the new place off: its subject is what a switch carries.)"""
+    ctl = DefaultController(DefaultConfig(move_after_switch=False))
     run_pairs(ctl, [(17, 17)] * 5)
     run_pairs(ctl, [(0, 0)], mode=BESIDE, t0=1.0)
     run_pairs(ctl, [(0, 0)], t0=1.2)  # behind, nothing read yet
@@ -889,3 +892,29 @@ def test_the_pair_bias_prior_follows_the_rangers_calibration():
     # is narrower than behind's (a wider one let the bias soak up the edges' corrections)
     assert bias_sigma(BESIDE, True) == config.calibrated_beside_noise.pair_bias_sigma_cm == 0.5
     assert bias_sigma(BESIDE, False) == config.beside_noise.pair_bias_sigma_cm == 1.0
+
+
+def test_default_switched_formation_moves_to_the_new_place_or_says_why_not():
+    """Locked on behind, switched to beside: the follower starts the move to the leader's
+    left (a left turn on the spot, the leader held, the guard's blind timers off for
+    it); a plan whose path would not keep the bodies clear is refused, and the
+    warning says so, once."""
+    from emir_console.controllers.transition import MoveConfig
+
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5)
+    cmds = run_pairs(ctl, [(0, 0)] * 3, mode=BESIDE, t0=1.0)
+    assert all((c.speed_pct, c.rotation_pct) == (0, 15) for c in cmds)
+    assert all(c.moving_to_place and c.leader_speed_scale == 0.0 for c in cmds)
+    assert not any(c.notice for c in cmds)
+    wary = DefaultController(DefaultConfig(move=MoveConfig(clearance_cm=40.0)))
+    run_pairs(wary, [(17, 17)] * 5)
+    cmds = run_pairs(wary, [(0, 0)] * 3, mode=BESIDE, t0=1.0)
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in cmds)
+    assert not any(c.moving_to_place for c in cmds)
+    notices = [c.notice for c in cmds if c.notice]
+    assert notices == [
+        "switched formation: the leader is ahead (47 cm centre to centre), no path on its"
+        " left keeps clear of it: place this follower on its left, then select beside"
+        " again (the leader is held)"
+    ]

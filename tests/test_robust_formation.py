@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from emir_console.formation import FormationMode
+from emir_console.formation import DefaultConfig, FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import LeaderMapping, load_script
 from emir_console.sim.variation import vary_params
@@ -112,9 +112,10 @@ def test_over_a_slow_radio_the_formation_stays_safe(draw) -> None:
 @pytest.mark.parametrize("robots", [("red", "blue"), ("red", "blue", "yellow")])
 def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) -> None:
     """On simulated robots through the real loop: driving behind at Y +40, the operator
-    presses beside, then behind. Beside, each follower (behind its predecessor) holds
-    still, the leader is held, and a warning says where to place it; back behind, each
-    locks on and drives again, and nothing touches (a pair, and a chain of three)."""
+    presses beside, then behind, with the move to the new place off. Beside, each
+    follower (behind its predecessor) holds still, the leader is held, and a warning
+    says where to place it; back behind, each locks on and drives again, and nothing
+    touches (a pair, and a chain of three)."""
     import functools
 
     from emir_console.control import ControlLoop, LoopConfig, SetFormation
@@ -134,6 +135,7 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) 
         ScriptedJoystick(script),
         LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
         clock=clock,
+        controller_configs={"default": DefaultConfig(move_after_switch=False)},
     )
     beside, switched_back, back, warnings = [], [], [], []
     for step in range(90):  # 18 s at 5 Hz
@@ -163,6 +165,100 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) 
         truth = world.formation_error(robots[k], robots[k - 1], "behind")
         assert abs(truth.gap_cm - 17.0) < 2.0
     assert all(s.leader_command[0] > 30 for s in back)
+
+
+def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int = 4):
+    """Simulated robots driven behind at Y +40 through the real loop; at each step of
+    ``switches`` the operator selects that formation. Returns the world, the snapshots
+    and the warnings."""
+    import functools
+
+    from emir_console.control import ControlLoop, LoopConfig, SetFormation
+    from emir_console.joystick import ScriptedJoystick, ScriptRow
+    from emir_console.link import VirtualLink
+    from emir_console.sim.world import World, WorldConfig
+
+    world = World(WorldConfig(robots=robots, formation="behind", seed=seed))
+    clock = lambda: world.now_s  # noqa: E731 - the loop's clock is the world's
+    links = [
+        VirtualLink(n, functools.partial(world.write, n), functools.partial(world.read, n), clock)
+        for n in robots
+    ]
+    script = [ScriptRow(0, 0, 0), ScriptRow(1, 0, 40), ScriptRow(steps / 5, 0, 40)]
+    loop = ControlLoop(
+        links,
+        ScriptedJoystick(script),
+        LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
+        clock=clock,
+    )
+    snaps, warnings = [], []
+    for step in range(steps):
+        if step in switches:
+            loop.post(SetFormation(switches[step]))
+        snap = loop.step(world.now_s)
+        snaps.append(snap)
+        warnings += [e.message for e in snap.events if e.level == "warning"]
+        for _ in range(20):
+            world.step(0.01)
+            for link in links:
+                link.pump()
+    loop.stop_all_robots()
+    return world, snaps, warnings
+
+
+def _moving(snap, k: int) -> bool:
+    terms = snap.robots[k].terms
+    return terms is not None and terms.reason.startswith("switched formation: moving")
+
+
+def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:
+    """Driving behind at Y +40, the operator presses beside: the follower drives itself
+    to the leader's left (out sideways, then forward along the flank), the leader held
+    all the while, and locks on there; the leader drives again. Then behind: it backs
+    along the flank, crosses behind the leader, turns to its heading and locks on.
+    Nothing touches, and nothing needs the operator (no warning)."""
+    robots = ("red", "blue")
+    world, snaps, warnings = _switching(
+        robots, {25: FormationMode.BESIDE, 200: FormationMode.BEHIND}, 380
+    )
+    assert world.collisions == 0
+    assert not any(w.startswith("blue ") for w in warnings)
+    for start, formation in ((25, "beside"), (200, "behind")):
+        run = snaps[start : start + 175]
+        moving = [s for s in run if _moving(s, 1)]
+        assert len(moving) > 25  # it drove (5 s and more), not merely turned
+        assert all(s.leader_command == (0, 0) for s in moving)
+        assert any(s.robots[1].command and s.robots[1].command[0] > 0 for s in moving)
+        locked = [k for k, s in enumerate(run) if s.robots[1].terms.state.value == "tracking"]
+        assert locked, f"never locked on {formation}"
+        after = run[locked[0] :]
+        assert max(s.leader_command[0] for s in after) >= 35  # the leader released
+        assert not any(_moving(s, 1) for s in after)
+        assert run[-1].robots[1].terms.state.value != "leader lost"
+    truth = world.formation_error("blue", "red", "behind")
+    assert abs(truth.gap_cm - 17.0) < 3.0 and abs(truth.lateral_cm) < 5.0
+
+
+def test_a_chain_of_three_moves_to_beside_one_after_the_other() -> None:
+    """A chain of three, switched to beside while driving: the first follower drives to
+    its leader's left while the second waits behind it, then the second follows to the
+    first's left; each locks on, nothing touches, the leader held until both are in
+    place."""
+    robots = ("red", "blue", "yellow")
+    world, snaps, warnings = _switching(robots, {25: FormationMode.BESIDE}, 360)
+    assert world.collisions == 0
+    assert not any(w.startswith(("blue ", "yellow ")) for w in warnings)
+    first = [k for k, s in enumerate(snaps) if _moving(s, 1)]
+    second = [k for k, s in enumerate(snaps) if _moving(s, 2)]
+    assert first and second and second[0] > first[-1]  # one after the other
+    waits = "switched formation: waiting for the robot ahead to reach its place"
+    assert any(snaps[k].robots[2].terms.reason == waits for k in range(first[0], first[-1]))
+    assert all(snaps[k].leader_command == (0, 0) for k in range(26, second[-1]))
+    for k in (1, 2):
+        assert snaps[-1].robots[k].terms.state.value != "leader lost"
+        truth = world.formation_error(robots[k], robots[k - 1], "beside")
+        assert abs(truth.gap_cm - 17.0) < 3.0
+    assert max(s.leader_command[0] for s in snaps[second[-1] :]) >= 35
 
 
 def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:

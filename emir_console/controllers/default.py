@@ -34,6 +34,7 @@ from emir_console.controllers.reversing import (
     reverse_heading_reference,
     reverse_rotation,
 )
+from emir_console.controllers.transition import Move, MoveConfig, plan_move
 from emir_console.controllers.types import (
     REFERENCE_GAP_CM,
     ROBOT_LENGTH_CM,
@@ -316,6 +317,16 @@ class DefaultConfig:
     switch_fit_cm: float = 10.0
     """After a switch, a start pair must read within this of what the carried leader
     would give each ray (odometry over a switch errs by a few cm; a wall does not fit)."""
+    move_after_switch: bool = True
+    """After a switch that no turn on the spot can answer (behind ↔ beside), drive the
+    follower to the new formation's place on both tracks, the leader held
+    (``transition.py``); off: hold still and tell the operator where to place it."""
+    move: MoveConfig = field(default_factory=MoveConfig)
+    chain_move_wait_s: float = 1.0
+    """In a chain, a follower starts its move only once its predecessor (a follower,
+    moving to its own place first) has stood still this long…"""
+    chain_still_pct: int = 5
+    """…its commands no larger than this (locked on, it corrects by a few %)."""
     search_clear_rangers: tuple[int, ...] = _GUARD.front
     """Behind, the front rangers (aa, bb, cc: the guard's ``front``) that must read clear
     of the leader before the search turns: turning, the front corners swing…"""
@@ -524,6 +535,14 @@ class DefaultController:
         """After a switch, a start pair that did not fit where the leader is (s1, s2)."""
         self._switch_waiting_since_s: float | None = None
         """After a switch, since when the rays should see the leader but do not."""
+        self._move: Move | None = None
+        """After a switch: the move to the new formation's place, under way."""
+        self._moved = False
+        """After a switch, the move was made (or given up): it is not planned again."""
+        self._move_refused = False
+        """After a switch, the move's path would not have kept the bodies clear."""
+        self._predecessor_moved_s: float | None = None
+        """When the predecessor was last commanded to move (a chain waits on it)."""
 
     def switch_formation(self) -> None:
         """The operator switched formation with the robots stepped all along: start the
@@ -649,6 +668,13 @@ class DefaultController:
         flt = self._filter
         assert flt is not None
         self._leader.command(inputs.leader_command, inputs.now_s)
+        if not inputs.follows_a_follower:
+            self._predecessor_moved_s = None
+        elif (
+            max(map(abs, inputs.leader_command)) > cfg.chain_still_pct
+            or self._predecessor_moved_s is None
+        ):
+            self._predecessor_moved_s = inputs.now_s  # (a switch counts as its moving)
         t_f = self._track_robots(inputs)
         tel = inputs.telemetry
         if tel is None:
@@ -656,6 +682,7 @@ class DefaultController:
         if inputs.telemetry_age_s > cfg.stale_after_s:
             flt.reset()
             self._trusted, self._switch_fix = False, None  # the tracks may have missed motion
+            self._move = None
             reason = f"follower status is {inputs.telemetry_age_s:.1f} s old"
             return self._emit(stopped(reason, leader_speed_scale=0.0), inputs.now_s)
         if t_f is not None:
@@ -862,6 +889,17 @@ class DefaultController:
         ranges = (cfg.range_min_cm, cfg.range_max_cm)
         turn = turn_to_face(flt.geometry, leader, reach_rad, ranges)
         rotation, stuck = 0, False
+        if self._move is not None:
+            fits = self._valid_pairs > 0 and self._switch_refused is None
+            if fits and self._fits_switch_fix(*self._recent_pairs[-1], now_s):
+                # The new pair reads the leader where it should: hold still to lock on
+                # (the move goes on if the start pair then does not fit).
+                reason = "switched formation: the leader in view; holding still to lock on"
+                return _without_estimate(0, 0, ControlState.LEADER_LOST, reason)
+            # What the pair reads on the way (the leader's rear plate, turning out from
+            # behind it; its corner, turning in) is not where the new formation sees it.
+            self._switch_refused = None
+            return self._moving(leader, now_s, tel)
         if self._switch_refused is not None:
             s1, s2 = self._switch_refused
             where = self._where(leader)
@@ -872,6 +910,16 @@ class DefaultController:
             stuck = True
         elif self._valid_pairs > 0:
             reason = "switched formation: acquiring the leader; holding still"
+        elif turn is None and self._move_waits(now_s):
+            reason = "switched formation: waiting for the robot ahead to reach its place"
+        elif turn is None and self._plannable(leader, now_s):
+            return self._moving(leader, now_s, tel)
+        elif turn is None and self._move_refused:
+            reason = (
+                f"switched formation: {self._where(leader)}, no path {place} keeps clear"
+                f" of it: {again}"
+            )
+            stuck = True
         elif turn is not None and abs(turn) > math.radians(cfg.switch_aim_deg):
             self._switch_waiting_since_s = None
             rotation = cfg.search_rotation_pct if turn > 0 else -cfg.search_rotation_pct
@@ -898,6 +946,62 @@ class DefaultController:
         if stuck and not self._switch_told:
             notice, self._switch_told = f"{reason} (the leader is held)", True
         return replace(self._search_turn(rotation, reason, now_s, tel), notice=notice)
+
+    def _move_waits(self, now_s: float) -> bool:
+        """A move to the new place is due, but this follower's predecessor is a follower
+        that moved within ``chain_move_wait_s``: it goes to its own place first."""
+        cfg, moved_s = self.config, self._predecessor_moved_s
+        due = cfg.move_after_switch and not self._moved and self._move is None
+        return due and moved_s is not None and now_s - moved_s < cfg.chain_move_wait_s
+
+    def _plannable(self, leader: State, now_s: float) -> bool:
+        """Start the move to the new formation's place, if one is allowed and clear.
+        Plans once: a move that ended or gave up is not planned again, nor one whose
+        legs would not keep the bodies clear."""
+        cfg = self.config
+        if not cfg.move_after_switch or self._moved:
+            return False
+        assert self._filter is not None
+        self._move = plan_move(
+            inverse(leader),
+            self._filter.geometry.reference,
+            self._mode is FormationMode.BESIDE,
+            cfg.robot_length_cm,
+            cfg.robot_width_cm,
+            now_s,
+            cfg.move,
+        )
+        self._moved = self._move_refused = self._move is None
+        return self._move is not None
+
+    def _moving(self, leader: State, now_s: float, tel: Telemetry) -> FollowerCommand:
+        """A step of the move to the new formation's place (the leader held): its legs
+        on both tracks, the guard's stop, slow and turn rules under it."""
+        move = self._move
+        assert move is not None
+        place = self._placement()
+        if move.timed_out(now_s):
+            self._move, self._moved = None, True
+            reason = (
+                f"switched formation: could not drive {place} in {move.config.timeout_s:.0f} s"
+                f" ({self._where(leader)}): place this follower {place}, then select"
+                f" {self._mode} again"
+            )
+            notice = None
+            if not self._switch_told:
+                notice, self._switch_told = f"{reason} (the leader is held)", True
+            return replace(_without_estimate(0, 0, ControlState.LEADER_LOST, reason), notice=notice)
+        step = move.step(inverse(leader))
+        if step is None:
+            self._move, self._moved = None, True
+            reason = f"switched formation: {place}; looking for the leader"
+            return _without_estimate(0, 0, ControlState.LEADER_LOST, reason)
+        speed, rotation, doing = step
+        reason = f"switched formation: moving {place}, {doing}"
+        return replace(
+            _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason),
+            moving_to_place=True,
+        )
 
     def _fits_switch_fix(self, s1_cm: float, s2_cm: float, t_s: float) -> bool:
         """Both rays read what the carried leader would give them, within

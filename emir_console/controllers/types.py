@@ -170,6 +170,10 @@ class FollowerCommand:
     """Something the operator must act on, said once (the loop raises it as a warning
     event with the follower's name): e.g. after a switch of formation, where to place
     the follower."""
+    moving_to_place: bool = False
+    """A planned move to the formation's place with the leader held (after a switch):
+    not following on prediction, so the guard's blind timers, which bound that, do not
+    apply to it; its stop, slow and turn rules do."""
 
 
 class Controller(Protocol):
