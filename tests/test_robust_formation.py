@@ -112,10 +112,10 @@ def test_over_a_slow_radio_the_formation_stays_safe(draw) -> None:
 @pytest.mark.parametrize("robots", [("red", "blue"), ("red", "blue", "yellow")])
 def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) -> None:
     """On simulated robots through the real loop: driving behind at Y +40, the operator
-    presses beside, then behind, with the move to the new place off. Beside, each
-    follower (behind its predecessor) holds still, the leader is held, and a warning
-    says where to place it; back behind, each locks on and drives again, and nothing
-    touches (a pair, and a chain of three)."""
+    presses beside, then behind: a pair with the move to the new place off, a chain of
+    three as shipped (a chain does not move). Beside, each follower (behind its
+    predecessor) holds still, the leader is held, and a warning says where to place
+    it; back behind, each locks on and drives again, and nothing touches."""
     import functools
 
     from emir_console.control import ControlLoop, LoopConfig, SetFormation
@@ -135,7 +135,9 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) 
         ScriptedJoystick(script),
         LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
         clock=clock,
-        controller_configs={"default": DefaultConfig(move_after_switch=False)},
+        controller_configs=(
+            {"default": DefaultConfig(move_after_switch=False)} if len(robots) == 2 else {}
+        ),
     )
     beside, switched_back, back, warnings = [], [], [], []
     for step in range(90):  # 18 s at 5 Hz
@@ -167,10 +169,10 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) 
     assert all(s.leader_command[0] > 30 for s in back)
 
 
-def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int = 4):
+def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int = 4, config=None):
     """Simulated robots driven behind at Y +40 through the real loop; at each step of
-    ``switches`` the operator selects that formation. Returns the world, the snapshots
-    and the warnings."""
+    ``switches`` the operator selects that formation (``config``: the default
+    controller's). Returns the world, the snapshots and the warnings."""
     import functools
 
     from emir_console.control import ControlLoop, LoopConfig, SetFormation
@@ -190,6 +192,7 @@ def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int
         ScriptedJoystick(script),
         LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
         clock=clock,
+        controller_configs={} if config is None else {"default": config},
     )
     snaps, warnings = [], []
     for step in range(steps):
@@ -240,12 +243,13 @@ def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:
 
 
 def test_a_chain_of_three_moves_to_beside_one_after_the_other() -> None:
-    """A chain of three, switched to beside while driving: the first follower drives to
-    its leader's left while the second waits behind it, then the second follows to the
-    first's left; each locks on, nothing touches, the leader held until both are in
-    place."""
+    """A chain of three with the moves in chains on (off as shipped), switched to beside
+    while driving: the first follower drives to its leader's left while the second
+    waits behind it, then the second follows to the first's left; each locks on,
+    nothing touches, the leader held until both are in place."""
     robots = ("red", "blue", "yellow")
-    world, snaps, warnings = _switching(robots, {25: FormationMode.BESIDE}, 360)
+    chains = DefaultConfig(move_in_chains=True)
+    world, snaps, warnings = _switching(robots, {25: FormationMode.BESIDE}, 360, config=chains)
     assert world.collisions == 0
     assert not any(w.startswith(("blue ", "yellow ")) for w in warnings)
     first = [k for k, s in enumerate(snaps) if _moving(s, 1)]

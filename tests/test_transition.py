@@ -39,10 +39,16 @@ def test_to_behind_backs_along_the_flank_then_crosses_behind() -> None:
     assert legs == (Leg(-55.0, 42.0, reverse=True), Leg(-55.0, 0.0, reverse=False))
 
 
-def test_to_behind_ends_short_of_the_gap_so_the_last_turn_clears_the_plate() -> None:
+def test_the_moves_end_with_room_to_spare_and_following_closes_the_gap() -> None:
+    # To behind, short of the gap: the last turn's corner clears the plate.
     move = plan_move(AT_BESIDE, BEHIND, False, LENGTH, WIDTH, 0.0)
     assert move is not None
     assert move.goal == pytest.approx((-47.0 - MoveConfig().behind_room_cm, 0.0, 0.0))
+    # To beside, wider than the gap: the forward leg's drift does not reach the flank.
+    move = plan_move(AT_BEHIND, BESIDE, True, LENGTH, WIDTH, 0.0)
+    assert move is not None
+    assert move.goal == pytest.approx((0.0, 42.0 + MoveConfig().beside_room_cm, 0.0))
+    assert move.legs == (Leg(-47.0, 50.0, reverse=False), Leg(0.0, 50.0, reverse=False))
 
 
 def test_a_plan_through_the_leader_is_refused() -> None:

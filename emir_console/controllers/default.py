@@ -316,15 +316,30 @@ class DefaultConfig:
     of the turns that show the new pair its face."""
     switch_fit_cm: float = 10.0
     """After a switch, a start pair must read within this of what the carried leader
-    would give each ray (odometry over a switch errs by a few cm; a wall does not fit)."""
+    would give each ray (odometry over a switch errs by a few cm; a wall does not fit)…"""
+    switch_move_fit_cm: float = 15.0
+    """…and after a move to the new place (a metre of dead reckoning), within this."""
+    switch_move_near_cm: float = 45.0
+    """After a move, one ray reading within this (and its partner nothing) is taken as
+    the leader's face with the other ray just off it: the follower turns toward it."""
     move_after_switch: bool = True
     """After a switch that no turn on the spot can answer (behind ↔ beside), drive the
     follower to the new formation's place on both tracks, the leader held
     (``transition.py``); off: hold still and tell the operator where to place it."""
     move: MoveConfig = field(default_factory=MoveConfig)
+    move_in_chains: bool = False
+    """Move in a chain of three or more too (one follower after the other; below).
+    Off, only a pair's follower moves; in a chain each holds and tells. On the
+    simulator's varied plants (``benchmarks/switch.py --chains``) dead reckoning
+    through two moves (the predecessor's and its own) erred by 10–20 cm, a second
+    follower drove into the first, and a first follower drove out sideways into the
+    second, standing where an earlier switch had left it: the plan knows only the
+    predecessor, and the left side has no ranger."""
     chain_move_wait_s: float = 1.0
     """In a chain, a follower starts its move only once its predecessor (a follower,
-    moving to its own place first) has stood still this long…"""
+    moving to its own place first) has followed its own leader, still, this long: a
+    predecessor that did not reach its place is no place to move beside (benchmarks/
+    switch.py, draw 20: the second follower drove into the first)…"""
     chain_still_pct: int = 5
     """…its commands no larger than this (locked on, it corrects by a few %)."""
     search_clear_rangers: tuple[int, ...] = _GUARD.front
@@ -541,6 +556,8 @@ class DefaultController:
         """After a switch, the move was made (or given up): it is not planned again."""
         self._move_refused = False
         """After a switch, the move's path would not have kept the bodies clear."""
+        self._follows_a_follower = False
+        self._successors = 0
         self._predecessor_moved_s: float | None = None
         """When the predecessor was last commanded to move (a chain waits on it)."""
 
@@ -668,13 +685,17 @@ class DefaultController:
         flt = self._filter
         assert flt is not None
         self._leader.command(inputs.leader_command, inputs.now_s)
+        self._follows_a_follower = inputs.follows_a_follower
+        self._successors = inputs.successors
         if not inputs.follows_a_follower:
             self._predecessor_moved_s = None
         elif (
             max(map(abs, inputs.leader_command)) > cfg.chain_still_pct
             or self._predecessor_moved_s is None
+            or not inputs.predecessor_locked
         ):
-            self._predecessor_moved_s = inputs.now_s  # (a switch counts as its moving)
+            # (a switch counts as its moving; so does not yet holding its own place)
+            self._predecessor_moved_s = inputs.now_s
         t_f = self._track_robots(inputs)
         tel = inputs.telemetry
         if tel is None:
@@ -931,6 +952,13 @@ class DefaultController:
                 self._switch_waiting_since_s = now_s
             waited_s = now_s - self._switch_waiting_since_s
             reason = "switched formation: the leader should be in view; waiting for both rays"
+            side = self._one_ray_after_move(tel)
+            if side and waited_s < cfg.search_time_s:
+                # A metre of dead reckoning left one ray off the face: turn toward the
+                # ray that sees it (behind: the left ray, turn left; beside: the front
+                # ray, turn left, swinging the pair's boresight forward).
+                rotation = round(side * cfg.move.slow_turn_pct)
+                reason = "switched formation: one ray on the leader; turning toward it"
             if waited_s >= cfg.search_time_s:
                 reason = (
                     f"switched formation: the rays do not find the leader where it was: {again}"
@@ -947,11 +975,16 @@ class DefaultController:
             notice, self._switch_told = f"{reason} (the leader is held)", True
         return replace(self._search_turn(rotation, reason, now_s, tel), notice=notice)
 
+    def _may_move(self) -> bool:
+        cfg = self.config
+        pair = not self._follows_a_follower and self._successors == 0
+        return cfg.move_after_switch and (cfg.move_in_chains or pair)
+
     def _move_waits(self, now_s: float) -> bool:
         """A move to the new place is due, but this follower's predecessor is a follower
         that moved within ``chain_move_wait_s``: it goes to its own place first."""
         cfg, moved_s = self.config, self._predecessor_moved_s
-        due = cfg.move_after_switch and not self._moved and self._move is None
+        due = self._may_move() and not self._moved and self._move is None
         return due and moved_s is not None and now_s - moved_s < cfg.chain_move_wait_s
 
     def _plannable(self, leader: State, now_s: float) -> bool:
@@ -959,7 +992,7 @@ class DefaultController:
         Plans once: a move that ended or gave up is not planned again, nor one whose
         legs would not keep the bodies clear."""
         cfg = self.config
-        if not cfg.move_after_switch or self._moved:
+        if not self._may_move() or self._moved:
             return False
         assert self._filter is not None
         self._move = plan_move(
@@ -1003,6 +1036,20 @@ class DefaultController:
             moving_to_place=True,
         )
 
+    def _one_ray_after_move(self, tel: Telemetry) -> float:
+        """After a move to the new place, +1 if only the pair's left (behind) or front
+        (beside) ray reads something within ``switch_move_near_cm``, −1 for the other
+        ray alone, else 0 (no move made, both rays or neither)."""
+        if not self._moved or self._move_refused or self._mode is None:
+            return 0.0
+        s1, s2 = self._readings(tel, self._mode)
+        near = self.config.switch_move_near_cm
+        if s1 is not None and s2 is None and s1 <= near:
+            return 1.0
+        if s2 is not None and s1 is None and s2 <= near:
+            return -1.0
+        return 0.0
+
     def _fits_switch_fix(self, s1_cm: float, s2_cm: float, t_s: float) -> bool:
         """Both rays read what the carried leader would give them, within
         ``switch_fit_cm`` (after a switch, a start must be the leader)."""
@@ -1012,9 +1059,9 @@ class DefaultController:
         expected = rays_read_face(self._filter.geometry, leader, (0.0, math.inf))
         if expected is None:
             return False
-        return all(
-            abs(r - e) <= cfg.switch_fit_cm for r, e in zip((s1_cm, s2_cm), expected, strict=True)
-        )
+        moving = self._move is not None or (self._moved and not self._move_refused)
+        fit = cfg.switch_move_fit_cm if moving else cfg.switch_fit_cm
+        return all(abs(r - e) <= fit for r, e in zip((s1_cm, s2_cm), expected, strict=True))
 
     def _carried_fix(self, fix: tuple[State, State, State], t_s: float) -> State:
         """A fix's leader pose, moved to ``t_s`` by both tracks."""

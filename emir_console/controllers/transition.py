@@ -56,6 +56,12 @@ class MoveConfig:
     last turn on the spot swings the front corner toward the plate, and at 17 cm it
     passes 11.5 cm from it, inside the guard's corner veto. The rangers then see the
     plate at about 25 cm, and following closes the gap."""
+    beside_room_cm: float = 8.0
+    """To beside, the forward leg runs this much wider than the formation's side gap:
+    on varied plants the two legs' dead reckoning ended up to 13 cm off (an unseen
+    tyre mismatch curves a leg by 6°), and at 17 cm that error drove the follower's
+    nose into the leader's flank. The pair then reads the flank at about 25 cm, and
+    following closes the gap."""
     timeout_s: float = 45.0
     """A move that has not ended by then (the guard held it, the wheels slip) gives up."""
 
@@ -202,8 +208,10 @@ def plan_move(
     follower is not where one formation or the other put it)."""
     cfg = config or MoveConfig()
     goal = follower_goal(reference)
-    if not to_beside:
-        c, s = math.cos(goal[2]), math.sin(goal[2])
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    if to_beside:  # farther out to the leader's left (the follower's own left)
+        goal = (goal[0] - s * cfg.beside_room_cm, goal[1] + c * cfg.beside_room_cm, goal[2])
+    else:  # farther back
         goal = (goal[0] - c * cfg.behind_room_cm, goal[1] - s * cfg.behind_room_cm, goal[2])
     legs = plan_legs(start, goal, to_beside)
     if not plan_clear(start, legs, length_cm, width_cm, cfg.clearance_cm):
