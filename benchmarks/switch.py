@@ -161,7 +161,9 @@ def run_draw(task: tuple[int, int, float, float, bool, bool]) -> list[dict[str, 
                     name, ahead = d.robots[k], d.robots[k - 1]
                     view = snap.robots[k]
                     reason = view.terms.reason if view.terms else ""
-                    st["moved"] |= reason.startswith("switched formation: moving")
+                    st["moved"] |= (
+                        view.terms is not None and view.terms.state.value == "moving to place"
+                    )
                     tracking = view.terms is not None and view.terms.state.value == "tracking"
                     if tracking and st["locked_s"] is None and since > 0:
                         st["locked_s"] = since

@@ -20,7 +20,7 @@ from emir_console.control import (
     StopAll,
     TurnOff,
 )
-from emir_console.formation import DefaultConfig, FormationMode
+from emir_console.formation import ControlState, DefaultConfig, FormationMode
 from emir_console.joystick import JoystickReading, KeyboardJoystick
 from emir_console.link import VirtualLink
 
@@ -437,7 +437,8 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
     # held, past the guard (its blind timers do not bound a planned move).
     follower, events = switched(via_off=False, move=True)
     assert follower.command == (0, 15)
-    assert follower.terms.reason.startswith("switched formation: moving on its left, leg 1")
+    assert follower.terms.state is ControlState.MOVING
+    assert follower.terms.reason == "switched to beside: leg 1 of 2: turning to face along it"
     assert not any(e.startswith("blue ") for e in events)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from emir_console.formation import DefaultConfig, FormationMode
+from emir_console.formation import ControlState, DefaultConfig, FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import LeaderMapping, load_script
 from emir_console.sim.variation import vary_params
@@ -211,7 +211,7 @@ def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int
 
 def _moving(snap, k: int) -> bool:
     terms = snap.robots[k].terms
-    return terms is not None and terms.reason.startswith("switched formation: moving")
+    return terms is not None and terms.state is ControlState.MOVING
 
 
 def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:

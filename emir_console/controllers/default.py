@@ -1030,9 +1030,9 @@ class DefaultController:
             reason = f"switched formation: {place}; looking for the leader"
             return _without_estimate(0, 0, ControlState.LEADER_LOST, reason)
         speed, rotation, doing = step
-        reason = f"switched formation: moving {place}, {doing}"
+        reason = f"switched to {self._mode}: {doing}"
         return replace(
-            _without_estimate(speed, rotation, ControlState.LEADER_LOST, reason),
+            _without_estimate(speed, rotation, ControlState.MOVING, reason),
             moving_to_place=True,
         )
 

@@ -48,6 +48,8 @@ class ControlState(enum.StrEnum):
     TRACKING = "tracking"
     CORRECTING = "correcting"
     LEADER_LOST = "leader lost"
+    MOVING = "moving to place"
+    """A planned move to the new formation's place after a switch (the leader held)."""
     STOPPED = "stopped"
 
 

@@ -98,6 +98,7 @@ class FormationPanel(LinesWidget):
             ControlState.TRACKING: f"bold {self.colour('success', 'green')}",
             ControlState.CORRECTING: f"bold {self.colour('accent', 'yellow')}",
             ControlState.LEADER_LOST: f"bold reverse {self.colour('error', 'red')}",
+            ControlState.MOVING: f"bold {self.colour('accent', 'yellow')}",
             ControlState.STOPPED: "bold",
         }.get(state, "")
 
