@@ -918,3 +918,22 @@ def test_default_switched_formation_moves_to_the_new_place_or_says_why_not():
         " left keeps clear of it: place this follower on its left, then select beside"
         " again (the leader is held)"
     ]
+
+
+@pytest.mark.parametrize("mode", [BEHIND, BESIDE])
+def test_default_after_a_move_one_ray_on_the_leader_turns_toward_it(mode):
+    """After a move to the new place, one ray of the new pair reading the leader near
+    and its partner nothing: the follower turns toward the seeing ray (behind, the left
+    ray → left; beside, the front ray → left, swinging the pair's boresight forward),
+    and only then: before a move, far, or both rays, it does not."""
+    ctl = DefaultController()
+    ctl._mode = mode
+    side = ctl._one_ray_after_move
+    assert side(status(30, 0, mode)) == 0.0  # no move made
+    ctl._moved = True
+    assert side(status(30, 0, mode)) == 1.0
+    assert side(status(0, 30, mode)) == -1.0
+    assert side(status(30, 30, mode)) == 0.0
+    assert side(status(60, 0, mode)) == 0.0  # beyond switch_move_near_cm: not the leader
+    ctl._move_refused = True
+    assert side(status(30, 0, mode)) == 0.0  # no move was made: refused
