@@ -7,12 +7,14 @@ wheel lag, stiction, top speed and mismatch, counter scales, ranger gains and
 offsets, spikes), the leader at Y 20–50 % and a gentle turn or none. After 8 s the
 operator selects the other formation, and ``--phase-s`` later the first again. Per
 switch and follower it measures, from the simulator's ground truth and the loop's
-snapshots: whether the follower locked on (tracking) in the new formation and how
-long that took, the least gap between any two robots' bodies until 3 s after the
-lock (or the phase's end), collisions (and which robots touched), warnings raised,
-and the formation's RMS gap error over the last 10 s of the phase (the leader
-driving again). The default controller, guard on, through the real loop on the
-virtual clock.
+snapshots: whether the follower locked on in the new formation (following on an
+estimate, tracking or correcting, with both rays on the formation's face by truth:
+a lock on another face is counted apart) and how long that took, the least gap
+between any two robots' bodies at every physics step until 3 s after the lock (or
+the phase's end), collisions (and which robots touched), the warnings to the
+operator and the guard's events, and the formation's RMS gap error over the last
+10 s of the phase (the leader driving again). The default controller, guard on,
+through the real loop on the virtual clock.
 
 Run: ``python benchmarks/switch.py [--draws 40] [--seed 0] [--phase-s 70] [--jobs 2]
 [--latency-ms 0] [--chains]``; one draw with its trace: ``--rerun INDEX``.
@@ -136,6 +138,9 @@ def run_draw(task: tuple[int, int, float, float, bool, bool]) -> list[dict[str, 
             "gap_min": math.inf,
             "sq": [],
             "warn": set(),
+            "guard": set(),
+            "watch": True,
+            "wrong_face": False,
             "moved": False,
             "last": "",
         }
@@ -164,19 +169,24 @@ def run_draw(task: tuple[int, int, float, float, bool, bool]) -> list[dict[str, 
                     st["moved"] |= (
                         view.terms is not None and view.terms.state.value == "moving to place"
                     )
-                    tracking = view.terms is not None and view.terms.state.value == "tracking"
-                    if tracking and st["locked_s"] is None and since > 0:
+                    terms = view.terms
+                    following = terms is not None and terms.gap_cm is not None
+                    following = following and terms.state.value in ("tracking", "correcting")
+                    if following and st["locked_s"] is None and since > 0:
                         st["locked_s"] = since
-                    if st["locked_s"] is None or since - st["locked_s"] < 3.0:
-                        for j in range(len(d.robots)):
-                            if j != k:
-                                st["gap_min"] = min(
-                                    st["gap_min"], body_gap_cm(world, name, d.robots[j])
-                                )
+                        # Locked on the leader's face the formation follows, by truth?
+                        truth = world.formation_error(name, ahead, mode)
+                        st["wrong_face"] = truth.pair_on_plate is False
+                    st["watch"] = st["locked_s"] is None or since - st["locked_s"] < 3.0
                     st["warn"] |= {
                         e.seq
                         for e in snap.events
                         if e.level == "warning" and e.message.startswith(name + " ")
+                    }
+                    st["guard"] |= {
+                        e.seq
+                        for e in snap.events
+                        if e.level == "warning" and e.message.startswith(f"guard on {name}:")
                     }
                     if st["locked_s"] is None:
                         st["last"] = reason
@@ -188,12 +198,19 @@ def run_draw(task: tuple[int, int, float, float, bool, bool]) -> list[dict[str, 
                     why = first.reason[:90] if first else ""
                     lead, own = world.pose(d.robots[0]), world.pose(d.robots[1])
                     rx, ry = lead.to_local(own.x_m, own.y_m)
-                    rel = (
-                        f"({rx * 100:.0f},{ry * 100:.0f},{own.heading_deg - lead.heading_deg:.0f})"
-                    )
+                    turned = (own.heading_deg - lead.heading_deg + 180.0) % 360.0 - 180.0
+                    rel = f"({rx * 100:.0f},{ry * 100:.0f},{turned:.0f})"
                     print(f"{world.now_s:6.1f} {rel} {snap.leader_command} {commands} {why}")
         before = world.collisions
         world.step(PHYSICS_S)
+        if phase >= 0:  # the least gap, at every physics step while it is watched
+            for k in followers:
+                st = stats[(phase, k)]
+                if st["watch"]:
+                    for j in range(len(d.robots)):
+                        if j != k:
+                            gap = body_gap_cm(world, d.robots[k], d.robots[j])
+                            st["gap_min"] = min(st["gap_min"], gap)
         if phase >= 0 and world.collisions > before:
             collisions[phase] += world.collisions - before
             names = d.robots
@@ -225,6 +242,8 @@ def run_draw(task: tuple[int, int, float, float, bool, bool]) -> list[dict[str, 
                 "collisions": collisions[p],
                 "contacts": contacts[p],
                 "warnings": len(st["warn"]),
+                "guard_events": len(st["guard"]),
+                "wrong_face": st["wrong_face"],
                 "last_reason": st["last"],
                 "tail_rms_gap_cm": math.sqrt(sum(e * e for e in sq) / len(sq)) if sq else None,
             }
@@ -239,12 +258,14 @@ def report(records: list[dict[str, Any]], phase_s: float) -> bool:
             rows = [r for r in records if r["to"] == to and r["chain"] == chain]
             if not rows:
                 continue
-            locked = [r for r in rows if r["locked_s"] is not None]
+            wrong = [r for r in rows if r["locked_s"] is not None and r["wrong_face"]]
+            locked = [r for r in rows if r["locked_s"] is not None and not r["wrong_face"]]
             times = sorted(r["locked_s"] for r in locked)
             gaps = [r["body_gap_min_cm"] for r in rows]
             tails = [r["tail_rms_gap_cm"] for r in locked if r["tail_rms_gap_cm"] is not None]
             coll = sum(r["collisions"] for r in rows if r["follower"] == 1)
             warned = sum(1 for r in rows if r["warnings"])
+            guarded = sum(r["guard_events"] for r in rows)
             row_ok = len(locked) == len(rows) and coll == 0
             ok &= row_ok
             kind = "chain of 3" if chain else "pair"
@@ -256,8 +277,8 @@ def report(records: list[dict[str, Any]], phase_s: float) -> bool:
                     if times
                     else ""
                 )
-                + f"; collisions {coll}; least body gap {min(gaps):.1f} cm;"
-                f" warned {warned};"
+                + f"; on a wrong face {len(wrong)}; collisions {coll};"
+                f" least body gap {min(gaps):.1f} cm; warned {warned}; guard events {guarded};"
                 + (
                     f" RMS gap, last {TAIL_S:g} s: median {statistics.median(tails):.2f},"
                     f" worst {max(tails):.2f} cm"
@@ -265,10 +286,11 @@ def report(records: list[dict[str, Any]], phase_s: float) -> bool:
                     else ""
                 )
             )
-            bad = [r for r in rows if r["locked_s"] is None or r["warnings"]]
+            bad = [r for r in rows if r["locked_s"] is None or r["warnings"] or r["wrong_face"]]
             bad += sorted(rows, key=lambda r: r["body_gap_min_cm"])[:1]
             for r in bad[:3]:
                 when = "never" if r["locked_s"] is None else f"{r['locked_s']:.1f} s"
+                when += " (on a wrong face)" if r["wrong_face"] else ""
                 print(
                     f"        draw {r['index']} follower {r['follower']}: locked {when},"
                     f" least gap {r['body_gap_min_cm']:.1f} cm, warnings {r['warnings']},"
@@ -278,8 +300,10 @@ def report(records: list[dict[str, Any]], phase_s: float) -> bool:
                 if r["locked_s"] is None:
                     print(f"          last: {r['last_reason'][:110]}")
     print(
-        f"each switch is given {phase_s:g} s; targets: every follower locks on, 0 collisions"
-        " (the least body gap and the warnings are shown, not judged)"
+        f"each switch is given {phase_s:g} s; targets: every follower locks on (following on"
+        " an estimate, both rays on the formation's face by truth at the lock), 0 collisions"
+        " (the least body gap, sampled at every physics step until 3 s after the lock, the"
+        " warnings to the operator and the guard's events are shown, not judged)"
     )
     return ok
 

@@ -488,9 +488,8 @@ class ControlLoop:
                     )  # fmt: skip
                     drive_cmd = (bounded, drive_cmd[1])
                 check = self._guarded(
-                    k, now_s, telemetry, fresh, drive_cmd,
-                    None if result.moving_to_place else pair,
-                    (overtake,) if overtake else (),
+                    k, now_s, telemetry, fresh, drive_cmd, pair,
+                    (overtake,) if overtake else (), planned_move=result.moving_to_place,
                 )  # fmt: skip
                 held = "; ".join(check.actions) if check.holds_formation else None
                 states.append(
@@ -583,11 +582,13 @@ class ControlLoop:
         command: tuple[int, int],
         pair: tuple[int, int] | None,
         prior: tuple[str, ...] = (),
+        planned_move: bool = False,
     ) -> GuardResult:
         """``command`` for robot ``index`` after the guard; counts and reports activations
-        (``prior``: what the loop's own rules already did to it, e.g. no overtaking)."""
+        (``prior``: what the loop's own rules already did to it, e.g. no overtaking;
+        ``planned_move``: a follower's move to its place, see Guard.step)."""
         guard = self._guards[index]
-        result = guard.step(now_s, telemetry[index], fresh[index], command, pair)
+        result = guard.step(now_s, telemetry[index], fresh[index], command, pair, planned_move)
         if not self.config.guard:
             return GuardResult(command[0], command[1])
         result = self._successor_veto(index, telemetry, result)

@@ -434,7 +434,7 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
     assert follower.terms.reason == "leader not in view of both sensors"
     assert not any(e.startswith("blue ") for e in events)
     # As shipped: it turns on the spot to drive out to the leader's left, the leader
-    # held, past the guard (its blind timers do not bound a planned move).
+    # held, and no one is told to do anything.
     follower, events = switched(via_off=False, move=True)
     assert follower.command == (0, 15)
     assert follower.terms.state is ControlState.MOVING

@@ -117,6 +117,23 @@ def test_bounds_driving_on_prediction_alone() -> None:
     assert all(r.speed_pct == 50 for r in free)
 
 
+def test_a_planned_move_is_not_vetoed_blind_and_does_not_restart_the_blind_clock() -> None:
+    """A follower's planned move to its place (the leader held) drives with its pair
+    blind; the blind timers keep counting through it, so following afterwards gets no
+    fresh budget (passing no pair for the move's steps restarted them)."""
+    guard = Guard(GuardConfig(prediction_max_s=0.6))
+    seen = guard.step(0.0, status(bb=17, cc=17), True, (50, 0), BEHIND)
+    assert seen.speed_pct == 50
+    blind = [guard.step(0.2 * k, status(), True, (30, 0), BEHIND, True) for k in (1, 2, 3, 4, 5)]
+    assert all(r.speed_pct == 30 and not r.actions for r in blind)  # 1.0 s blind, moving
+    after = guard.step(1.2, status(), True, (50, 0), BEHIND)
+    assert after.speed_pct == 0 and "leader unseen for 1.2 s" in after.actions[0]
+    # the zones still apply to the move: a near reading ahead stops it
+    near = guard.step(1.4, status(bb=9, cc=9), True, (30, 0), BEHIND, True)
+    near = guard.step(1.6, status(bb=9, cc=9), True, (30, 0), BEHIND, True)
+    assert near.speed_pct == 0 and near.actions
+
+
 def test_reversing_toward_a_near_rear_reading_is_vetoed() -> None:
     results = feed(Guard(), [{"ff": 12}, {"ff": 11}], command=(-30, 0), pair=None)
     assert results[-1].speed_pct == 0 and "no reversing" in results[-1].actions[0]

@@ -194,19 +194,19 @@ def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int
         clock=clock,
         controller_configs={} if config is None else {"default": config},
     )
-    snaps, warnings = [], []
+    snaps, seen = [], {}
     for step in range(steps):
         if step in switches:
             loop.post(SetFormation(switches[step]))
         snap = loop.step(world.now_s)
         snaps.append(snap)
-        warnings += [e.message for e in snap.events if e.level == "warning"]
+        seen.update({e.seq: e.message for e in snap.events if e.level == "warning"})
         for _ in range(20):
             world.step(0.01)
             for link in links:
                 link.pump()
     loop.stop_all_robots()
-    return world, snaps, warnings
+    return world, snaps, list(seen.values())  # each warning once (a snapshot shows the last few)
 
 
 def _moving(snap, k: int) -> bool:
@@ -763,3 +763,25 @@ def test_behind_a_faster_leader_the_follower_is_sent_what_its_own_wheels_need(
         for config in (DefaultConfig(), replace(DefaultConfig(), speed_gains=False))
     ]
     assert beside[0] == beside[1]
+
+
+def test_a_formation_restarted_mid_move_holds_and_says_so() -> None:
+    """Pressing beside again while the follower is on its way there restarts the
+    formation: the follower stands where no formation holds it, its pair pointed at
+    whatever face of the leader the move left it (started afresh there, it locked on
+    the rear plate as if it were the flank, and drove on it). It holds still, the
+    leader held, with one warning, until the formation is selected again."""
+    robots = ("red", "blue")
+    world, snaps, warnings = _switching(
+        robots, {25: FormationMode.BESIDE, 32: FormationMode.BESIDE, 80: FormationMode.BESIDE}, 85
+    )
+    assert world.collisions == 0
+    assert _moving(snaps[31], 1)  # on its way when the operator pressed beside again
+    held = snaps[32:80]
+    assert all(s.robots[1].command is None and s.leader_command == (0, 0) for s in held)
+    told = (
+        "blue (on red): the formation restarted while this follower was moving to its"
+        " place: place it on its left, then select beside again (the leader is held)"
+    )
+    assert warnings.count(told) == 1
+    assert not snaps[84].robots[1].terms.reason.startswith("the formation restarted")

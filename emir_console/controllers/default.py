@@ -318,7 +318,7 @@ class DefaultConfig:
     """After a switch, a start pair must read within this of what the carried leader
     would give each ray (odometry over a switch errs by a few cm; a wall does not fit)…"""
     switch_move_fit_cm: float = 15.0
-    """…and after a move to the new place (a metre of dead reckoning), within this."""
+    """…and on a move's last leg or after it (a metre of dead reckoning), within this."""
     switch_move_near_cm: float = 45.0
     """After a move, one ray reading within this (and its partner nothing) is taken as
     the leader's face with the other ray just off it: the follower turns toward it."""
@@ -501,7 +501,18 @@ class DefaultController:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the leader, integrators and both robots' tracks."""
+        """Forget the leader, integrators and both robots' tracks.
+
+        Reset in the middle of a move to the new place (the operator selected the
+        formation again, or re-armed it after a break), the follower stands where no
+        formation holds it, its pairs pointed at whatever face of the leader the
+        move left them: started afresh there, it locked on the rear plate as if it
+        were the flank and drove on it at 65 % (review, session 24). It holds, the
+        leader held, and says so, until the formation is selected again once the
+        operator has been told (a stale status mid-move, too: the tracks may have
+        missed motion)."""
+        untold = getattr(self, "_unplaced", False) and not getattr(self, "_unplaced_told", False)
+        interrupted = getattr(self, "_move", None) is not None or untold
         self._mode: FormationMode | None = None
         self._filter: LeaderPoseFilter | None = None
         self._own = RobotOdometry(self.config.odometry())
@@ -556,6 +567,10 @@ class DefaultController:
         """After a switch, the move was made (or given up): it is not planned again."""
         self._move_refused = False
         """After a switch, the move's path would not have kept the bodies clear."""
+        self._unplaced = interrupted
+        """Reset (or a stale status) mid-move: hold and tell; the first reset after the
+        operator was told starts afresh."""
+        self._unplaced_told = False
         self._follows_a_follower = False
         self._successors = 0
         self._predecessor_moved_s: float | None = None
@@ -577,6 +592,7 @@ class DefaultController:
             fix = (flt.state, *self._anchor_poses)
         kept = (self._own, self._leader, self._leader_packet)
         self.reset()
+        self._unplaced = False  # a switch mid-move plans afresh from where it is
         self._own, self._leader, self._leader_packet = kept
         self._switch_fix = fix
         self._switched = True
@@ -684,6 +700,8 @@ class DefaultController:
             self._filter = LeaderPoseFilter(cfg.geometry(inputs.mode), noise)
         flt = self._filter
         assert flt is not None
+        if self._unplaced:
+            return self._emit(self._hold_unplaced(), inputs.now_s)
         self._leader.command(inputs.leader_command, inputs.now_s)
         self._follows_a_follower = inputs.follows_a_follower
         self._successors = inputs.successors
@@ -703,7 +721,8 @@ class DefaultController:
         if inputs.telemetry_age_s > cfg.stale_after_s:
             flt.reset()
             self._trusted, self._switch_fix = False, None  # the tracks may have missed motion
-            self._move = None
+            if self._move is not None:  # mid-move: no longer where the move thinks it is
+                self._move, self._unplaced = None, True
             reason = f"follower status is {inputs.telemetry_age_s:.1f} s old"
             return self._emit(stopped(reason, leader_speed_scale=0.0), inputs.now_s)
         if t_f is not None:
@@ -748,6 +767,8 @@ class DefaultController:
                     self._last_seen_s = inputs.now_s
                     self._lost_since_s = None
                     self._switch_fix = None
+                    if self._move is not None:  # locked on: the move has done its work
+                        self._move, self._moved = None, True
         lost_reason = self._lost_reason(inputs.now_s)
         self._trusted = flt.initialized and lost_reason is None and self._anchor_s is not None
         too_near = self._too_near(tel, inputs.mode)
@@ -912,6 +933,7 @@ class DefaultController:
         rotation, stuck = 0, False
         if self._move is not None:
             fits = self._valid_pairs > 0 and self._switch_refused is None
+            fits = fits and not self._move.timed_out(now_s)  # (then _moving gives up)
             if fits and self._fits_switch_fix(*self._recent_pairs[-1], now_s):
                 # The new pair reads the leader where it should: hold still to lock on
                 # (the move goes on if the start pair then does not fit).
@@ -920,7 +942,7 @@ class DefaultController:
             # What the pair reads on the way (the leader's rear plate, turning out from
             # behind it; its corner, turning in) is not where the new formation sees it.
             self._switch_refused = None
-            return self._moving(leader, now_s, tel)
+            return self._moving(leader, now_s)
         if self._switch_refused is not None:
             s1, s2 = self._switch_refused
             where = self._where(leader)
@@ -934,7 +956,7 @@ class DefaultController:
         elif turn is None and self._move_waits(now_s):
             reason = "switched formation: waiting for the robot ahead to reach its place"
         elif turn is None and self._plannable(leader, now_s):
-            return self._moving(leader, now_s, tel)
+            return self._moving(leader, now_s)
         elif turn is None and self._move_refused:
             reason = (
                 f"switched formation: {self._where(leader)}, no path {place} keeps clear"
@@ -980,6 +1002,18 @@ class DefaultController:
         pair = not self._follows_a_follower and self._successors == 0
         return cfg.move_after_switch and (cfg.move_in_chains or pair)
 
+    def _hold_unplaced(self) -> FollowerCommand:
+        """Restarted mid-move: still, the leader held, one warning."""
+        place = self._placement()
+        reason = (
+            f"the formation restarted while this follower was moving to its place:"
+            f" place it {place}, then select {self._mode} again"
+        )
+        notice = None
+        if not self._unplaced_told:
+            notice, self._unplaced_told = f"{reason} (the leader is held)", True
+        return replace(_without_estimate(0, 0, ControlState.LEADER_LOST, reason), notice=notice)
+
     def _move_waits(self, now_s: float) -> bool:
         """A move to the new place is due, but this follower's predecessor is a follower
         that moved within ``chain_move_wait_s``: it goes to its own place first."""
@@ -1007,7 +1041,7 @@ class DefaultController:
         self._moved = self._move_refused = self._move is None
         return self._move is not None
 
-    def _moving(self, leader: State, now_s: float, tel: Telemetry) -> FollowerCommand:
+    def _moving(self, leader: State, now_s: float) -> FollowerCommand:
         """A step of the move to the new formation's place (the leader held): its legs
         on both tracks, the guard's stop, slow and turn rules under it."""
         move = self._move
@@ -1059,7 +1093,10 @@ class DefaultController:
         expected = rays_read_face(self._filter.geometry, leader, (0.0, math.inf))
         if expected is None:
             return False
-        moving = self._move is not None or (self._moved and not self._move_refused)
+        # A metre of dead reckoning widens the fit once the move is near its end: on its
+        # first legs the pair sweeps the leader's other faces (the rear plate, a corner).
+        near_end = self._move is not None and self._move.on_last_leg
+        moving = near_end or (self._moved and not self._move_refused)
         fit = cfg.switch_move_fit_cm if moving else cfg.switch_fit_cm
         return all(abs(r - e) <= fit for r, e in zip((s1_cm, s2_cm), expected, strict=True))
 

@@ -301,12 +301,16 @@ class Guard:
         fresh: bool,
         command: tuple[int, int],
         pair: tuple[int, int] | None = None,
+        planned_move: bool = False,
     ) -> GuardResult:
         """The command ``(speed_pct, rotation_pct)`` after the veto.
 
         ``pair``: the formation pair this robot follows with (None for a robot
         not following anything: only the zones apply). ``fresh``: the
         telemetry is a packet not seen before (history advances only then).
+        ``planned_move``: the command is a planned move to the formation's place
+        (the leader held), not following on a prediction: the blind timers keep
+        watching the pair but do not veto it.
         """
         cfg = self.config
         speed, rotation = command
@@ -374,7 +378,9 @@ class Guard:
                 self._any_seen_s = now_s
             blind = now_s - (self._any_seen_s if self._any_seen_s is not None else now_s)
             single = now_s - (self._both_seen_s if self._both_seen_s is not None else now_s)
-            if speed > 0 and blind > cfg.prediction_max_s + 1e-9:
+            if planned_move:
+                pass  # not following: the zones above still apply
+            elif speed > 0 and blind > cfg.prediction_max_s + 1e-9:
                 speed = 0
                 actions.append(f"no forward: leader unseen for {blind:.1f} s")
                 holds = True

@@ -153,6 +153,11 @@ class Move:
             return "turning to the leader's heading"
         return f"leg {self._leg + 1} of {len(self.legs)}"
 
+    @property
+    def on_last_leg(self) -> bool:
+        """Driving the last leg, or turning to the leader's heading at its end."""
+        return self._leg >= len(self.legs) - 1
+
     def timed_out(self, now_s: float) -> bool:
         return now_s - self.started_s > self.config.timeout_s
 

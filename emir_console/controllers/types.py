@@ -180,8 +180,8 @@ class FollowerCommand:
     the follower."""
     moving_to_place: bool = False
     """A planned move to the formation's place with the leader held (after a switch):
-    not following on prediction, so the guard's blind timers, which bound that, do not
-    apply to it; its stop, slow and turn rules do."""
+    not following on prediction, so the guard's blind timers, which bound that, keep
+    watching the pair but do not veto it; its stop, slow and turn rules do."""
 
 
 class Controller(Protocol):
