@@ -154,6 +154,11 @@ class Move:
         return f"leg {self._leg + 1} of {len(self.legs)}"
 
     @property
+    def turning(self) -> bool:
+        """Turning on the spot: at a leg's start, or to the leader's heading at the end."""
+        return self._turning or self._leg >= len(self.legs)
+
+    @property
     def on_last_leg(self) -> bool:
         """Driving the last leg, or turning to the leader's heading at its end."""
         return self._leg >= len(self.legs) - 1
