@@ -483,6 +483,13 @@ def _without_estimate(
     return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
 
 
+def _held(reason: str, told: bool) -> FollowerCommand:
+    """Still, the leader held, at a switch's dead end: ``reason`` is also said to the
+    operator as a warning unless it was already (``told``)."""
+    notice = None if told else f"{reason} (the leader is held)"
+    return replace(_without_estimate(0, 0, ControlState.LEADER_LOST, reason), notice=notice)
+
+
 class DefaultController:
     """Simultaneous speed and rotation from an estimated leader pose, with feed-forward.
 
@@ -1009,10 +1016,8 @@ class DefaultController:
             f"the formation restarted while this follower was moving to its place:"
             f" place it {place}, then select {self._mode} again"
         )
-        notice = None
-        if not self._unplaced_told:
-            notice, self._unplaced_told = f"{reason} (the leader is held)", True
-        return replace(_without_estimate(0, 0, ControlState.LEADER_LOST, reason), notice=notice)
+        told, self._unplaced_told = self._unplaced_told, True
+        return _held(reason, told)
 
     def _move_waits(self, now_s: float) -> bool:
         """A move to the new place is due, but this follower's predecessor is a follower
@@ -1054,10 +1059,8 @@ class DefaultController:
                 f" ({self._where(leader)}): place this follower {place}, then select"
                 f" {self._mode} again"
             )
-            notice = None
-            if not self._switch_told:
-                notice, self._switch_told = f"{reason} (the leader is held)", True
-            return replace(_without_estimate(0, 0, ControlState.LEADER_LOST, reason), notice=notice)
+            told, self._switch_told = self._switch_told, True
+            return _held(reason, told)
         step = move.step(inverse(leader))
         if step is None:
             self._move, self._moved = None, True
