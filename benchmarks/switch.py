@@ -1,8 +1,8 @@
 """Switching formation while driving: does the follower reach the new place, lock on,
 and never touch another robot, on varied plants?
 
-Each draw drives a pair (or, with ``--chains``, a chain of three with the moves in
-chains switched on) in formation, behind or beside, on a varied plant (``--vary``:
+Each draw drives a pair (or, with ``--chains``, a chain of three, which holds and
+tells instead of moving) in formation, behind or beside, on a varied plant (``--vary``:
 wheel lag, stiction, top speed and mismatch, counter scales, ranger gains and
 offsets, spikes), the leader at Y 20–50 % and a gentle turn or none. After 8 s the
 operator selects the other formation, and ``--phase-s`` later the first again. Per
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from emir_console.control import ControlLoop, LoopConfig, SetFormation
-from emir_console.formation import DefaultConfig, FormationMode
+from emir_console.formation import FormationMode
 from emir_console.joystick import ScriptedJoystick, ScriptRow
 from emir_console.link import VirtualLink
 from emir_console.sim.world import World, WorldConfig
@@ -128,7 +128,6 @@ def run_draw(task: tuple[int, int, float, float, bool, bool]) -> list[dict[str, 
         ScriptedJoystick(script),
         LoopConfig(formation=start, start_armed=True),
         clock=clock,
-        controller_configs={"default": DefaultConfig(move_in_chains=True)} if chains else {},
     )
     phases = [(SWITCH_AT_S, other), (SWITCH_AT_S + phase_s, start)]
     followers = range(1, len(d.robots))
@@ -318,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--chains",
         action="store_true",
-        help="chains of three, with the moves in chains switched on (off by default)",
+        help="chains of three (they do not move: each follower holds and tells)",
     )
     parser.add_argument("--rerun", type=int, metavar="INDEX")
     args = parser.parse_args(argv)
@@ -338,7 +337,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ]
     with multiprocessing.Pool(args.jobs) as pool:
         records = [r for rs in pool.imap(run_draw, tasks) for r in rs]
-    what = "chains of three, moves in chains on" if args.chains else "pairs"
+    what = "chains of three" if args.chains else "pairs"
     print(
         f"switch.py: {args.draws} draws (seed {args.seed}), {what}, varied plants,"
         f" latency {args.latency_ms:g} ms"

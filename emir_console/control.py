@@ -48,7 +48,6 @@ from emir_console.controllers.governor import (
 from emir_console.controllers.guard import Guard, GuardConfig, GuardResult, overtake_limit
 from emir_console.formation import (
     Controller,
-    ControlState,
     ControlTerms,
     FollowerCommand,
     FollowerInputs,
@@ -147,13 +146,6 @@ class LoopConfig:
     calibration: Mapping[str, RobotCalibration] = field(default_factory=dict)
     """Per robot: its rangers' corrections, applied to every status before the
     controllers, the guard and the figures see it (none: the readings as sent)."""
-
-
-def _locked(terms: ControlTerms | None) -> bool:
-    """A follower's step followed its leader on an estimate (tracking or correcting),
-    not a search, a hold or an escape (those carry no gap)."""
-    following = (ControlState.TRACKING, ControlState.CORRECTING)
-    return terms is not None and terms.state in following and terms.gap_cm is not None
 
 
 class ControlLoop:
@@ -463,7 +455,6 @@ class ControlLoop:
                         head_command=None if k == 1 else (commands[0] or (0, 0)),
                         rangers_calibrated=self.links[k].name in self._calibrated,
                         leader_turn_added_pct=turn_added if k == 1 else 0,
-                        predecessor_locked=k == 1 or _locked(terms[k - 1]),
                         successors=len(self.links) - 1 - k,
                     )
                 )

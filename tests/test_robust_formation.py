@@ -169,10 +169,10 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) 
     assert all(s.leader_command[0] > 30 for s in back)
 
 
-def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int = 4, config=None):
+def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int = 4):
     """Simulated robots driven behind at Y +40 through the real loop; at each step of
-    ``switches`` the operator selects that formation (``config``: the default
-    controller's). Returns the world, the snapshots and the warnings."""
+    ``switches`` the operator selects that formation. Returns the world, the snapshots
+    and each warning once."""
     import functools
 
     from emir_console.control import ControlLoop, LoopConfig, SetFormation
@@ -192,7 +192,6 @@ def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int
         ScriptedJoystick(script),
         LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
         clock=clock,
-        controller_configs={} if config is None else {"default": config},
     )
     snaps, seen = [], {}
     for step in range(steps):
@@ -240,29 +239,6 @@ def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:
         assert run[-1].robots[1].terms.state.value != "leader lost"
     truth = world.formation_error("blue", "red", "behind")
     assert abs(truth.gap_cm - 17.0) < 3.0 and abs(truth.lateral_cm) < 5.0
-
-
-def test_a_chain_of_three_moves_to_beside_one_after_the_other() -> None:
-    """A chain of three with the moves in chains on (off as shipped), switched to beside
-    while driving: the first follower drives to its leader's left while the second
-    waits behind it, then the second follows to the first's left; each locks on,
-    nothing touches, the leader held until both are in place."""
-    robots = ("red", "blue", "yellow")
-    chains = DefaultConfig(move_in_chains=True)
-    world, snaps, warnings = _switching(robots, {25: FormationMode.BESIDE}, 360, config=chains)
-    assert world.collisions == 0
-    assert not any(w.startswith(("blue ", "yellow ")) for w in warnings)
-    first = [k for k, s in enumerate(snaps) if _moving(s, 1)]
-    second = [k for k, s in enumerate(snaps) if _moving(s, 2)]
-    assert first and second and second[0] > first[-1]  # one after the other
-    waits = "switched formation: waiting for the robot ahead to reach its place"
-    assert any(snaps[k].robots[2].terms.reason == waits for k in range(first[0], first[-1]))
-    assert all(snaps[k].leader_command == (0, 0) for k in range(26, second[-1]))
-    for k in (1, 2):
-        assert snaps[-1].robots[k].terms.state.value != "leader lost"
-        truth = world.formation_error(robots[k], robots[k - 1], "beside")
-        assert abs(truth.gap_cm - 17.0) < 3.0
-    assert max(s.leader_command[0] for s in snaps[second[-1] :]) >= 35
 
 
 def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:

@@ -325,23 +325,13 @@ class DefaultConfig:
     move_after_switch: bool = True
     """After a switch that no turn on the spot can answer (behind ↔ beside), drive the
     follower to the new formation's place on both tracks, the leader held
-    (``transition.py``); off: hold still and tell the operator where to place it."""
+    (``transition.py``); off: hold still and tell the operator where to place it.
+    A pair only: in a chain of three or more each follower holds and tells. Moving
+    one follower after the other (session 24, since removed), dead reckoning through
+    two moves erred by 10–20 cm, a second follower drove into the first, and a first
+    drove out sideways into a second left standing by an earlier switch: the plan
+    knows only the predecessor, and the left side has no ranger."""
     move: MoveConfig = field(default_factory=MoveConfig)
-    move_in_chains: bool = False
-    """Move in a chain of three or more too (one follower after the other; below).
-    Off, only a pair's follower moves; in a chain each holds and tells. On the
-    simulator's varied plants (``benchmarks/switch.py --chains``) dead reckoning
-    through two moves (the predecessor's and its own) erred by 10–20 cm, a second
-    follower drove into the first, and a first follower drove out sideways into the
-    second, standing where an earlier switch had left it: the plan knows only the
-    predecessor, and the left side has no ranger."""
-    chain_move_wait_s: float = 1.0
-    """In a chain, a follower starts its move only once its predecessor (a follower,
-    moving to its own place first) has followed its own leader, still, this long: a
-    predecessor that did not reach its place is no place to move beside (benchmarks/
-    switch.py, draw 20: the second follower drove into the first)…"""
-    chain_still_pct: int = 5
-    """…its commands no larger than this (locked on, it corrects by a few %)."""
     search_clear_rangers: tuple[int, ...] = _GUARD.front
     """Behind, the front rangers (aa, bb, cc: the guard's ``front``) that must read clear
     of the leader before the search turns: turning, the front corners swing…"""
@@ -578,10 +568,8 @@ class DefaultController:
         """Reset (or a stale status) mid-move: hold and tell; the first reset after the
         operator was told starts afresh."""
         self._unplaced_told = False
-        self._follows_a_follower = False
-        self._successors = 0
-        self._predecessor_moved_s: float | None = None
-        """When the predecessor was last commanded to move (a chain waits on it)."""
+        self._in_pair = True
+        """The formation is this follower and its leader alone (only a pair moves)."""
 
     def switch_formation(self) -> None:
         """The operator switched formation with the robots stepped all along: start the
@@ -710,17 +698,7 @@ class DefaultController:
         if self._unplaced:
             return self._emit(self._hold_unplaced(), inputs.now_s)
         self._leader.command(inputs.leader_command, inputs.now_s)
-        self._follows_a_follower = inputs.follows_a_follower
-        self._successors = inputs.successors
-        if not inputs.follows_a_follower:
-            self._predecessor_moved_s = None
-        elif (
-            max(map(abs, inputs.leader_command)) > cfg.chain_still_pct
-            or self._predecessor_moved_s is None
-            or not inputs.predecessor_locked
-        ):
-            # (a switch counts as its moving; so does not yet holding its own place)
-            self._predecessor_moved_s = inputs.now_s
+        self._in_pair = not inputs.follows_a_follower and inputs.successors == 0
         t_f = self._track_robots(inputs)
         tel = inputs.telemetry
         if tel is None:
@@ -960,8 +938,6 @@ class DefaultController:
             stuck = True
         elif self._valid_pairs > 0:
             reason = "switched formation: acquiring the leader; holding still"
-        elif turn is None and self._move_waits(now_s):
-            reason = "switched formation: waiting for the robot ahead to reach its place"
         elif turn is None and self._plannable(leader, now_s):
             return self._moving(leader, now_s)
         elif turn is None and self._move_refused:
@@ -1005,9 +981,7 @@ class DefaultController:
         return replace(self._search_turn(rotation, reason, now_s, tel), notice=notice)
 
     def _may_move(self) -> bool:
-        cfg = self.config
-        pair = not self._follows_a_follower and self._successors == 0
-        return cfg.move_after_switch and (cfg.move_in_chains or pair)
+        return self.config.move_after_switch and self._in_pair
 
     def _hold_unplaced(self) -> FollowerCommand:
         """Restarted mid-move: still, the leader held, one warning."""
@@ -1018,13 +992,6 @@ class DefaultController:
         )
         told, self._unplaced_told = self._unplaced_told, True
         return _held(reason, told)
-
-    def _move_waits(self, now_s: float) -> bool:
-        """A move to the new place is due, but this follower's predecessor is a follower
-        that moved within ``chain_move_wait_s``: it goes to its own place first."""
-        cfg, moved_s = self.config, self._predecessor_moved_s
-        due = self._may_move() and not self._moved and self._move is None
-        return due and moved_s is not None and now_s - moved_s < cfg.chain_move_wait_s
 
     def _plannable(self, leader: State, now_s: float) -> bool:
         """Start the move to the new formation's place, if one is allowed and clear.

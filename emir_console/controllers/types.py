@@ -147,10 +147,6 @@ class FollowerInputs:
     request (``FollowerCommand.leader_turn_add_pct``), as sent: not the operator's."""
     successors: int = 0
     """How many followers ride behind this one (0: the chain's last)."""
-    predecessor_locked: bool = True
-    """A chain: the predecessor (a follower) followed its own leader on an estimate at
-    this step, tracking or correcting (True for the first follower, whose predecessor
-    is the chain's leader)."""
 
     @property
     def follows_a_follower(self) -> bool:
