@@ -8,10 +8,10 @@ import math
 import pytest
 
 from emir_console.controllers.estimation import behind_geometry, beside_geometry
+from emir_console.controllers.odometry import inverse
 from emir_console.controllers.transition import (
     Leg,
     MoveConfig,
-    follower_goal,
     plan_clear,
     plan_legs,
     plan_move,
@@ -25,8 +25,8 @@ AT_BESIDE = (0.0, 42.0, 0.0)  # … held beside, on the leader's left
 
 
 def test_the_goals_are_the_formations_places_in_the_leaders_frame() -> None:
-    assert follower_goal(BEHIND) == pytest.approx(AT_BEHIND)
-    assert follower_goal(BESIDE) == pytest.approx(AT_BESIDE)
+    assert inverse(BEHIND) == pytest.approx(AT_BEHIND)
+    assert inverse(BESIDE) == pytest.approx(AT_BESIDE)
 
 
 def test_to_beside_goes_out_sideways_behind_then_forward_along_the_flank() -> None:

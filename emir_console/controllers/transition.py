@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from emir_console.controllers.odometry import State
+from emir_console.controllers.odometry import State, inverse
 
 
 def _wrap(angle_rad: float) -> float:
@@ -73,14 +73,6 @@ class Leg:
     x_cm: float
     y_cm: float
     reverse: bool
-
-
-def follower_goal(reference: State) -> State:
-    """The follower's pose in the leader's frame when the leader is at ``reference``
-    in the follower's (a formation geometry's reference pose)."""
-    c, s = math.cos(reference[2]), math.sin(reference[2])
-    x, y = reference[0], reference[1]
-    return (-c * x - s * y, s * x - c * y, -reference[2])
 
 
 def plan_legs(start: State, goal: State, to_beside: bool) -> tuple[Leg, Leg]:
@@ -217,7 +209,7 @@ def plan_move(
     the follower's frame); None if its legs would not keep the bodies clear (the
     follower is not where one formation or the other put it)."""
     cfg = config or MoveConfig()
-    goal = follower_goal(reference)
+    goal = inverse(reference)  # the follower in the leader's frame, in formation
     c, s = math.cos(goal[2]), math.sin(goal[2])
     if to_beside:  # farther out to the leader's left (the follower's own left)
         goal = (goal[0] - s * cfg.beside_room_cm, goal[1] + c * cfg.beside_room_cm, goal[2])
