@@ -10,11 +10,12 @@ from emir_console.controllers.estimation import (
     behind_geometry,
     beside_geometry,
     ray_hit,
+    side_pair_on_rear_geometry,
     turn_to_face,
 )
 
 
-@pytest.mark.parametrize("build", [behind_geometry, beside_geometry])
+@pytest.mark.parametrize("build", [behind_geometry, beside_geometry, side_pair_on_rear_geometry])
 def test_reference_pose_reads_the_reference_gap(build):
     geo = build(30.0, 25.0, 14.0, 17.0)
     hits = [ray_hit(ray, geo.surface, geo.reference) for ray in geo.rays]
@@ -363,3 +364,57 @@ def test_turn_to_face_finds_the_smallest_turn_that_shows_the_face_or_none() -> N
     # Within reach of the face's near edge only, it aims at the middle of what it reaches.
     edge = turn_to_face(behind, right_60, math.radians(56), ranges)
     assert edge is not None and 50 < math.degrees(edge) < 56
+
+
+def test_a_seeded_side_pair_corrects_on_the_rear_plate_what_a_turn_got_wrong():
+    """A move out from behind to beside: the follower turns 90° left on the spot, its
+    counters reading 7 % short, and drives out past the leader's rear plate with its
+    right-side pair on it. Seeded from the behind filter (the pose, its covariance and
+    the learned curvatures; its own ranger priors, another pair), the side pair's
+    filter takes the plate's distance and tilt: the turn's 6° heading error shrinks,
+    and the distance across to the plate is kept within a centimetre."""
+    import numpy as np
+
+    from emir_console.controllers.odometry import compose, inverse
+
+    behind = behind_geometry(30.0, 25.0, 14.0, 17.0)
+    geo = side_pair_on_rear_geometry(30.0, 25.0, 14.0, 17.0)
+    source = LeaderPoseFilter(behind)
+    source.initialize(17, 17)
+    source.curvature_per_cm = [1e-4, -2e-4]
+    source.bias_cm = 0.7
+    guide = LeaderPoseFilter(geo)
+    guide.seed(source, sensors=False)
+    assert guide.initialized and guide.state == source.state
+    assert guide.curvature_per_cm == [1e-4, -2e-4] and guide.bias_cm == 0.0
+    assert np.allclose(guide.cov[:3, :3], source.cov[:3, :3])
+    true = (behind.reference[0], 6.0, 0.0)  # 6 cm to the left of the plate's centre
+    for _ in range(9):  # the counters say 10° a step; it turns 10.7°
+        true = compose(inverse((0.0, 0.0, math.radians(10.7))), true)
+        guide.predict_motion((0.0, 0.0, math.radians(10.0)), (0.0, 0.0, 0.0), 0.2, 0.3)
+    turned_error = guide.state[2] - true[2]
+    assert math.degrees(turned_error) == pytest.approx(6.3, abs=0.1)
+    for _ in range(8):  # 2 cm a step along its heading, the pair reading the plate
+        true = compose(inverse((2.0, 0.0, 0.0)), true)
+        guide.predict_motion((2.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.2, 0.3)
+        hits = [ray_hit(r, geo.surface, true) for r in geo.rays]
+        on = [h is not None and abs(h[1]) <= geo.surface.half_length_cm for h in hits]
+        guide.update(tuple(round(h[0]) if ok else None for h, ok in zip(hits, on, strict=True)))
+    assert abs(guide.state[2] - true[2]) < 0.7 * abs(turned_error)
+    assert abs(guide.state[1] - true[1]) < 1.0
+
+
+def test_a_heading_prior_is_taken_unless_the_pair_reads_a_clear_tilt():
+    """The prior a move's tracks give at a lock (or "placed parallel"): a small tilt
+    the pair reads is pulled toward it; a clear tilt overrules it (gated)."""
+    geo = beside_geometry(30.0, 25.0, 14.0, 17.0)
+    small = LeaderPoseFilter(geo)
+    small.initialize(17, 19)
+    read = small.state[2]
+    assert small.heading_prior(0.0, 2.0)
+    assert abs(small.state[2]) < 0.5 * abs(read)
+    clear = LeaderPoseFilter(geo)
+    clear.initialize(14, 26)
+    read = clear.state[2]
+    assert not clear.heading_prior(0.0, 2.0)
+    assert clear.state[2] == read

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from emir_console.controllers.estimation import (
+    LeaderPoseFilter,
     behind_geometry,
     beside_geometry,
     max_pair_difference_cm,
@@ -937,3 +938,18 @@ def test_default_after_a_move_one_ray_on_the_leader_turns_toward_it(mode):
     assert side(status(60, 0, mode)) == 0.0  # beyond switch_move_near_cm: not the leader
     ctl._move_refused = True
     assert side(status(30, 0, mode)) == 0.0  # no move was made: refused
+
+
+def test_default_after_a_switch_a_pair_must_read_the_leaders_tilt_too():
+    """After a switch, a start pair must fit where both tracks carry the leader ray by
+    ray, and in the difference of the two: a ray just past the flank's end reads the
+    corner or beyond, 14 cm from its partner, each within the fit (``switch.py --seed
+    1``, draw 21 locked on at 56° of tilt and drove off the face)."""
+    ctl = DefaultController()
+    ctl._mode = BESIDE
+    ctl._filter = LeaderPoseFilter(ctl.config.geometry(BESIDE))
+    ctl._switch_fix = (ctl._filter.geometry.reference, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    fits = ctl._fits_switch_fix
+    assert fits(17, 17, 0.0) and fits(19, 23, 0.0)  # within 10 cm each, tilt 4 cm
+    assert not fits(17, 27, 0.0)  # each within 10 cm; a tilt of 10 cm is not the leader
+    assert not fits(30, 30, 0.0)  # 13 cm off: not where the leader is

@@ -169,10 +169,19 @@ def test_behind_to_beside_and_back_while_driving_finds_the_leader_again(robots) 
     assert all(s.leader_command[0] > 30 for s in back)
 
 
-def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int = 4):
-    """Simulated robots driven behind at Y +40 through the real loop; at each step of
-    ``switches`` the operator selects that formation. Returns the world, the snapshots
-    and each warning once."""
+def _switching(
+    robots,
+    switches: dict[int, FormationMode],
+    steps: int,
+    seed: int = 4,
+    *,
+    vary_seed: int | None = None,
+    stick: tuple[int, int] = (0, 40),
+    config: DefaultConfig | None = None,
+):
+    """Simulated robots driven behind at ``stick`` (X, Y; default Y +40) through the real
+    loop, on nominal plants or ``vary_seed``'s; at each step of ``switches`` the operator
+    selects that formation. Returns the world, the snapshots and each warning once."""
     import functools
 
     from emir_console.control import ControlLoop, LoopConfig, SetFormation
@@ -180,18 +189,19 @@ def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int
     from emir_console.link import VirtualLink
     from emir_console.sim.world import World, WorldConfig
 
-    world = World(WorldConfig(robots=robots, formation="behind", seed=seed))
+    world = World(WorldConfig(robots=robots, formation="behind", seed=seed, vary_seed=vary_seed))
     clock = lambda: world.now_s  # noqa: E731 - the loop's clock is the world's
     links = [
         VirtualLink(n, functools.partial(world.write, n), functools.partial(world.read, n), clock)
         for n in robots
     ]
-    script = [ScriptRow(0, 0, 0), ScriptRow(1, 0, 40), ScriptRow(steps / 5, 0, 40)]
+    script = [ScriptRow(0, 0, 0), ScriptRow(1, *stick), ScriptRow(steps / 5, *stick)]
     loop = ControlLoop(
         links,
         ScriptedJoystick(script),
         LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
         clock=clock,
+        controller_configs=None if config is None else {"default": config},
     )
     snaps, seen = [], {}
     for step in range(steps):
@@ -211,6 +221,34 @@ def _switching(robots, switches: dict[int, FormationMode], steps: int, seed: int
 def _moving(snap, k: int) -> bool:
     terms = snap.robots[k].terms
     return terms is not None and terms.state is ControlState.MOVING
+
+
+def test_the_move_to_beside_corrects_its_dead_reckoning_on_the_rear_plate() -> None:
+    """A varied plant (``switch.py`` draw 20: Y +30, X −10, the follower's tyres
+    curving it unseen): switched from behind to beside, the move's guide takes the
+    leader's rear plate on the way out and carries both robots' learned curvatures, and
+    the follower locks on the flank, both rays on it by the simulator's truth. On dead
+    reckoning alone (and without the heading prior) it ends with its nose 10–14 cm from
+    the flank, the pair refuses that, and the operator is told to place it."""
+    robots = ("red", "blue")
+    args = (robots, {40: FormationMode.BESIDE}, 200, 830626)
+
+    def lock(config: DefaultConfig | None):
+        world, snaps, warnings = _switching(*args, vary_seed=222952, stick=(-10, 30), config=config)
+        for snap in snaps[41:]:
+            terms = snap.robots[1].terms
+            if terms is not None and terms.gap_cm is not None:
+                return terms, world, warnings
+        return None, world, warnings
+
+    terms, world, warnings = lock(None)
+    assert terms is not None and terms.state in (ControlState.TRACKING, ControlState.CORRECTING)
+    assert world.formation_error("blue", "red", "beside").pair_on_plate
+    assert world.collisions == 0 and not any(w.startswith("blue ") for w in warnings)
+    blind = DefaultConfig(move_guided=False, move_heading_prior_min_deg=None)
+    terms, world, warnings = lock(blind)
+    assert terms is None and world.collisions == 0
+    assert any("not the leader" in w and "place this follower on its left" in w for w in warnings)
 
 
 def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:

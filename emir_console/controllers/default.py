@@ -15,10 +15,12 @@ from emir_console.controllers.estimation import (
     LeaderPoseFilter,
     PairGeometry,
     State,
+    associate,
     behind_geometry,
     beside_geometry,
     max_pair_difference_cm,
     rays_read_face,
+    side_pair_on_rear_geometry,
     turn_to_face,
 )
 from emir_console.controllers.guard import GuardConfig
@@ -319,6 +321,11 @@ class DefaultConfig:
     would give each ray (odometry over a switch errs by a few cm; a wall does not fit)…"""
     switch_move_fit_cm: float = 15.0
     """…and on a move's last leg or after it (a metre of dead reckoning), within this."""
+    switch_tilt_fit_cm: float = 6.0
+    """…and the two rays' difference within this of the carried leader's (≈ 23° of tilt
+    at the pair's 14 cm): a ray just past the flank's rear end read 34 cm beside its
+    partner's 20, each within the fit, and the follower locked on at 56° of tilt and
+    drove off the face (``switch.py --seed 1``, draw 21)."""
     switch_move_near_cm: float = 45.0
     """After a move, one ray reading within this (and its partner nothing) is taken as
     the leader's face with the other ray just off it: the follower turns toward it."""
@@ -332,6 +339,28 @@ class DefaultConfig:
     drove out sideways into a second left standing by an earlier switch: the plan
     knows only the predecessor, and the left side has no ranger."""
     move: MoveConfig = field(default_factory=MoveConfig)
+    move_guided: bool = True
+    """Run the move on a filter of its own (the guide, ``_guide_step``): seeded at the
+    switch with the old formation's estimate, its covariance and both robots' learned
+    curvatures, carried through the move and corrected on the first leg by what the
+    right-side pair sees: to beside, the leader's rear plate as the follower drives out
+    past it (its distance, tilt and left end); to behind, the flank it backs along (its
+    rear end). Off, the move is dead reckoning on both tracks from the switch.
+
+    On ``switch.py`` (80 draws, seeds 0 and 1, pairs), locked on 75 + 73 of 160
+    switches to beside and 70 + 69 to behind without it; with it (and the tilt fit and
+    heading prior) 80 + 79 and 80 + 79, none on a wrong face, no contact. To beside
+    the move ended 3.0 cm / 6.6 cm / 8.2° off (along, across, heading; the median of
+    40 draws) without it, worst 12.8 / 17.4 / 22.5; with it 1.6 / 2.6 / 4.0, worst
+    5.9 / 7.9 / 12.0."""
+    move_heading_prior_min_deg: float | None = 2.0
+    """At the lock after a switch, the guide's relative heading is a prior on the new
+    filter's (its own σ, at least this; None: none). The flank pair, uncalibrated,
+    reads up to 15° of false tilt at the 25 cm a move leaves it: locked on that, a
+    follower turned 40° into its leader closing the gap (draw 58, on a version without
+    this prior: 3.1 cm from it). On ``switch.py``'s 80 draws, the four least body gaps
+    to beside 4.9, 5.5, 6.6, 7.2 cm → 5.0, 7.3, 8.2, 8.4 cm. (Gated, as "placed
+    parallel" is: a pair that reads a clear tilt overrules it.)"""
     search_clear_rangers: tuple[int, ...] = _GUARD.front
     """Behind, the front rangers (aa, bb, cc: the guard's ``front``) that must read clear
     of the leader before the search turns: turning, the front corners swing…"""
@@ -570,6 +599,11 @@ class DefaultController:
         self._unplaced_told = False
         self._in_pair = True
         """The formation is this follower and its leader alone (only a pair moves)."""
+        self._guide: LeaderPoseFilter | None = None
+        """After a switch, until the lock: the move's own filter on the leader (the
+        right-side pair's), seeded with the last fix (``move_guided``)."""
+        self._guide_at: tuple[float, State, State] = (0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        """The guide's anchor: the packet time its estimate refers to, both tracks there."""
 
     def switch_formation(self) -> None:
         """The operator switched formation with the robots stepped all along: start the
@@ -581,16 +615,79 @@ class DefaultController:
         switched to beside saw nothing on its flank; a stray flank reading sent the
         beside search turning it away, and back behind it could not find its leader
         again, with the leader held (operator check, session 22)."""
-        flt = self._filter
+        flt, old_mode = self._filter, self._mode
         fix = self._switch_fix
+        guide = None
         if self._trusted and flt is not None and flt.initialized:
             fix = (flt.state, *self._anchor_poses)
-        kept = (self._own, self._leader, self._leader_packet)
+            guided = self.config.move_guided and self._may_move()
+            if guided and self._anchor_s is not None and old_mode is not None:
+                guide = self._seeded_guide(flt, old_mode)
+        kept = (self._own, self._leader, self._leader_packet, self._anchor_s, self._anchor_poses)
         self.reset()
         self._unplaced = False  # a switch mid-move plans afresh from where it is
-        self._own, self._leader, self._leader_packet = kept
+        self._own, self._leader, self._leader_packet = kept[:3]
         self._switch_fix = fix
         self._switched = True
+        if guide is not None:
+            assert kept[3] is not None
+            self._guide, self._guide_at = guide, (kept[3], *kept[4])
+
+    def _seeded_guide(self, old: LeaderPoseFilter, old_mode: FormationMode) -> LeaderPoseFilter:
+        """The move's guide after a switch away from ``old_mode``: a filter on the
+        right-side pair, on the face it will see first (behind → beside: the rear plate,
+        the follower turned out past it; beside → behind: the flank), seeded with the
+        old formation's estimate, its covariance, and both robots' curvatures as the
+        old filter has learned them (a tyre mismatch is the robot's own: an unseen
+        9° over a 45 cm leg was what left the move 15 cm off)."""
+        cfg = self.config
+        to_beside = old_mode is FormationMode.BEHIND
+        if to_beside:
+            args = (cfg.robot_length_cm, cfg.robot_width_cm, cfg.sensors.spacing_cm)
+            geometry = side_pair_on_rear_geometry(*args, cfg.reference_gap_cm)
+            noise = cfg.beside_noise
+        else:
+            geometry, noise = old.geometry, old.noise
+        # A run of "spikes" is never believed: on a move, nothing else should be there.
+        noise = replace(noise, spike_accept_after=1_000_000)
+        guide = LeaderPoseFilter(geometry, noise)
+        guide.seed(old, sensors=not to_beside)
+        return guide
+
+    def _guide_step(self, tel: Telemetry, t_f: float) -> None:
+        """Carry the guide to this follower packet, and the move's fix with it; on the
+        move's first leg, correct it with the right-side pair. It ends at the lock.
+
+        After the first leg the pair sees only the face the new formation locks on
+        (to beside, the flank), and the lock's fit is the check that it is the leader:
+        the guide is not corrected there, only carried (its curvatures applied)."""
+        guide = self._guide
+        assert guide is not None and self._mode is not None
+        t0, own0, lead0 = self._guide_at
+        own, lead = self._own.pose_at(t_f), self._leader.pose_at(t_f)
+        d_own, d_lead = between(own0, own), between(lead0, lead)
+        guide.predict_motion(d_own, d_lead, t_f - t0, self._noise_scale())
+        self._guide_at = (t_f, own, lead)
+        self._switch_fix = (guide.state, own, lead)
+        move = self._move
+        if move is None or move.turning or not move.on_first_leg:
+            # Not under way yet, or turning on the spot: only carried. Turning, the pair
+            # sweeps the plate at a steep angle, where one ray at 21 cm (its partner
+            # blank) tilted the estimate 11° and the turn stopped 15° short.
+            return
+        readings = self._readings(tel, FormationMode.BESIDE)
+        seen = [r is not None for r in readings]
+        if not any(seen):
+            return
+        if not all(seen):
+            # One ray alone: taken only where the guide has it on the face (its partner
+            # then just past the edge). Elsewhere it is a spike or something else: the
+            # guide is not the formation's filter, and does not come to believe it.
+            ray = guide.geometry.rays[0 if seen[0] else 1]
+            if associate(ray, guide.geometry, guide.state) is not guide.geometry.surface:
+                return
+        guide.update(readings)
+        self._switch_fix = (guide.state, own, lead)
 
     # -- motion -------------------------------------------------------------
 
@@ -706,6 +803,7 @@ class DefaultController:
         if inputs.telemetry_age_s > cfg.stale_after_s:
             flt.reset()
             self._trusted, self._switch_fix = False, None  # the tracks may have missed motion
+            self._guide = None
             if self._move is not None:  # mid-move: no longer where the move thinks it is
                 self._move, self._unplaced = None, True
             reason = f"follower status is {inputs.telemetry_age_s:.1f} s old"
@@ -716,6 +814,8 @@ class DefaultController:
                 flt.predict_motion(d_own, d_lead, t_f - self._anchor_s, self._noise_scale())
             self._anchor_s = t_f
             self._anchor_poses = (self._own.pose_at(t_f), self._leader.pose_at(t_f))
+            if self._guide is not None:
+                self._guide_step(tel, t_f)
             readings = self._readings(tel, inputs.mode)
             if not flt.initialized:
                 readings = self._acquirable(readings)
@@ -748,6 +848,12 @@ class DefaultController:
                     first = not self._ever_locked and not self._turned and not self._switched
                     aligned = cfg.start_aligned_sigma(inputs.mode) if first else None
                     flt.initialize(s1, s2, aligned)
+                    if self._guide is not None:
+                        floor = cfg.move_heading_prior_min_deg
+                        if floor is not None:  # what the move's tracks say of the tilt
+                            sigma = max(self._guide.std()[2], floor)
+                            flt.heading_prior(self._guide.state[2], sigma)
+                        self._guide = None  # locked on: the formation's filter takes over
                     self._ever_locked = True
                     self._last_seen_s = inputs.now_s
                     self._lost_since_s = None
@@ -1073,6 +1179,9 @@ class DefaultController:
         near_end = self._move is not None and self._move.on_last_leg
         moving = near_end or (self._moved and not self._move_refused)
         fit = cfg.switch_move_fit_cm if moving else cfg.switch_fit_cm
+        tilt = (s2_cm - s1_cm) - (expected[1] - expected[0])
+        if abs(tilt) > cfg.switch_tilt_fit_cm:
+            return False
         return all(abs(r - e) <= fit for r, e in zip((s1_cm, s2_cm), expected, strict=True))
 
     def _carried_fix(self, fix: tuple[State, State, State], t_s: float) -> State:

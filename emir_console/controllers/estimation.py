@@ -93,6 +93,22 @@ def beside_geometry(
     return PairGeometry(rays, flank, (0.0, -(side + gap_cm + width_cm / 2), 0.0), others)
 
 
+def side_pair_on_rear_geometry(
+    length_cm: float, width_cm: float, spacing_cm: float, gap_cm: float
+) -> PairGeometry:
+    """The right-side pair (s1 front, s2 rear) facing the leader's *rear plate*: what
+    that pair sees of the leader when the follower, behind it, has turned 90° left to
+    drive out to beside (a move between formations). Its reference pose has the leader
+    on the follower's right, turned −90°, its plate ``gap_cm`` from the right face."""
+    side = width_cm / 2
+    half = spacing_cm / 2
+    rays = (Ray(half, -side, 0.0, -1.0), Ray(-half, -side, 0.0, -1.0))
+    faces = _body_faces(length_cm, width_cm)
+    others = (faces["left"], faces["right"], faces["front"])
+    reference = (0.0, -(side + gap_cm + length_cm / 2), -math.pi / 2)
+    return PairGeometry(rays, faces["rear"], reference, others)
+
+
 def _body_faces(length_cm: float, width_cm: float) -> dict[str, Surface]:
     """The leader's four faces in its own axle frame (a 30 × 25 cm box by default)."""
     half_l, half_w = length_cm / 2, width_cm / 2
@@ -408,6 +424,22 @@ class LeaderPoseFilter:
         self.faces: list[str] = ["", ""]
         """Which face each ray was taken to see at the last update ("" = the formation's)."""
 
+    def seed(self, source: LeaderPoseFilter, sensors: bool) -> None:
+        """Start from another filter's estimate of the same leader (another pair's):
+        its pose and both robots' curvatures, with their covariance; with ``sensors``
+        (the same pair) its ranger offsets too, else this filter's own priors."""
+        self.reset()
+        keep = list(range(_STATES)) if sensors else [0, 1, 2, 4, 5]
+        index = np.ix_(keep, keep)
+        self.cov[index] = source.cov[index]
+        self.state = source.state
+        self.curvature_per_cm = list(source.curvature_per_cm)
+        if sensors:
+            self.bias_cm = source.bias_cm
+            self.back_bias_cm = source.back_bias_cm
+            self.pair_offset_cm = source.pair_offset_cm
+        self.initialized = True
+
     def range_sigma_cm(self, range_cm: float) -> float:
         n = self.noise
         return n.range_sigma_cm * max(1.0, (range_cm / n.range_ref_cm) ** 2) + 0.3
@@ -458,8 +490,14 @@ class LeaderPoseFilter:
             self.update((round(s1_cm), round(s2_cm)))
         if aligned_sigma_deg is not None:
             # Gated: a pair that reads a clear tilt says the robots were *not* parallel.
-            sigma = math.radians(aligned_sigma_deg)
-            self._generic_update(lambda st: st[2], rpsi, sigma, self.noise.aligned_gate_sigma)
+            self.heading_prior(rpsi, aligned_sigma_deg)
+
+    def heading_prior(self, psi_rad: float, sigma_deg: float) -> bool:
+        """Fold in a prior on the relative heading (placed parallel, or what a move's
+        dead reckoning says), gated at ``aligned_gate_sigma``: a pair that reads a clear
+        tilt away from it overrules it. Returns whether it was taken."""
+        sigma = math.radians(sigma_deg)
+        return self._generic_update(lambda st: st[2], psi_rad, sigma, self.noise.aligned_gate_sigma)
 
     def predict_motion(
         self, follower: State, leader: State, dt_s: float, noise_scale: float = 1.0

@@ -151,6 +151,11 @@ class Move:
         return self._turning or self._leg >= len(self.legs)
 
     @property
+    def on_first_leg(self) -> bool:
+        """Turning to face along the first leg, or driving it."""
+        return self._leg == 0
+
+    @property
     def on_last_leg(self) -> bool:
         """Driving the last leg, or turning to the leader's heading at its end."""
         return self._leg >= len(self.legs) - 1
