@@ -460,7 +460,8 @@ class ControlLoop:
                 )
                 if result.notice:
                     ahead = self.links[k - 1].name
-                    self._event(now_s, "warning", f"{name} (on {ahead}): {result.notice}")
+                    level = result.notice_level
+                    self._event(now_s, level, f"{name} (on {ahead}): {result.notice}")
                 cmd = (result.speed_pct, result.rotation_pct)
                 drive_cmd = cmd
                 if k + 1 < len(self.links) and self.config.governor:

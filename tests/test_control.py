@@ -600,3 +600,38 @@ def test_the_turn_limit_changes_live_and_a_bad_one_is_refused() -> None:
         assert snap.turn_limit_pct == 30 and snap.leader_command == (30, 30)
     refused = [e.message for e in snap.events if "refused" in e.message]
     assert len(refused) == 4 and "give 1..100 %; it stays 30 %" in refused[0]
+
+
+def test_the_loop_says_as_news_when_a_follower_finds_its_leader_after_a_warning() -> None:
+    """Switched back to behind with the rays blank past the search's time: a warning
+    names the follower and says to place it. The leader then shows where it was, the
+    follower locks on, and the loop says so once at level "info" (not a warning)."""
+    configs = {"default": DefaultConfig(move_after_switch=False)}
+    clock, endpoints, links, _stick, loop = rig(2, start_armed=True, controller_configs=configs)
+    endpoints[1].distances = (90, 17, 17, 90, 90, 90)
+    loop.post(SetFormation(FormationMode.BEHIND))
+    for _ in range(5):
+        tick(clock, links, loop)
+    loop.post(SetFormation(FormationMode.BESIDE))
+    for _ in range(3):
+        before = max(e.seq for e in tick(clock, links, loop).events)  # its beside warning
+    endpoints[1].distances = (90, 90, 90, 90, 90, 90)
+    loop.post(SetFormation(FormationMode.BEHIND))
+    events = {}
+    for _ in range(30):
+        events.update({e.seq: e for e in tick(clock, links, loop).events})
+    endpoints[1].distances = (90, 17, 17, 90, 90, 90)
+    for _ in range(8):
+        snap = tick(clock, links, loop)
+        events.update({e.seq: e for e in snap.events})
+    assert snap.robots[1].terms.state in (ControlState.TRACKING, ControlState.CORRECTING)
+    said = [
+        (e.level, e.message)
+        for e in events.values()
+        if e.seq > before and e.message.startswith("blue ")
+    ]
+    assert [level for level, _ in said] == ["warning", "info"]
+    assert "place this follower behind it" in said[0][1]
+    assert said[1][1] == (
+        "blue (on red): found the leader after all and follows it (behind): no need to place it"
+    )

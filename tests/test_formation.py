@@ -953,3 +953,20 @@ def test_default_after_a_switch_a_pair_must_read_the_leaders_tilt_too():
     assert fits(17, 17, 0.0) and fits(19, 23, 0.0)  # within 10 cm each, tilt 4 cm
     assert not fits(17, 27, 0.0)  # each within 10 cm; a tilt of 10 cm is not the leader
     assert not fits(30, 30, 0.0)  # 13 cm off: not where the leader is
+
+
+def test_default_says_so_when_it_finds_the_leader_after_telling_the_operator_to_place_it():
+    """Switched back to behind, the rays read nothing for longer than the search: the
+    warning says to place the follower. Then the leader shows where it was, and the
+    follower locks on: it says so, once, as news (not a warning)."""
+    ctl = DefaultController(DefaultConfig(move_after_switch=False))
+    run_pairs(ctl, [(17, 17)] * 5)
+    run_pairs(ctl, [(0, 0)] * 3, mode=BESIDE, t0=1.0)
+    waiting = run_pairs(ctl, [(0, 0)] * 30, t0=1.6)
+    assert [c.notice_level for c in waiting if c.notice] == ["warning"]
+    found = run_pairs(ctl, [(17, 17)] * 6, t0=7.6)
+    assert found[-1].terms.state is not ControlState.LEADER_LOST
+    news = [(c.notice, c.notice_level) for c in found if c.notice]
+    assert news == [
+        ("found the leader after all and follows it (behind): no need to place it", "info")
+    ]

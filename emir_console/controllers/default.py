@@ -581,6 +581,8 @@ class DefaultController:
         now, until the first lock in this one (None: not switched)."""
         self._switch_told = False
         """The operator was told where to place the follower after the switch."""
+        self._found_after_told = False
+        """…and then it locked on after all: the next command says so, once."""
         self._switched = False
         """This formation began with a switch from the other (not placed in it)."""
         self._switch_refused: tuple[float, float] | None = None
@@ -858,6 +860,8 @@ class DefaultController:
                     self._last_seen_s = inputs.now_s
                     self._lost_since_s = None
                     self._switch_fix = None
+                    # Told to place it, and it found the leader after all: say so.
+                    self._found_after_told = self._switch_told
                     if self._move is not None:  # locked on: the move has done its work
                         self._move, self._moved = None, True
         lost_reason = self._lost_reason(inputs.now_s)
@@ -1412,6 +1416,10 @@ class DefaultController:
         return round(1.0 - (1.0 - cfg.min_leader_scale) * worst, 3)
 
     def _emit(self, command: FollowerCommand, now_s: float) -> FollowerCommand:
+        if self._found_after_told and command.notice is None:
+            self._found_after_told = False
+            found = f"found the leader after all and follows it ({self._mode})"
+            command = replace(command, notice=f"{found}: no need to place it", notice_level="info")
         self._own.command((command.speed_pct, command.rotation_pct), now_s)
         if command.rotation_pct:
             self._turned = True

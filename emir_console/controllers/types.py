@@ -171,9 +171,12 @@ class FollowerCommand:
     the leader's turn moves the follower sideways in the leader's frame at once, which
     the follower's own steering cannot do backing up without losing the plate."""
     notice: str | None = None
-    """Something the operator must act on, said once (the loop raises it as a warning
-    event with the follower's name): e.g. after a switch of formation, where to place
-    the follower."""
+    """Something the operator must act on, said once (the loop raises it as an event
+    with the follower's name, at ``notice_level``): e.g. after a switch of formation,
+    where to place the follower."""
+    notice_level: str = "warning"
+    """"warning", or "info" for news that takes a warning back (the follower found its
+    leader after all)."""
     moving_to_place: bool = False
     """A planned move to the formation's place with the leader held (after a switch):
     not following on prediction, so the guard's blind timers, which bound that, keep
