@@ -970,3 +970,49 @@ def test_default_says_so_when_it_finds_the_leader_after_telling_the_operator_to_
     assert news == [
         ("found the leader after all and follows it (behind): no need to place it", "info")
     ]
+    # Lost and found again later, as any follower is: that is no news.
+    again = run_pairs(ctl, [(0, 0)] * 10 + [(17, 17)] * 6, t0=8.8)
+    assert again[-1].terms.state is not ControlState.LEADER_LOST
+    assert not any(c.notice for c in again)
+
+
+def test_default_a_switch_gives_a_pair_a_guide_on_the_side_pair_until_a_stale_status():
+    """Switched from behind to beside, a pair's follower gets the move's guide: a filter
+    on the right-side pair and the leader's rear plate, seeded with the behind fix. A
+    stale status drops it (the tracks may have missed motion). A chain's follower
+    (another one behind it) does not move, and gets none."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5)
+    behind_fix = ctl._filter.state
+    run_pairs(ctl, [(0, 0)], mode=BESIDE, t0=1.0)
+    guide = ctl._guide
+    assert guide is not None and guide.geometry.rays == ctl.config.geometry(BESIDE).rays
+    assert guide.geometry.surface.center_x_cm < 0  # the leader's rear plate
+    assert guide.state == pytest.approx(behind_fix, abs=0.5)  # carried one step
+    stale = inputs(status(0, 0, BESIDE), t=1.2, mode=BESIDE, age=1.0)
+    assert ctl.step(stale).speed_pct == 0
+    assert ctl._guide is None
+    chain = DefaultController()
+    for k in range(5):
+        step = inputs(status(17, 17), t=0.2 * k)
+        chain.step(dataclasses.replace(step, successors=1))
+    chain.step(dataclasses.replace(inputs(status(0, 0, BESIDE), t=1.0, mode=BESIDE), successors=1))
+    assert chain._guide is None
+
+
+@pytest.mark.parametrize("floor_deg", [2.0, None])
+def test_default_at_the_lock_after_a_switch_the_guides_heading_is_a_prior(floor_deg):
+    """Behind, beside for a step (the guide seeded), behind again: the pair reads a 2 cm
+    tilt (8° by itself). With the guide's heading as the lock's prior (at least 2°),
+    the new estimate holds near the guide's 0° and puts the tilt in the pair's bias;
+    without it, 8°. (An uncalibrated flank pair reads up to 15° of false tilt.)"""
+    ctl = DefaultController(DefaultConfig(move_heading_prior_min_deg=floor_deg))
+    run_pairs(ctl, [(17, 17)] * 5)
+    run_pairs(ctl, [(0, 0)], mode=BESIDE, t0=1.0)
+    back = run_pairs(ctl, [(17, 19)] * 6, t0=1.2)
+    assert back[-1].terms.state is ControlState.TRACKING and ctl._guide is None
+    psi_deg = math.degrees(ctl._filter.state[2])
+    if floor_deg is None:
+        assert psi_deg == pytest.approx(8.1, abs=0.5)
+    else:
+        assert abs(psi_deg) < 1.5

@@ -223,13 +223,16 @@ def _moving(snap, k: int) -> bool:
     return terms is not None and terms.state is ControlState.MOVING
 
 
-def test_the_move_to_beside_corrects_its_dead_reckoning_on_the_rear_plate() -> None:
+def test_the_guided_move_to_beside_locks_on_where_dead_reckoning_alone_is_refused() -> None:
     """A varied plant (``switch.py`` draw 20: Y +30, X −10, the follower's tyres
-    curving it unseen): switched from behind to beside, the move's guide takes the
-    leader's rear plate on the way out and carries both robots' learned curvatures, and
-    the follower locks on the flank, both rays on it by the simulator's truth. On dead
-    reckoning alone (and without the heading prior) it ends with its nose 10–14 cm from
-    the flank, the pair refuses that, and the operator is told to place it."""
+    curving it unseen): switched from behind to beside, the move runs on its guide,
+    which carries both robots' curvatures as the behind filter learned them (and takes
+    the rear plate on the way out), and the follower locks on the flank, both rays on
+    it by the simulator's truth, no warning. On dead reckoning alone (no guide, no
+    heading prior) it ends with its nose 10–14 cm from the flank, the pair refuses
+    that, and the operator is told to place it. (This draw turns on the curvatures:
+    with the plate's corrections switched off it still locks on; switch.py measures
+    the corrections, 78 and 78 of 80 without the curvatures.)"""
     robots = ("red", "blue")
     args = (robots, {40: FormationMode.BESIDE}, 200, 830626)
 

@@ -349,7 +349,7 @@ class DefaultConfig:
 
     On ``switch.py`` (80 draws, seeds 0 and 1, pairs), locked on 75 + 73 of 160
     switches to beside and 70 + 69 to behind without it; with it (and the tilt fit and
-    heading prior) 80 + 79 and 80 + 79, none on a wrong face, no contact. To beside
+    heading prior) 80 + 79 and 80 + 80, none on a wrong face, no contact. To beside
     the move ended 3.0 cm / 6.6 cm / 8.2° off (along, across, heading; the median of
     40 draws) without it, worst 12.8 / 17.4 / 22.5; with it 1.6 / 2.6 / 4.0, worst
     5.9 / 7.9 / 12.0."""
@@ -601,11 +601,11 @@ class DefaultController:
         self._unplaced_told = False
         self._in_pair = True
         """The formation is this follower and its leader alone (only a pair moves)."""
+        self._rangers_calibrated = False
+        """The follower's rangers were calibrated (the last step's inputs)."""
         self._guide: LeaderPoseFilter | None = None
         """After a switch, until the lock: the move's own filter on the leader (the
         right-side pair's), seeded with the last fix (``move_guided``)."""
-        self._guide_at: tuple[float, State, State] = (0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        """The guide's anchor: the packet time its estimate refers to, both tracks there."""
 
     def switch_formation(self) -> None:
         """The operator switched formation with the robots stepped all along: start the
@@ -619,77 +619,85 @@ class DefaultController:
         again, with the leader held (operator check, session 22)."""
         flt, old_mode = self._filter, self._mode
         fix = self._switch_fix
-        guide = None
+        # The estimate a new guide starts from: the formation's, locked on; else (a switch
+        # mid-move, before the lock) the guide of the move under way, if any.
+        source = self._guide
         if self._trusted and flt is not None and flt.initialized:
             fix = (flt.state, *self._anchor_poses)
-            guided = self.config.move_guided and self._may_move()
-            if guided and self._anchor_s is not None and old_mode is not None:
-                guide = self._seeded_guide(flt, old_mode)
+            source = flt
+        guided = self.config.move_guided and self._may_move() and self._anchor_s is not None
+        guide = None
+        if guided and source is not None and old_mode is not None:
+            guide = self._seeded_guide(
+                source, same_pair=source is not flt or old_mode is FormationMode.BESIDE
+            )
         kept = (self._own, self._leader, self._leader_packet, self._anchor_s, self._anchor_poses)
+        calibrated = self._rangers_calibrated
         self.reset()
         self._unplaced = False  # a switch mid-move plans afresh from where it is
         self._own, self._leader, self._leader_packet = kept[:3]
+        # Both tracks at the last packet, as used then: the guide is carried from there.
+        self._anchor_s, self._anchor_poses = kept[3:]
+        self._rangers_calibrated = calibrated
         self._switch_fix = fix
         self._switched = True
-        if guide is not None:
-            assert kept[3] is not None
-            self._guide, self._guide_at = guide, (kept[3], *kept[4])
+        self._guide = guide
 
-    def _seeded_guide(self, old: LeaderPoseFilter, old_mode: FormationMode) -> LeaderPoseFilter:
-        """The move's guide after a switch away from ``old_mode``: a filter on the
-        right-side pair, on the face it will see first (behind → beside: the rear plate,
-        the follower turned out past it; beside → behind: the flank), seeded with the
-        old formation's estimate, its covariance, and both robots' curvatures as the
-        old filter has learned them (a tyre mismatch is the robot's own: an unseen
-        9° over a 45 cm leg was what left the move 15 cm off)."""
+    def _seeded_guide(self, source: LeaderPoseFilter, same_pair: bool) -> LeaderPoseFilter:
+        """The guide of the move a switch to ``self._mode``'s other is about to start (the
+        mode is still the old one): a filter on the right-side pair, on the face it will
+        see first (to beside: the rear plate, the follower turned out past it; to behind:
+        the flank), seeded with ``source``'s estimate, its covariance, and both robots'
+        curvatures as it has learned them (a tyre mismatch is the robot's own: an unseen
+        9° over a 45 cm leg was what left the move 15 cm off); with its ranger offsets
+        too if ``source`` read the same pair (the beside filter, or a guide)."""
         cfg = self.config
-        to_beside = old_mode is FormationMode.BEHIND
-        if to_beside:
+        geometry = cfg.geometry(FormationMode.BESIDE)
+        if self._mode is FormationMode.BEHIND:
             args = (cfg.robot_length_cm, cfg.robot_width_cm, cfg.sensors.spacing_cm)
             geometry = side_pair_on_rear_geometry(*args, cfg.reference_gap_cm)
-            noise = cfg.beside_noise
-        else:
-            geometry, noise = old.geometry, old.noise
+        noise = cfg.filter_noise(
+            FormationMode.BESIDE, calibrated=self._rangers_calibrated, follows_a_follower=False
+        )
         # A run of "spikes" is never believed: on a move, nothing else should be there.
-        noise = replace(noise, spike_accept_after=1_000_000)
-        guide = LeaderPoseFilter(geometry, noise)
-        guide.seed(old, sensors=not to_beside)
+        guide = LeaderPoseFilter(geometry, replace(noise, spike_accept_after=1_000_000))
+        guide.seed(source, sensors=same_pair)
         return guide
 
-    def _guide_step(self, tel: Telemetry, t_f: float) -> None:
-        """Carry the guide to this follower packet, and the move's fix with it; on the
-        move's first leg, correct it with the right-side pair. It ends at the lock.
+    def _guide_step(self, tel: Telemetry) -> None:
+        """The guide, already carried to this follower packet (the anchor), gives the
+        move its fix; on the move's first leg it is corrected with the right-side pair
+        first. It lives until the lock (or a reset, or a stale status).
 
         After the first leg the pair sees only the face the new formation locks on
         (to beside, the flank), and the lock's fit is the check that it is the leader:
-        the guide is not corrected there, only carried (its curvatures applied)."""
+        the guide is not corrected there, only carried (its curvatures applied). Nor
+        once its readings stop agreeing with it (``divergent``): then it is carried."""
         guide = self._guide
-        assert guide is not None and self._mode is not None
-        t0, own0, lead0 = self._guide_at
-        own, lead = self._own.pose_at(t_f), self._leader.pose_at(t_f)
-        d_own, d_lead = between(own0, own), between(lead0, lead)
-        guide.predict_motion(d_own, d_lead, t_f - t0, self._noise_scale())
-        self._guide_at = (t_f, own, lead)
-        self._switch_fix = (guide.state, own, lead)
-        move = self._move
-        if move is None or move.turning or not move.on_first_leg:
-            # Not under way yet, or turning on the spot: only carried. Turning, the pair
-            # sweeps the plate at a steep angle, where one ray at 21 cm (its partner
-            # blank) tilted the estimate 11° and the turn stopped 15° short.
-            return
-        readings = self._readings(tel, FormationMode.BESIDE)
-        seen = [r is not None for r in readings]
-        if not any(seen):
-            return
-        if not all(seen):
+        assert guide is not None
+        if self._correcting_guide():
+            readings = self._readings(tel, FormationMode.BESIDE)
+            seen = [r is not None for r in readings]
+            ray = guide.geometry.rays[0 if seen[0] else 1]
             # One ray alone: taken only where the guide has it on the face (its partner
             # then just past the edge). Elsewhere it is a spike or something else: the
             # guide is not the formation's filter, and does not come to believe it.
-            ray = guide.geometry.rays[0 if seen[0] else 1]
-            if associate(ray, guide.geometry, guide.state) is not guide.geometry.surface:
-                return
-        guide.update(readings)
-        self._switch_fix = (guide.state, own, lead)
+            lone_off_face = not all(seen) and (
+                associate(ray, guide.geometry, guide.state) is not guide.geometry.surface
+            )
+            if any(seen) and not lone_off_face:
+                guide.update(readings)
+        self._switch_fix = (guide.state, *self._anchor_poses)
+
+    def _correcting_guide(self) -> bool:
+        """The move drives its first leg, and the guide still explains what it reads.
+        Not under way yet, or turning on the spot: only carried. Turning, the pair sweeps
+        the plate at a steep angle, where one ray at 21 cm (its partner blank) tilted
+        the estimate 11° and the turn stopped 15° short."""
+        move, guide = self._move, self._guide
+        assert guide is not None
+        on_leg = move is not None and move.on_first_leg and not move.turning
+        return on_leg and not guide.divergent()
 
     # -- motion -------------------------------------------------------------
 
@@ -798,6 +806,7 @@ class DefaultController:
             return self._emit(self._hold_unplaced(), inputs.now_s)
         self._leader.command(inputs.leader_command, inputs.now_s)
         self._in_pair = not inputs.follows_a_follower and inputs.successors == 0
+        self._rangers_calibrated = inputs.rangers_calibrated
         t_f = self._track_robots(inputs)
         tel = inputs.telemetry
         if tel is None:
@@ -811,13 +820,17 @@ class DefaultController:
             reason = f"follower status is {inputs.telemetry_age_s:.1f} s old"
             return self._emit(stopped(reason, leader_speed_scale=0.0), inputs.now_s)
         if t_f is not None:
-            if flt.initialized and self._anchor_s is not None:
+            if self._anchor_s is not None:
                 d_own, d_lead = self._since_anchor(t_f)
-                flt.predict_motion(d_own, d_lead, t_f - self._anchor_s, self._noise_scale())
+                for moved in (flt, self._guide):
+                    if moved is not None and moved.initialized:
+                        moved.predict_motion(
+                            d_own, d_lead, t_f - self._anchor_s, self._noise_scale()
+                        )
             self._anchor_s = t_f
             self._anchor_poses = (self._own.pose_at(t_f), self._leader.pose_at(t_f))
             if self._guide is not None:
-                self._guide_step(tel, t_f)
+                self._guide_step(tel)
             readings = self._readings(tel, inputs.mode)
             if not flt.initialized:
                 readings = self._acquirable(readings)
@@ -851,17 +864,19 @@ class DefaultController:
                     aligned = cfg.start_aligned_sigma(inputs.mode) if first else None
                     flt.initialize(s1, s2, aligned)
                     if self._guide is not None:
-                        floor = cfg.move_heading_prior_min_deg
-                        if floor is not None:  # what the move's tracks say of the tilt
-                            sigma = max(self._guide.std()[2], floor)
-                            flt.heading_prior(self._guide.state[2], sigma)
+                        floor_deg = cfg.move_heading_prior_min_deg
+                        if floor_deg is not None:  # what the move's tracks say of the tilt
+                            sigma_deg = max(self._guide.std()[2], floor_deg)
+                            flt.heading_prior(self._guide.state[2], sigma_deg)
                         self._guide = None  # locked on: the formation's filter takes over
                     self._ever_locked = True
                     self._last_seen_s = inputs.now_s
                     self._lost_since_s = None
                     self._switch_fix = None
-                    # Told to place it, and it found the leader after all: say so.
+                    # Told to place it, and it found the leader after all: say so, once
+                    # (the switch is over: a later loss is a loss like any other).
                     self._found_after_told = self._switch_told
+                    self._switch_told = False
                     if self._move is not None:  # locked on: the move has done its work
                         self._move, self._moved = None, True
         lost_reason = self._lost_reason(inputs.now_s)
@@ -1166,7 +1181,8 @@ class DefaultController:
 
     def _fits_switch_fix(self, s1_cm: float, s2_cm: float, t_s: float) -> bool:
         """Both rays read what the carried leader would give them, within
-        ``switch_fit_cm`` (after a switch, a start must be the leader)."""
+        ``switch_fit_cm`` each, and their difference its tilt within
+        ``switch_tilt_fit_cm`` (after a switch, a start must be the leader)."""
         assert self._switch_fix is not None and self._filter is not None
         leader = self._carried_fix(self._switch_fix, t_s)
         cfg = self.config
@@ -1183,8 +1199,8 @@ class DefaultController:
         near_end = self._move is not None and self._move.on_last_leg
         moving = near_end or (self._moved and not self._move_refused)
         fit = cfg.switch_move_fit_cm if moving else cfg.switch_fit_cm
-        tilt = (s2_cm - s1_cm) - (expected[1] - expected[0])
-        if abs(tilt) > cfg.switch_tilt_fit_cm:
+        tilt_cm = (s2_cm - s1_cm) - (expected[1] - expected[0])
+        if abs(tilt_cm) > cfg.switch_tilt_fit_cm:
             return False
         return all(abs(r - e) <= fit for r, e in zip((s1_cm, s2_cm), expected, strict=True))
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 from emir_console.protocol import Telemetry
 
@@ -174,7 +174,7 @@ class FollowerCommand:
     """Something the operator must act on, said once (the loop raises it as an event
     with the follower's name, at ``notice_level``): e.g. after a switch of formation,
     where to place the follower."""
-    notice_level: str = "warning"
+    notice_level: Literal["warning", "info"] = "warning"
     """"warning", or "info" for news that takes a warning back (the follower found its
     leader after all)."""
     moving_to_place: bool = False
