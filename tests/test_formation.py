@@ -1016,3 +1016,21 @@ def test_default_at_the_lock_after_a_switch_the_guides_heading_is_a_prior(floor_
         assert psi_deg == pytest.approx(8.1, abs=0.5)
     else:
         assert abs(psi_deg) < 1.5
+
+
+def test_default_mid_move_one_reading_under_10_cm_is_not_enough_to_leave_the_move():
+    """Mid-move (behind → beside, turning out on the spot), one reading under 10 cm on
+    the new pair is as likely a spike (a quarter of a Sharp's spikes read 7–10 cm): the
+    move goes on. Two in a row open the gap."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 5)
+    cmds = run_pairs(ctl, [(0, 0), (8, 0), (0, 0), (8, 0), (8, 0)], mode=BESIDE, t0=1.0)
+    assert [c.terms.state for c in cmds[:4]] == [ControlState.MOVING] * 4
+    assert all((c.speed_pct, c.rotation_pct) == (0, 15) for c in cmds[:4])
+    assert cmds[4].terms.state is ControlState.CORRECTING
+    assert cmds[4].terms.reason == "leader nearer than 10 cm: opening the gap"
+    cfg = ctl.config
+    assert (cmds[4].speed_pct, cmds[4].rotation_pct) == (
+        cfg.escape_speed_pct,
+        cfg.escape_rotation_pct,
+    )

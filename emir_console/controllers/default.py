@@ -572,6 +572,8 @@ class DefaultController:
         """When both rays last read the leader (a valid pair)."""
         self._one_ray_side = 0.0
         """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
+        self._near_steps = 0
+        """Steps in a row with a ray of the formation's pair under 10 cm (``_too_near``)."""
         self._turn = reversing.LeaderTurnScale()
         self._trusted = False
         """At the last step the estimate was locked on and not declared lost: then it,
@@ -911,7 +913,14 @@ class DefaultController:
         cfg = self.config
         i1, i2 = cfg.sensors.pair(mode)
         near = [0 < tel.distances_cm[i] < cfg.range_min_cm for i in (i1, i2)]
+        self._near_steps = self._near_steps + 1 if any(near) else 0
         if not any(near):
+            return None
+        if self._move is not None and self._near_steps < 2:
+            # Mid-move, one reading under 10 cm is as likely a spike (a quarter of a
+            # Sharp's spikes read 7–10 cm): it sent a turning follower 12 % sideways for a
+            # step with its leader 60 cm away (switch.py). The move is planned 4 cm clear
+            # and the guard stays under it; a second reading opens the gap.
             return None
         if mode is FormationMode.BEHIND:
             speed, rotation = -cfg.escape_speed_pct, 0
