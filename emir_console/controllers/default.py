@@ -1198,13 +1198,13 @@ class DefaultController:
         expected = rays_read_face(self._filter.geometry, leader, (0.0, math.inf))
         if expected is None:
             return False
-        # A metre of dead reckoning widens the fit once the move is near its end: on its
-        # first legs the pair sweeps the leader's other faces (the rear plate, a corner).
         if self._move is not None and self._move.turning:
             # Turning, the pair sweeps the leader's face at a steep angle: locked on
             # there (the last leg's turn, 45° to the flank) the follower drove off and
             # lost it (benchmarks/switch.py --seed 1, draw 3). Not a start.
             return False
+        # A metre of dead reckoning widens the fit once the move is near its end: on its
+        # first legs the pair sweeps the leader's other faces (the rear plate, a corner).
         near_end = self._move is not None and self._move.on_last_leg
         moving = near_end or (self._moved and not self._move_refused)
         fit = cfg.switch_move_fit_cm if moving else cfg.switch_fit_cm
