@@ -107,6 +107,45 @@ def test_never_drives_forward_on_one_ranger_longer_than_configured() -> None:
     )
 
 
+def test_one_reading_under_10_cm_on_the_partner_does_not_restart_the_one_ranger_clock() -> None:
+    """A beside follower drove on dd alone for 2 s, yawed 35° into its leader: one 7 cm
+    reading of ee (a spike, or a corner swept past) had restarted the clock (robustness
+    sweep seed 3, draw 235, a collision). Two such readings in a row, or one plain
+    reading, restart it."""
+    side = (3, 4)
+    cfg = GuardConfig(single_ranger_max_s=1.0)
+    lone = [{"dd": 20, "ee": 20}, {"dd": 20, "ee": 20}] + [{"dd": 20}] * 5
+    lone += [{"dd": 19, "ee": 7}, {"dd": 19}]
+    results = feed(Guard(cfg), lone, pair=side)
+    assert [r.speed_pct for r in results[-3:]] == [50, 0, 0]  # 1.2 s on dd alone at the 7
+    assert "one ranger on the leader" in results[-2].actions[0]
+    twice = [*lone[:-1], {"dd": 19, "ee": 7}, {"dd": 19}]
+    assert feed(Guard(cfg), twice, pair=side)[-1].speed_pct == 50  # near twice: there
+    plain = [*lone[:-2], {"dd": 19, "ee": 12}, {"dd": 19}]
+    assert feed(Guard(cfg), plain, pair=side)[-1].speed_pct == 50  # a distance: there
+
+
+def test_slows_a_nose_that_closes_on_the_side_fast() -> None:
+    """dd closing 10 cm/s at 13 cm, ee further (the nose turned in): forward scaled by the
+    time left to the side's stop distance; backing up, parallel sides and a one-sample
+    jump are left alone."""
+    side = (3, 4)
+    closing = [{"dd": 17, "ee": 25}, {"dd": 15, "ee": 23}, {"dd": 13, "ee": 21}]
+    fast = feed(Guard(), closing, command=(40, 0), pair=side)[-1]
+    # (13 − 11) cm at 10 − 4 (noise) cm/s: 0.33 s of the 1 s allowed
+    assert fast.speed_pct == 13 and "dd closing 6 cm/s at 13 cm" in fast.actions[0]
+    assert feed(Guard(), closing, command=(-40, 0), pair=side)[-1].speed_pct == -40
+    parallel = [{"dd": 17, "ee": 17}, {"dd": 15, "ee": 15}, {"dd": 13, "ee": 13}]
+    assert feed(Guard(), parallel, command=(40, 0), pair=side)[-1].speed_pct == 40
+    jump = [{"dd": 17, "ee": 25}, {"dd": 17, "ee": 25}, {"dd": 13, "ee": 25}]
+    assert feed(Guard(), jump, command=(40, 0), pair=side)[-1].speed_pct == 40
+    slow = [{"dd": 17, "ee": 25}, {"dd": 16, "ee": 24}, {"dd": 15, "ee": 23}]
+    assert feed(Guard(), slow, command=(40, 0), pair=side)[-1].speed_pct == 40  # 1 cm a step
+    # backing up with the tail turned in: ee leads
+    tail = [{"dd": 25, "ee": 17}, {"dd": 23, "ee": 15}, {"dd": 21, "ee": 13}]
+    assert feed(Guard(), tail, command=(-40, 0), pair=side)[-1].speed_pct == -13
+
+
 def test_bounds_driving_on_prediction_alone() -> None:
     guard = Guard(GuardConfig(prediction_max_s=0.6))
     results = feed(guard, [{"bb": 17, "cc": 17}] + [{}] * 6)

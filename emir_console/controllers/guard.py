@@ -111,6 +111,17 @@ class GuardConfig:
     """…may not be sent more than this above the predecessor's own command (the loop
     knows both): a follower at 100 % behind a leader at 60 % closes 12 cm/s, and a stop
     of the leader then leaves its lagging wheels too little room."""
+    side_time_to_contact_s: float = 1.0
+    """The side's leading ranger (dd forward, ee backing up) closing in, with that end the
+    nearer: speed that way scaled by the time left to ``side_stop_cm`` over this. The
+    robot cannot slide sideways, so a side that closes fast is a nose (or tail) turned
+    into what it sees, carried on by the wheels: a beside follower yawed 35° into its
+    leader closed 10 cm/s on dd alone and hit it 0.4 s after dd read 11 cm."""
+    both_seen_samples: int = 2
+    """A pair with a reading under ``range_min_cm`` counts as both on the leader again
+    (restarting the one-ranger clock) only after this many samples in a row: one such
+    reading on the partner ray (7 cm, a spike or a corner swept past) reset the clock
+    while a beside follower drove on one ranger for 2 s, yawed 35° into its leader."""
     prediction_max_s: float = 0.6
     """A follower may drive forward this long with neither ranger of its pair on the leader."""
     single_ranger_max_s: float = 1.0
@@ -167,6 +178,7 @@ class Guard:
         self._any_seen_s: float | None = None
         self._pair: tuple[int, int] | None = None
         self._telemetry: Telemetry | None = None
+        self._both_streak = 0
 
     # ------------------------------------------------------------- readings
 
@@ -318,12 +330,14 @@ class Guard:
             if command == (0, 0):
                 return GuardResult(0, 0)
             return GuardResult(0, 0, ("stop: no readings from this robot",))
-        if fresh or self._telemetry is None:
+        new_sample = fresh or self._telemetry is None
+        if new_sample:
             self._observe(now_s, telemetry)
             self._telemetry = telemetry
         if pair != self._pair:
             self._pair = pair
             self._both_seen_s = self._any_seen_s = now_s
+            self._both_streak = 0
         actions: list[str] = []
         holds = False
 
@@ -336,6 +350,7 @@ class Guard:
                     actions.append(why)
             speed = self._no_surge(speed, telemetry.speed_pct, cfg.front, actions)
             speed = self._side_closes(speed, actions)
+            speed = self._side_closing_fast(speed, actions)
         elif speed < 0:
             scale, why = self._limit(cfg.rear)
             if why is not None:
@@ -344,6 +359,7 @@ class Guard:
                     speed = new
                     actions.append(why.replace("stop:", "no reversing:"))
             speed = self._side_closes(speed, actions)
+            speed = self._side_closing_fast(speed, actions)
 
         if rotation != 0:
             # A turn about the axle swings the body's ends sideways: the nose toward
@@ -372,7 +388,12 @@ class Guard:
 
         if pair is not None:
             seen = [self._in_range(telemetry.distances_cm[i]) for i in pair]
-            if all(seen):
+            if new_sample:
+                self._both_streak = self._both_streak + 1 if all(seen) else 0
+            # A reading under the Sharp's 10 cm is near, not a distance: alone it may be a
+            # spike, and it restarts the one-ranger clock only when it repeats.
+            plain = all(cfg.range_min_cm <= telemetry.distances_cm[i] for i in pair)
+            if all(seen) and (plain or self._both_streak >= cfg.both_seen_samples):
                 self._both_seen_s = now_s
             if any(seen):
                 self._any_seen_s = now_s
@@ -414,6 +435,36 @@ class Guard:
             f"{RANGER_NAMES[trail_i]}"
         )
         return 0
+
+    def _side_closing_fast(self, speed: int, actions: list[str]) -> int:
+        """The side's leading ranger closes in faster than it can stop short of
+        ``side_stop_cm`` in ``side_time_to_contact_s``, with that end the nearer (or the
+        trailing ranger seeing nothing): speed that way scaled by the time left."""
+        cfg = self.config
+        ends = cfg.side_pair if speed > 0 else cfg.side_pair[::-1]  # (leading, trailing)
+        lead_i, trail_i = ends
+        lead, trail = self._rangers[lead_i], self._rangers[trail_i]
+        if lead.last_cm is None:
+            return speed
+        d_lead = self._near_value(lead.last_cm)
+        closing = self._closing_cm_s(lead)
+        if d_lead is None or closing is None or closing <= 0:
+            return speed
+        if not self._closing_confirmed(lead_i, cfg.right):
+            return speed
+        d_trail = None if trail.last_cm is None else self._near_value(trail.last_cm)
+        if d_trail is not None and d_trail - d_lead < cfg.converge_cm:
+            return speed  # parallel, or the other end nearer: not this end turned in
+        time_left = (d_lead - cfg.side_stop_cm) / closing
+        if time_left >= cfg.side_time_to_contact_s:
+            return speed
+        scale = max(0.0, time_left / cfg.side_time_to_contact_s)
+        new = int(speed * scale)  # toward zero
+        if new == speed:
+            return speed
+        name = RANGER_NAMES[lead_i]
+        actions.append(f"slow {scale:.0%}: {name} closing {closing:.0f} cm/s at {d_lead:.0f} cm")
+        return new
 
     def _no_surge(
         self, speed: int, reported_pct: int, group: tuple[int, ...], actions: list[str]
