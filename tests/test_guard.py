@@ -144,6 +144,8 @@ def test_slows_a_nose_that_closes_on_the_side_fast() -> None:
     # backing up with the tail turned in: ee leads
     tail = [{"dd": 25, "ee": 17}, {"dd": 23, "ee": 15}, {"dd": 21, "ee": 13}]
     assert feed(Guard(), tail, command=(-40, 0), pair=side)[-1].speed_pct == -13
+    off = Guard(GuardConfig(side_time_to_contact_s=None))
+    assert feed(off, closing, command=(40, 0), pair=side)[-1].speed_pct == 40
 
 
 def test_bounds_driving_on_prediction_alone() -> None:

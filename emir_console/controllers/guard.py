@@ -111,12 +111,12 @@ class GuardConfig:
     """…may not be sent more than this above the predecessor's own command (the loop
     knows both): a follower at 100 % behind a leader at 60 % closes 12 cm/s, and a stop
     of the leader then leaves its lagging wheels too little room."""
-    side_time_to_contact_s: float = 1.0
+    side_time_to_contact_s: float | None = 1.0
     """The side's leading ranger (dd forward, ee backing up) closing in, with that end the
     nearer: speed that way scaled by the time left to ``side_stop_cm`` over this. The
     robot cannot slide sideways, so a side that closes fast is a nose (or tail) turned
     into what it sees, carried on by the wheels: a beside follower yawed 35° into its
-    leader closed 10 cm/s on dd alone and hit it 0.4 s after dd read 11 cm."""
+    leader closed 10 cm/s on dd alone and hit it 0.4 s after dd read 11 cm. None: off."""
     both_seen_samples: int = 2
     """A pair with a reading under ``range_min_cm`` counts as both on the leader again
     (restarting the one-ranger clock) only after this many samples in a row: one such
@@ -441,6 +441,8 @@ class Guard:
         ``side_stop_cm`` in ``side_time_to_contact_s``, with that end the nearer (or the
         trailing ranger seeing nothing): speed that way scaled by the time left."""
         cfg = self.config
+        if cfg.side_time_to_contact_s is None:
+            return speed
         ends = cfg.side_pair if speed > 0 else cfg.side_pair[::-1]  # (leading, trailing)
         lead_i, trail_i = ends
         lead, trail = self._rangers[lead_i], self._rangers[trail_i]
