@@ -21,7 +21,6 @@ from typing import Any
 from emir_console.bus import BusOptions, BusPublisher
 from emir_console.calibration import RobotCalibration, calibrations_record
 from emir_console.control import ControlLoop, LoopConfig, LoopSnapshot, StopAll
-from emir_console.controllers.guard import GuardConfig
 from emir_console.formation import FormationMode, SensorPairs
 from emir_console.joystick import LeaderMapping, ScriptedJoystick, ScriptRow
 from emir_console.link import RobotLink, VirtualLink
@@ -54,8 +53,6 @@ class RunOptions:
     controller_configs: dict[str, object] = field(default_factory=dict)
     guard: bool = True
     """The raw-reading guard under the controller (False only to measure a bare one)."""
-    guard_config: GuardConfig | None = None
-    """The guard's settings (None: the defaults); for counterfactuals on an earlier guard."""
     governor: bool = True
     """Shape the leader's command to the formation's envelope."""
     calibration: dict[str, RobotCalibration] = field(default_factory=dict)
@@ -146,7 +143,9 @@ def _run_simulated(options: RunOptions, world, links, clock, bus: _RunBus | None
             if recorder is not None:
                 for name in options.robots:
                     at = world.pose(name)
-                    recorder.pose(world.now_s, name, at.x_m * 100, at.y_m * 100, at.heading_deg)
+                    recorder.pose(
+                        world.now_s, name, at.x_m * 100, at.y_m * 100, at.heading_deg
+                    )
             if snap is not None and snap.formation is not FormationMode.OFF and not snap.broken:
                 for i, name in enumerate(options.robots[1:], start=1):
                     truth = world.formation_error(name, options.robots[i - 1], formation_name)
@@ -300,7 +299,6 @@ def _assemble(options: RunOptions, links, joystick, clock, source: str, bus=None
             mapping=options.mapping,
             start_armed=True,  # the script is the operator's explicit action
             guard=options.guard,
-            guard_config=options.guard_config or GuardConfig(),
             governor=options.governor,
             calibration=options.calibration,
         ),

@@ -125,29 +125,6 @@ def test_one_reading_under_10_cm_on_the_partner_does_not_restart_the_one_ranger_
     assert feed(Guard(cfg), plain, pair=side)[-1].speed_pct == 50  # a distance: there
 
 
-def test_slows_a_nose_that_closes_on_the_side_fast() -> None:
-    """dd closing 10 cm/s at 13 cm, ee further (the nose turned in): forward scaled by the
-    time left to the side's stop distance; backing up, parallel sides and a one-sample
-    jump are left alone."""
-    side = (3, 4)
-    closing = [{"dd": 17, "ee": 25}, {"dd": 15, "ee": 23}, {"dd": 13, "ee": 21}]
-    fast = feed(Guard(), closing, command=(40, 0), pair=side)[-1]
-    # (13 − 11) cm at 10 − 4 (noise) cm/s: 0.33 s of the 1 s allowed
-    assert fast.speed_pct == 13 and "dd closing 6 cm/s at 13 cm" in fast.actions[0]
-    assert feed(Guard(), closing, command=(-40, 0), pair=side)[-1].speed_pct == -40
-    parallel = [{"dd": 17, "ee": 17}, {"dd": 15, "ee": 15}, {"dd": 13, "ee": 13}]
-    assert feed(Guard(), parallel, command=(40, 0), pair=side)[-1].speed_pct == 40
-    jump = [{"dd": 17, "ee": 25}, {"dd": 17, "ee": 25}, {"dd": 13, "ee": 25}]
-    assert feed(Guard(), jump, command=(40, 0), pair=side)[-1].speed_pct == 40
-    slow = [{"dd": 17, "ee": 25}, {"dd": 16, "ee": 24}, {"dd": 15, "ee": 23}]
-    assert feed(Guard(), slow, command=(40, 0), pair=side)[-1].speed_pct == 40  # 1 cm a step
-    # backing up with the tail turned in: ee leads
-    tail = [{"dd": 25, "ee": 17}, {"dd": 23, "ee": 15}, {"dd": 21, "ee": 13}]
-    assert feed(Guard(), tail, command=(-40, 0), pair=side)[-1].speed_pct == -13
-    off = Guard(GuardConfig(side_time_to_contact_s=None))
-    assert feed(off, closing, command=(40, 0), pair=side)[-1].speed_pct == 40
-
-
 def test_bounds_driving_on_prediction_alone() -> None:
     guard = Guard(GuardConfig(prediction_max_s=0.6))
     results = feed(guard, [{"bb": 17, "cc": 17}] + [{}] * 6)

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import pytest
 
-from emir_console.controllers.guard import GuardConfig
 from emir_console.formation import ControlState, DefaultConfig, FormationMode
 from emir_console.headless import RunOptions, run_simulated
 from emir_console.joystick import LeaderMapping, load_script
@@ -52,17 +51,11 @@ def asked_path_m(rows, full_speed_mps: float) -> float:
 
 
 def run_draw(
-    draw,
-    calibration=None,
-    controller: str = "default",
-    config=None,
-    radio_latency_s=0.0,
-    guard_config=None,
+    draw, calibration=None, controller: str = "default", config=None, radio_latency_s=0.0
 ) -> dict:
     """One draw of DRAWS through the real loop on the virtual clock (``calibration``:
     the robots' ranger corrections, as ``run --calibrate`` measures them;
-    ``radio_latency_s``: the radio's delay each way, unknown to the console;
-    ``guard_config``: the guard's settings, None for the defaults)."""
+    ``radio_latency_s``: the radio's delay each way, unknown to the console)."""
     course, formation, seed, vary, gap, lateral, heading, turn = draw
     return run_simulated(
         RunOptions(
@@ -80,7 +73,6 @@ def run_draw(
             },
             calibration=calibration or {},
             controller_configs={} if config is None else {controller: config},
-            guard_config=guard_config,
         )
     )
 
@@ -290,9 +282,7 @@ def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:
     assert abs(truth.gap_cm - 17.0) < 3.0 and abs(truth.lateral_cm) < 5.0
 
 
-def run_chain(
-    course: str, formation: str, seed: int, robots: int = 10, config=None, guard_config=None
-) -> dict:
+def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:
     """A chain of ``robots`` (robot k follows robot k − 1) on a standard course, nominal
     plants, through the real loop on the virtual clock."""
     return run_simulated(
@@ -302,7 +292,6 @@ def run_chain(
             formation=FormationMode(formation),
             seed=seed,
             controller_configs={} if config is None else {"default": config},
-            guard_config=guard_config,
         )
     )
 
@@ -321,14 +310,6 @@ def previous_side_gap_loop(config):
         side_gap_speed_floor_cm_s=5.0,
         beside_start_aligned_sigma_deg=None,
     )
-
-
-PREVIOUS_GUARD = GuardConfig(side_time_to_contact_s=None, both_seen_samples=1)
-"""The guard before 2026-12-24's side closing rule (``side_time_to_contact_s``) and the
-one-ranger clock's near-reading rule (``both_seen_samples``): the guard the side-gap
-loop of the time ran over. A counterfactual on that loop runs on it, since the new rule
-slows the very swings those counterfactuals show (and on one, draw 357's old loop, turns
-them into a loss of the leader)."""
 
 
 def on_previous_loop_with(config, noise: str, **fields):
@@ -428,16 +409,7 @@ def test_a_chain_of_ten_beside_backs_up_with_every_follower_reading_its_drift() 
     first_only = on_previous_loop_with(
         config, "chain_beside_noise", odometry_position_sigma_cm_per_sqrt_s=3.0
     )
-    runs = [
-        run_chain(
-            "reverse",
-            "beside",
-            seed=2,
-            config=c,
-            guard_config=None if c is None else PREVIOUS_GUARD,
-        )
-        for c in (None, old_loop, first_only)
-    ]
+    runs = [run_chain("reverse", "beside", seed=2, config=c) for c in (None, old_loop, first_only)]
     for run in runs:
         assert run["collisions"] == 0
     worst = [
@@ -605,10 +577,7 @@ def test_beside_on_calibrated_rangers_the_robots_drift_is_learned_quickly(draw) 
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,
     )
-    runs = [
-        run_draw(draw, calibration, config=c, guard_config=None if c is None else PREVIOUS_GUARD)
-        for c in (None, old_loop, nominal)
-    ]
+    runs = [run_draw(draw, calibration, config=c) for c in (None, old_loop, nominal)]
     for summary in runs:
         assert summary["collisions"] == 0
         assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
@@ -677,10 +646,7 @@ def test_beside_on_uncalibrated_rangers_the_side_gaps_drift_is_read_as_a_heading
     behinds = on_previous_loop_with(
         config, "beside_noise", odometry_position_sigma_cm_per_sqrt_s=3.0
     )
-    runs = [
-        run_draw(draw, config=c, guard_config=None if c is None else PREVIOUS_GUARD)
-        for c in (None, old_loop, behinds)
-    ]
+    runs = [run_draw(draw, config=c) for c in (None, old_loop, behinds)]
     for summary in runs:
         assert summary["collisions"] == 0
         assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
@@ -701,7 +667,7 @@ def test_beside_a_false_tilt_at_a_crawl_does_not_turn_the_follower_away() -> Non
 
     draw = ("key_steps", "beside", 662241, 548057, 2.5, -2.2, -7.5, 10)
     before = previous_side_gap_loop(DefaultConfig())
-    today, old = run_draw(draw), run_draw(draw, config=before, guard_config=PREVIOUS_GUARD)
+    today, old = run_draw(draw), run_draw(draw, config=before)
     for summary in (today, old):
         assert summary["collisions"] == 0
         assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
@@ -750,7 +716,7 @@ def test_beside_a_follower_squaring_up_at_the_start_is_not_sent_past_its_place()
         calibrated_side_gap_ki_per_s2=config.side_gap_ki_per_s2,
         calibrated_side_gap_integral_band_cm=None,
     )
-    free = run_draw(draw, calibration, config=unbounded, guard_config=PREVIOUS_GUARD)
+    free = run_draw(draw, calibration, config=unbounded)
     assert banded["collisions"] == 0
     assert banded["followers"]["blue"]["truth"]["loss_events"] == 0
     assert banded["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] < 2.5

@@ -111,12 +111,6 @@ class GuardConfig:
     """…may not be sent more than this above the predecessor's own command (the loop
     knows both): a follower at 100 % behind a leader at 60 % closes 12 cm/s, and a stop
     of the leader then leaves its lagging wheels too little room."""
-    side_time_to_contact_s: float | None = 1.0
-    """The side's leading ranger (dd forward, ee backing up) closing in, with that end the
-    nearer: speed that way scaled by the time left to ``side_stop_cm`` over this. The
-    robot cannot slide sideways, so a side that closes fast is a nose (or tail) turned
-    into what it sees, carried on by the wheels: a beside follower yawed 35° into its
-    leader closed 10 cm/s on dd alone and hit it 0.4 s after dd read 11 cm. None: off."""
     both_seen_samples: int = 2
     """A pair with a reading under ``range_min_cm`` counts as both on the leader again
     (restarting the one-ranger clock) only after this many samples in a row: one such
@@ -350,7 +344,6 @@ class Guard:
                     actions.append(why)
             speed = self._no_surge(speed, telemetry.speed_pct, cfg.front, actions)
             speed = self._side_closes(speed, actions)
-            speed = self._side_closing_fast(speed, actions)
         elif speed < 0:
             scale, why = self._limit(cfg.rear)
             if why is not None:
@@ -359,7 +352,6 @@ class Guard:
                     speed = new
                     actions.append(why.replace("stop:", "no reversing:"))
             speed = self._side_closes(speed, actions)
-            speed = self._side_closing_fast(speed, actions)
 
         if rotation != 0:
             # A turn about the axle swings the body's ends sideways: the nose toward
@@ -435,38 +427,6 @@ class Guard:
             f"{RANGER_NAMES[trail_i]}"
         )
         return 0
-
-    def _side_closing_fast(self, speed: int, actions: list[str]) -> int:
-        """The side's leading ranger closes in faster than it can stop short of
-        ``side_stop_cm`` in ``side_time_to_contact_s``, with that end the nearer (or the
-        trailing ranger seeing nothing): speed that way scaled by the time left."""
-        cfg = self.config
-        if cfg.side_time_to_contact_s is None:
-            return speed
-        ends = cfg.side_pair if speed > 0 else cfg.side_pair[::-1]  # (leading, trailing)
-        lead_i, trail_i = ends
-        lead, trail = self._rangers[lead_i], self._rangers[trail_i]
-        if lead.last_cm is None:
-            return speed
-        d_lead = self._near_value(lead.last_cm)
-        closing = self._closing_cm_s(lead)
-        if d_lead is None or closing is None or closing <= 0:
-            return speed
-        if not self._closing_confirmed(lead_i, cfg.right):
-            return speed
-        d_trail = None if trail.last_cm is None else self._near_value(trail.last_cm)
-        if d_trail is not None and d_trail - d_lead < cfg.converge_cm:
-            return speed  # parallel, or the other end nearer: not this end turned in
-        time_left = (d_lead - cfg.side_stop_cm) / closing
-        if time_left >= cfg.side_time_to_contact_s:
-            return speed
-        scale = max(0.0, time_left / cfg.side_time_to_contact_s)
-        new = int(speed * scale)  # toward zero
-        if new == speed:
-            return speed
-        name = RANGER_NAMES[lead_i]
-        actions.append(f"slow {scale:.0%}: {name} closing {closing:.0f} cm/s at {d_lead:.0f} cm")
-        return new
 
     def _no_surge(
         self, speed: int, reported_pct: int, group: tuple[int, ...], actions: list[str]
