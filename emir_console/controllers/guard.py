@@ -111,11 +111,6 @@ class GuardConfig:
     """…may not be sent more than this above the predecessor's own command (the loop
     knows both): a follower at 100 % behind a leader at 60 % closes 12 cm/s, and a stop
     of the leader then leaves its lagging wheels too little room."""
-    both_seen_samples: int = 2
-    """A pair with a reading under ``range_min_cm`` counts as both on the leader again
-    (restarting the one-ranger clock) only after this many samples in a row: one such
-    reading on the partner ray (7 cm, a spike or a corner swept past) reset the clock
-    while a beside follower drove on one ranger for 2 s, yawed 35° into its leader."""
     prediction_max_s: float = 0.6
     """A follower may drive forward this long with neither ranger of its pair on the leader."""
     single_ranger_max_s: float = 1.0
@@ -172,7 +167,6 @@ class Guard:
         self._any_seen_s: float | None = None
         self._pair: tuple[int, int] | None = None
         self._telemetry: Telemetry | None = None
-        self._both_streak = 0
 
     # ------------------------------------------------------------- readings
 
@@ -324,14 +318,12 @@ class Guard:
             if command == (0, 0):
                 return GuardResult(0, 0)
             return GuardResult(0, 0, ("stop: no readings from this robot",))
-        new_sample = fresh or self._telemetry is None
-        if new_sample:
+        if fresh or self._telemetry is None:
             self._observe(now_s, telemetry)
             self._telemetry = telemetry
         if pair != self._pair:
             self._pair = pair
             self._both_seen_s = self._any_seen_s = now_s
-            self._both_streak = 0
         actions: list[str] = []
         holds = False
 
@@ -380,12 +372,12 @@ class Guard:
 
         if pair is not None:
             seen = [self._in_range(telemetry.distances_cm[i]) for i in pair]
-            if new_sample:
-                self._both_streak = self._both_streak + 1 if all(seen) else 0
             # A reading under the Sharp's 10 cm is near, not a distance: alone it may be a
-            # spike, and it restarts the one-ranger clock only when it repeats.
-            plain = all(cfg.range_min_cm <= telemetry.distances_cm[i] for i in pair)
-            if all(seen) and (plain or self._both_streak >= cfg.both_seen_samples):
+            # spike, and it restarts the one-ranger clock only when that ranger saw
+            # something the sample before too. One 7 cm reading of ee (a spike, or a
+            # corner swept past) restarted it while a beside follower drove on dd alone
+            # for 2 s, yawed 35° into its leader.
+            if all(seen) and all(self._distance_or_repeated(i) for i in pair):
                 self._both_seen_s = now_s
             if any(seen):
                 self._any_seen_s = now_s
@@ -486,6 +478,14 @@ class Guard:
                 if seen_twice or (partner is not None and partner <= cfg.slow_cm):
                     return f"{RANGER_NAMES[i]} reads {reading} cm"
         return None
+
+    def _distance_or_repeated(self, index: int) -> bool:
+        """Ranger ``index`` reads a distance (``range_min_cm`` or more), or its previous
+        sample saw something too."""
+        ranger = self._rangers[index]
+        if ranger.last_cm is not None and ranger.last_cm >= self.config.range_min_cm:
+            return True
+        return ranger.prev_cm is not None and self._in_range(ranger.prev_cm)
 
     def _in_range(self, reading: int) -> bool:
         # Nearer than the Sharp's 10 cm is not "nothing": the leader is there, near (the
