@@ -1034,3 +1034,42 @@ def test_default_mid_move_one_reading_under_10_cm_is_not_enough_to_leave_the_mov
         cfg.escape_speed_pct,
         cfg.escape_rotation_pct,
     )
+
+
+def test_default_beside_a_standing_leader_with_the_nose_in_backs_out():
+    """Locked on beside, the leader sent nothing, the front ranger within 11 cm and 2 cm
+    nearer than the rear, the rear within 12 (two steps running): the nose is on the
+    leader and the tail too near to square up. The law asked to creep forward and square
+    up, both vetoed by the guard (robustness seed 3, draw 225 stood 10 s); it backs out
+    straight, the leader waiting, while squaring up stays vetoed (the rear within 12 cm)
+    and the nose nearer."""
+    backing = (-DefaultConfig().escape_speed_pct, 0)
+    reason = "nose on the leader, standing beside: backing out"
+
+    def locked(leader=(0, 0)):
+        ctl = DefaultController()
+        run_pairs(ctl, [(17, 17)] * 6, mode=BESIDE, leader=leader)
+        return ctl
+
+    ctl = locked()
+    cmds = run_pairs(ctl, [(9, 11), (9, 11), (10, 11), (11, 12), (12, 13)], mode=BESIDE, t0=1.2)
+    assert cmds[0].terms.reason.startswith("gap ")  # one such reading may be a spike
+    for cmd in cmds[1:4]:
+        assert (cmd.speed_pct, cmd.rotation_pct) == backing
+        assert cmd.terms.reason == reason and cmd.leader_speed_scale == 0.0
+    assert cmds[4].terms.reason != reason  # the rear over 12 cm: free to square up
+
+    ctl = locked()
+    cmds = run_pairs(ctl, [(9, 11)] * 24, mode=BESIDE, t0=1.2)
+    out = [c.terms.reason == reason for c in cmds]
+    assert out[1:22] == [True] * 21 and not out[22]  # at most 4 s (ff may see a wall)
+
+    for pairs, leader in [
+        ([(8, 8)] * 2, (0, 0)),  # square: backing would slide it along its leader
+        ([(9, 0)] * 2, (0, 0)),  # the tail free: squaring up is the guard's to allow
+        ([(11, 9)] * 2, (0, 0)),  # the tail in
+        ([(9, 11)] * 2, (20, 0)),  # the leader moving: the law heads out as it goes
+    ]:
+        ctl = locked(leader)
+        cmds = run_pairs(ctl, pairs, mode=BESIDE, leader=leader, t0=1.2)
+        assert all(c.terms.reason != reason for c in cmds), (pairs, leader)

@@ -307,6 +307,18 @@ class DefaultConfig:
     """Not locked on and nearer than 10 cm: back away (behind) or creep on (beside)…"""
     escape_rotation_pct: int = 8
     """…beside, turning away from the leader at this rate."""
+    nose_near_cm: float = GuardConfig.side_stop_cm
+    """Beside a standing leader, the front ranger this near (where the guard stops a
+    side closing at the nose)…"""
+    escape_converge_cm: float = GuardConfig.converge_cm
+    """…and this much nearer than the rear one (the guard's test for "closing")…"""
+    tail_near_cm: float = GuardConfig.fold_cm
+    """…with the rear one this near (the guard's latch: no turn swinging the tail in):
+    back out (``_nose_in_standing``) while the rear stays this near…"""
+    nose_clear_cm: float = GuardConfig.slow_cm
+    """…the front within this and the nearer…"""
+    nose_backing_max_s: float = 4.0
+    """…for at most this long (the leader waits meanwhile)."""
     one_ray_lost_s: float = 1.5
     """Locked on, with one ray on the leader this long: lost, search toward that ray."""
     single_ray_search: bool = True
@@ -502,6 +514,12 @@ def _without_estimate(
     return FollowerCommand(speed, rotation, terms, leader_speed_scale=0.0)
 
 
+def _seen_cm(reading_cm: int, range_max_cm: int) -> float:
+    """A ranger's reading as a distance to compare two by: "nothing" (0, or past the
+    range) is infinitely far; under 10 cm it stays as read (near, or nearer)."""
+    return float(reading_cm) if 0 < reading_cm <= range_max_cm else math.inf
+
+
 def _held(reason: str, told: bool) -> FollowerCommand:
     """Still, the leader held, at a switch's dead end: ``reason`` is also said to the
     operator as a warning unless it was already (``told``)."""
@@ -574,6 +592,10 @@ class DefaultController:
         """+1: only the left/front ray sees the leader now; −1: only the right/rear."""
         self._near_steps = 0
         """Steps in a row with a ray of the formation's pair under 10 cm (``_too_near``)."""
+        self._backing_out_s: float | None = None
+        """Since when it backs out, its nose on a standing leader (``_nose_in_standing``)."""
+        self._nose_in_steps = 0
+        """Steps in a row that read the nose so, before it backs out."""
         self._turn = reversing.LeaderTurnScale()
         self._trusted = False
         """At the last step the estimate was locked on and not declared lost: then it,
@@ -884,6 +906,11 @@ class DefaultController:
         lost_reason = self._lost_reason(inputs.now_s)
         self._trusted = flt.initialized and lost_reason is None and self._anchor_s is not None
         too_near = self._too_near(tel, inputs.mode)
+        if self._move is None and self._nose_in_standing(inputs, tel):
+            # From the raw readings: locked on or not (the estimate, if any, goes on).
+            reason = "nose on the leader, standing beside: backing out"
+            held = _without_estimate(-cfg.escape_speed_pct, 0, ControlState.CORRECTING, reason)
+            return self._emit(held, inputs.now_s)
         if too_near is not None and (lost_reason is not None or not flt.initialized):
             return self._emit(too_near, inputs.now_s)
         if lost_reason is not None:
@@ -903,6 +930,49 @@ class DefaultController:
             return
         d_own, d_lead = self._since_anchor(t_l)
         flt.back_update(value, lambda state: _carried(state, d_own, d_lead))
+
+    def _nose_in_standing(self, inputs: FollowerInputs, tel: Telemetry) -> bool:
+        """Beside a leader (and head) sent no motion at all, the nose on the leader and
+        the tail too near to square up: back out straight.
+
+        The side-gap law opens a side gap only by driving (heading out as the leader
+        moves); standing, it squares up by turning. With the tail near that turn is what
+        the guard vetoes (it swings the tail in), and forward with the nose nearer:
+        locked on at 10.6 cm, nose 20° in (dd 9, ee 11), a follower asked for both while
+        the leader's guard held the leader for its nose at 7 cm, and both stood 10 s
+        (robustness seed 3, draw 225: path 50 %). Backing out is what the guard leaves
+        free (its ff, behind, sees nothing): from the front within ``nose_near_cm`` and
+        ``escape_converge_cm`` nearer than the rear, the rear within ``tail_near_cm``
+        (two steps running), for as long as the rear stays within it (squaring up
+        vetoed), the front within ``nose_clear_cm`` and the nearer; at most
+        ``nose_backing_max_s``.
+        The rear farther, the law squares up as before (a start 4.7 cm short, nose 15°
+        in: backing out slid it 5 s along its leader, and squaring up takes 1 s)."""
+        cfg = self.config
+        standing = (
+            inputs.mode is FormationMode.BESIDE
+            and inputs.leader_command == (0, 0)
+            and inputs.head_command in (None, (0, 0))
+        )
+        if not standing:
+            self._backing_out_s, self._nose_in_steps = None, 0
+            return False
+        i1, i2 = cfg.sensors.pair(FormationMode.BESIDE)
+        front = _seen_cm(tel.distances_cm[i1], cfg.range_max_cm)
+        rear = _seen_cm(tel.distances_cm[i2], cfg.range_max_cm)
+        if self._backing_out_s is not None:
+            clear = rear > cfg.tail_near_cm or front > cfg.nose_clear_cm or front >= rear
+            # (bounded: with its ff on something behind, the guard holds it, and the leader)
+            if clear or inputs.now_s - self._backing_out_s > cfg.nose_backing_max_s:
+                self._backing_out_s = None
+        else:
+            near = front <= cfg.nose_near_cm and rear <= cfg.tail_near_cm
+            nose_in = near and rear - front >= cfg.escape_converge_cm
+            self._nose_in_steps = self._nose_in_steps + 1 if nose_in else 0
+            # One such reading is as likely a spike (dd 11, 8, 11: it backed out 2 steps).
+            if self._nose_in_steps >= 2:
+                self._backing_out_s, self._nose_in_steps = inputs.now_s, 0
+        return self._backing_out_s is not None
 
     def _too_near(self, tel: Telemetry, mode: FormationMode) -> FollowerCommand | None:
         """Not locked on, with the pair reading under 10 cm: open the gap first.
