@@ -1062,7 +1062,10 @@ def test_default_beside_a_standing_leader_with_the_nose_in_backs_out():
     ctl = locked()
     cmds = run_pairs(ctl, [(9, 11)] * 24, mode=BESIDE, t0=1.2)
     out = [c.terms.reason == reason for c in cmds]
-    assert out[1:22] == [True] * 21 and not out[22]  # at most 4 s (ff may see a wall)
+    # At most 4 s (ff may see a wall), and not again until the readings say otherwise.
+    assert out[1:22] == [True] * 21 and not any(out[22:])
+    cmds = run_pairs(ctl, [(13, 13), (9, 11), (9, 11)], mode=BESIDE, t0=6.0)
+    assert [c.terms.reason == reason for c in cmds] == [False, False, True]
 
     for pairs, leader in [
         ([(8, 8)] * 2, (0, 0)),  # square: backing would slide it along its leader

@@ -595,7 +595,9 @@ class DefaultController:
         self._backing_out_s: float | None = None
         """Since when it backs out, its nose on a standing leader (``_nose_in_standing``)."""
         self._nose_in_steps = 0
-        """Steps in a row that read the nose so, before it backs out."""
+        """Steps in a row that read the nose so, before it backs out…"""
+        self._backing_spent = False
+        """…unless it backed out for ``nose_backing_max_s`` since they last read otherwise."""
         self._turn = reversing.LeaderTurnScale()
         self._trusted = False
         """At the last step the estimate was locked on and not declared lost: then it,
@@ -945,7 +947,7 @@ class DefaultController:
         ``escape_converge_cm`` nearer than the rear, the rear within ``tail_near_cm``
         (two steps running), for as long as the rear stays within it (squaring up
         vetoed), the front within ``nose_clear_cm`` and the nearer; at most
-        ``nose_backing_max_s``.
+        ``nose_backing_max_s``, and not again until the readings have said otherwise.
         The rear farther, the law squares up as before (a start 4.7 cm short, nose 15°
         in: backing out slid it 5 s along its leader, and squaring up takes 1 s)."""
         cfg = self.config
@@ -955,7 +957,7 @@ class DefaultController:
             and inputs.head_command in (None, (0, 0))
         )
         if not standing:
-            self._backing_out_s, self._nose_in_steps = None, 0
+            self._backing_out_s, self._nose_in_steps, self._backing_spent = None, 0, False
             return False
         i1, i2 = cfg.sensors.pair(FormationMode.BESIDE)
         front = _seen_cm(tel.distances_cm[i1], cfg.range_max_cm)
@@ -963,14 +965,19 @@ class DefaultController:
         if self._backing_out_s is not None:
             clear = rear > cfg.tail_near_cm or front > cfg.nose_clear_cm or front >= rear
             # (bounded: with its ff on something behind, the guard holds it, and the leader)
-            if clear or inputs.now_s - self._backing_out_s > cfg.nose_backing_max_s:
+            if clear:
                 self._backing_out_s = None
+            elif inputs.now_s - self._backing_out_s > cfg.nose_backing_max_s:
+                # Not again until the readings say otherwise: the leader is no longer
+                # held for it, and a leader that moves lets the law head out.
+                self._backing_out_s, self._backing_spent = None, True
         else:
             near = front <= cfg.nose_near_cm and rear <= cfg.tail_near_cm
             nose_in = near and rear - front >= cfg.escape_converge_cm
             self._nose_in_steps = self._nose_in_steps + 1 if nose_in else 0
+            self._backing_spent = self._backing_spent and nose_in
             # One such reading is as likely a spike (dd 11, 8, 11: it backed out 2 steps).
-            if self._nose_in_steps >= 2:
+            if self._nose_in_steps >= 2 and not self._backing_spent:
                 self._backing_out_s, self._nose_in_steps = inputs.now_s, 0
         return self._backing_out_s is not None
 
