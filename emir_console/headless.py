@@ -143,9 +143,7 @@ def _run_simulated(options: RunOptions, world, links, clock, bus: _RunBus | None
             if recorder is not None:
                 for name in options.robots:
                     at = world.pose(name)
-                    recorder.pose(
-                        world.now_s, name, at.x_m * 100, at.y_m * 100, at.heading_deg
-                    )
+                    recorder.pose(world.now_s, name, at.x_m * 100, at.y_m * 100, at.heading_deg)
             if snap is not None and snap.formation is not FormationMode.OFF and not snap.broken:
                 for i, name in enumerate(options.robots[1:], start=1):
                     truth = world.formation_error(name, options.robots[i - 1], formation_name)

@@ -221,9 +221,9 @@ class RobotPanel(LinesWidget):
 
 
 def _calibration_word(view: RobotView) -> str:
-    """" · calibrated", or for a follower " · uncalibrated": its pair's own offsets are
-    then a gap error no ranger of the pair sees, up to 3 cm (README, "Calibrate the
-    rangers first"). The leader holds no gap of its own."""
+    """The title's word: " · calibrated", or for a follower " · uncalibrated": its
+    pair's own offsets are then a gap error no ranger of the pair sees, up to 3 cm
+    (README, "Calibrate the rangers first"). The leader holds no gap of its own."""
     if view.calibrated:
         return " · calibrated"
     return "" if view.role == "leader" else " · uncalibrated"
