@@ -964,12 +964,13 @@ class DefaultController:
         rear = _seen_cm(tel.distances_cm[i2], cfg.range_max_cm)
         if self._backing_out_s is not None:
             clear = rear > cfg.tail_near_cm or front > cfg.nose_clear_cm or front >= rear
-            # (bounded: with its ff on something behind, the guard holds it, and the leader)
             if clear:
                 self._backing_out_s = None
             elif inputs.now_s - self._backing_out_s > cfg.nose_backing_max_s:
-                # Not again until the readings say otherwise: the leader is no longer
-                # held for it, and a leader that moves lets the law head out.
+                # Bounded (with its ff on something behind, the guard holds it, and it
+                # the leader), and not again until the readings say otherwise: the
+                # leader is no longer held for it, and a leader that moves lets the law
+                # head out.
                 self._backing_out_s, self._backing_spent = None, True
         else:
             near = front <= cfg.nose_near_cm and rear <= cfg.tail_near_cm

@@ -201,7 +201,8 @@ class Guard:
                         ranger.latched = False
 
     def _near_value(self, reading: int) -> float | None:
-        """A reading as a distance (below range: as the range's near end); None: nothing."""
+        """A reading as a distance, as read (under 10 cm too: near, or nearer than it
+        says); None: nothing (past the range)."""
         cfg = self.config
         if reading > cfg.range_max_cm:
             return None
