@@ -48,6 +48,7 @@ from emir_console.controllers.governor import (
 from emir_console.controllers.guard import Guard, GuardConfig, GuardResult, overtake_limit
 from emir_console.formation import (
     Controller,
+    ControlState,
     ControlTerms,
     FollowerCommand,
     FollowerInputs,
@@ -231,7 +232,13 @@ class ControlLoop:
             if isinstance(frame, Telemetry):
                 formation = FormationMode.OFF if snap is None else snap.formation
                 broken = snap is not None and snap.broken is not None
-                self.figures.add_status(name, frame, formation, broken)
+                moving = snap is not None and any(
+                    view.name == name
+                    and view.terms is not None
+                    and view.terms.state is ControlState.MOVING
+                    for view in snap.robots
+                )
+                self.figures.add_status(name, frame, formation, broken, moving)
 
         return listen
 

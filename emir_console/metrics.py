@@ -40,6 +40,12 @@ The RMS figures are corrected for the rangers' own noise (:class:`NoiseCorrected
 a Sharp's readings at 17 cm wander by a few cm, and squared noise adds to the
 squared error, so a plain RMS reports the rangers' noise as the controller's
 error (a straight run truly at 0.8° of plate angle measured 3.0°).
+
+A follower on a planned move to its place after a switch (its controller's state
+``moving to place``) is not yet in the formation it moves to: its packets there
+count toward nothing (no loss while its new pair has yet to see the leader, no
+time out of formation), and its figures resume with the first packet after the
+move. :func:`moving_robots` reads that state from a log's step record.
 """
 
 from __future__ import annotations
@@ -52,7 +58,7 @@ from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from emir_console.calibration import RobotCalibration
-from emir_console.formation import REFERENCE_GAP_CM, FormationMode, SensorPairs
+from emir_console.formation import REFERENCE_GAP_CM, ControlState, FormationMode, SensorPairs
 from emir_console.protocol import IR_MAX_CM, IR_MIN_CM, Telemetry
 
 IN_FORMATION_GAP_CM = 3.0
@@ -496,6 +502,12 @@ class FollowerMetrics:
         self._loss_run = 0
         self._in_place = None
 
+    def planned_move(self) -> None:
+        """A packet on the planned move to a new formation's place: counted as if the
+        formation were off, and no sample of the pair the follower is leaving is shown."""
+        self.formation_off()
+        self.latest = None
+
     def add_truth(self, truth: TruthSample) -> None:
         """Ground truth at one control step (simulator only).
 
@@ -585,9 +597,15 @@ class RunFigures:
         self._lock = lock if lock is not None else contextlib.nullcontext()
 
     def add_status(
-        self, robot: str, t: Telemetry, formation: FormationMode, broken: bool = False
+        self,
+        robot: str,
+        t: Telemetry,
+        formation: FormationMode,
+        broken: bool = False,
+        moving: bool = False,
     ) -> PairSample | None:
-        """A status packet from ``robot`` (as sent) while ``formation`` was on, or not."""
+        """A status packet from ``robot`` (as sent) while ``formation`` was on, or not;
+        ``moving``: the robot is on a planned move to its place (nothing is counted)."""
         with self._lock:
             self._note_azimuth(robot, t.azimuth_deg)
             metrics = self.followers.get(robot)
@@ -595,6 +613,9 @@ class RunFigures:
                 return None
             if formation is FormationMode.OFF or broken:
                 metrics.formation_off()
+                return None
+            if moving:
+                metrics.planned_move()
                 return None
             calibration = self.calibration.get(robot)
             if calibration is not None:
@@ -654,3 +675,17 @@ class MeasuredView:
 
 def _pct(part: int, whole: int) -> float | None:
     return round(100.0 * part / whole, 1) if whole else None
+
+
+def moving_robots(step: Mapping[str, object]) -> frozenset[str]:
+    """The robots a log's step record has on a planned move to their place (their
+    terms' state is ``moving to place``), as the live loop passes them."""
+    terms = step.get("terms")
+    if not isinstance(terms, Mapping):
+        return frozenset()
+    return frozenset(
+        str(name)
+        for name, robot_terms in terms.items()
+        if isinstance(robot_terms, Mapping)
+        and robot_terms.get("state") == ControlState.MOVING.value
+    )

@@ -19,7 +19,7 @@ from emir_console.calibration import RobotCalibration
 from emir_console.formation import ControlState, ControlTerms, FormationMode, PidTerms
 from emir_console.joystick import JoystickReading
 from emir_console.link_types import LinkState, LinkStats
-from emir_console.metrics import MeasuredView, RunFigures
+from emir_console.metrics import MeasuredView, RunFigures, moving_robots
 from emir_console.protocol import PacketError, Telemetry, decode_packet
 from emir_console.record import (
     LogError,
@@ -87,6 +87,7 @@ class RecordedRun:
             robots, run.calibration, flip_rotation=header_flip_rotation(header, path)
         )
         formation, broken = FormationMode.OFF, False
+        moving: frozenset[str] = frozenset()
         for number, record in enumerate(records, start=2):
             kind, t = record["type"], record.get("t")
             if kind == "step" and isinstance(t, int | float):
@@ -97,6 +98,7 @@ class RecordedRun:
                 except ValueError:
                     formation = FormationMode.OFF
                 broken = bool(record.get("broken"))
+                moving = moving_robots(record)
                 run.measured.append(
                     {
                         name: figures.view(name) if formation is not FormationMode.OFF else None
@@ -113,7 +115,9 @@ class RecordedRun:
                     times.append(float(t))
                     frames.append(frame)
                 if isinstance(frame, Telemetry):
-                    figures.add_status(record["robot"], frame, formation, broken)
+                    figures.add_status(
+                        record["robot"], frame, formation, broken, record["robot"] in moving
+                    )
             elif kind == "event" and isinstance(t, int | float):
                 run.events.append(
                     Event(

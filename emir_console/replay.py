@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from emir_console.formation import FormationMode
-from emir_console.metrics import RunFigures, TruthSample
+from emir_console.metrics import RunFigures, TruthSample, moving_robots
 from emir_console.protocol import PacketError, Telemetry, decode_packet
 from emir_console.record import LogError, header_calibration, header_flip_rotation, read_log
 
@@ -25,6 +25,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
     )
     formation = FormationMode.OFF
     broken = None
+    moving: frozenset[str] = frozenset()
     steps = 0
     events = 0
     first_t = last_t = None
@@ -44,6 +45,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
                     f"{path}:{number}: unknown formation {record.get('formation')!r}"
                 ) from None
             broken = record.get("broken")
+            moving = moving_robots(record)
         elif kind == "telemetry":
             robot = str(record.get("robot"))
             if robot not in figures.robots:
@@ -53,7 +55,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
             except (KeyError, PacketError) as exc:
                 raise LogError(f"{path}:{number}: unreadable telemetry: {exc}") from None
             if isinstance(frame, Telemetry):
-                figures.add_status(robot, frame, formation, bool(broken))
+                figures.add_status(robot, frame, formation, bool(broken), robot in moving)
         elif kind == "truth":
             robot = str(record.get("robot"))
             if robot in figures.followers:

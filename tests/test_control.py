@@ -442,6 +442,30 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
     assert not any(e.startswith("blue ") for e in events)
 
 
+def test_a_planned_move_after_a_switch_is_not_counted_as_a_loss() -> None:
+    """behind → beside, the follower driving out to its new place: its flank pair sees
+    nothing there yet, and that is the move, not a lost leader. The figures pick up
+    again after the move (a loss then is a loss)."""
+    clock, endpoints, links, _stick, loop = rig(2, start_armed=True)
+    endpoints[1].distances = (90, 17, 17, 90, 90, 90)  # on the plate, behind; nothing beside
+    loop.post(SetFormation(FormationMode.BEHIND))
+    for _ in range(5):
+        tick(clock, links, loop)
+    loop.post(SetFormation(FormationMode.BESIDE))
+    states = [tick(clock, links, loop).robots[1].terms.state for _ in range(8)]
+    assert states.count(ControlState.MOVING) >= 6  # a loss needs a few packets in a row
+    blue = loop.figures.followers["blue"]
+    assert blue.loss_events == 0
+    snap = loop.snapshot
+    assert snap is not None and snap.robots[1].measured is not None
+    assert snap.robots[1].measured.latest is None  # no stale sample of the behind pair
+    # The same packets with the follower not moving: a loss, counted.
+    (status,) = p.FrameParser().feed(endpoints[1].read())
+    for _ in range(3):
+        loop.figures.add_status("blue", status, FormationMode.BESIDE)
+    assert blue.loss_events == 1
+
+
 # ------------------------------------------------------------ failsafes, one by one
 
 

@@ -374,3 +374,34 @@ def test_noise_correction_keeps_a_moving_signal_and_breaks_at_invalid_samples() 
     for v in (1.0, 2.0, 3.0):
         short.add(v)
     assert short.noise_var is None and short.as_dict(ErrorStats())["noise_rms"] is None
+
+
+def test_a_planned_move_in_a_log_is_not_counted_as_a_loss(tmp_path: Path) -> None:
+    """A log's steps with the follower "moving to place" after a switch to beside (its
+    flank pair sees nothing yet, by design): replay and the viewer count no loss there,
+    as the live loop does not; the same packets with the follower not moving are one."""
+    import json
+
+    log = tmp_path / "run.jsonl"
+    run_simulated(RunOptions(script=parse_script("t,x,y\n0,0,30\n6,0,0\n"), log=log))
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    t_switch = 3.0
+
+    def switched(moving: bool) -> Path:
+        out = tmp_path / f"switched_{moving}.jsonl"
+        rows = []
+        for record in lines:
+            if record["type"] == "step" and record["t"] >= t_switch:
+                record = {**record, "formation": "beside"}
+                if moving:
+                    terms = dict(record["terms"])
+                    terms["blue"] = {**terms["blue"], "state": "moving to place"}
+                    record["terms"] = terms
+            rows.append(json.dumps(record))
+        out.write_text("\n".join(rows) + "\n")
+        return out
+
+    for moving, losses in ((True, 0), (False, 1)):
+        path = switched(moving)
+        assert summarise_log(path)["followers"]["blue"]["loss_events"] == losses
+        assert RecordedRun.load(path).figures.summary()["blue"]["loss_events"] == losses

@@ -33,7 +33,12 @@ from typing import Any
 
 from emir_console.formation import REFERENCE_GAP_CM, FormationMode
 from emir_console.lab import require
-from emir_console.metrics import IN_FORMATION_BEARING_DEG, IN_FORMATION_GAP_CM, RunFigures
+from emir_console.metrics import (
+    IN_FORMATION_BEARING_DEG,
+    IN_FORMATION_GAP_CM,
+    RunFigures,
+    moving_robots,
+)
 from emir_console.protocol import PacketError, Telemetry, decode_packet
 from emir_console.record import (
     LogError,
@@ -93,6 +98,7 @@ class RunSeries:
             flip_rotation=header_flip_rotation(header, path),
         )
         formation, broken = FormationMode.OFF, False
+        moving: frozenset[str] = frozenset()
         off_since: float | None = None
         last_t = 0.0
         t0: float | None = None
@@ -116,7 +122,7 @@ class RunSeries:
                 except (KeyError, PacketError) as exc:
                     raise LogError(f"{path}:{number}: unreadable telemetry: {exc}") from None
                 if isinstance(frame, Telemetry):
-                    sample = figures.add_status(robot, frame, formation, broken)
+                    sample = figures.add_status(robot, frame, formation, broken, robot in moving)
                     if sample is not None and sample.valid:
                         _add(run.measured_gap, robot, t, sample.gap_cm)
                         _add(run.measured_plate, robot, t, sample.plate_angle_deg)
@@ -126,6 +132,7 @@ class RunSeries:
                 except ValueError:
                     formation = FormationMode.OFF
                 broken = bool(record.get("broken"))
+                moving = moving_robots(record)
                 off = formation is FormationMode.OFF or broken
                 if off and off_since is None:
                     off_since = float(t)
