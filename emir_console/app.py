@@ -24,7 +24,7 @@ from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.css.query import NoMatches
 from textual.message import Message
-from textual.screen import Screen
+from textual.screen import ModalScreen, Screen
 from textual.widgets import Footer
 from textual.worker import Worker, WorkerState
 
@@ -366,6 +366,17 @@ class EmirConsole(App[None]):
             # Off the UI thread: the wait is at most a loop period, bounded at 2 s.
             await asyncio.to_thread(loop.stop)
         self.exit()
+
+    DRIVE_ACTIONS = frozenset({"drive", "straight"})
+    """The keys' driving actions: bound with priority on the console's own screens (the
+    arena's too), so that no panel takes the arrows from the driver."""
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """Over a dialog (help, gains, the palette, a confirmation) the keys do not drive:
+        its arrows move its list, its field's cursor or its scroll. With the priority
+        binding they drove the leader under the dialog (Ctrl+P, Down reversed it at
+        −10 %; Left in a gains field spun it). Space still stops from everywhere."""
+        return not (action in self.DRIVE_ACTIONS and isinstance(self.screen, ModalScreen))
 
     def action_stop_all(self) -> None:
         """Stop now: the stop goes out at once, not at the loop's next step."""

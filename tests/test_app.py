@@ -551,10 +551,14 @@ async def test_gains_dialog_shows_the_tuning_gains_first_and_toasts_clear_its_ti
             assert inputs[0].id == "gain-speed--kp"  # what an operator tunes, first
             advanced = screen.query_one("#advanced")
             assert advanced.collapsed  # geometry and noise models out of the way
-            assert advanced.query_one("#gain-noise--range_sigma_cm") is not None
             tuning_ids = {i.id for i in screen.query_one("#tuning").query("Input")}
             assert "gain-noise--range_sigma_cm" not in tuning_ids
             assert "gain-robot_length_cm" not in tuning_ids
+            # Their fields are made when the section is first opened (~200 of them
+            # made the dialog take seconds to open, the loop's own thread starved).
+            assert not advanced.query("#gain-noise--range_sigma_cm")
+            advanced.collapsed = False
+            assert await until(pilot, lambda: advanced.query("#gain-noise--range_sigma_cm"))
             # A toast while the dialog is open (e.g. "all robots stopped…") never covers
             # the dialog's title line. (Only this one: on a loaded machine the simulated
             # links can raise warnings of their own, and five stacked toasts at 80 × 24
@@ -565,6 +569,43 @@ async def test_gains_dialog_shows_the_tuning_gains_first_and_toasts_clear_its_ti
             title = screen.query_one("Label").region
             toasts = list(screen.query("Toast"))
             assert toasts and all(not t.region.overlaps(title) for t in toasts)
+    finally:
+        session.shutdown()
+
+
+async def test_over_a_dialog_the_arrows_do_not_drive_and_space_still_stops(tmp_path) -> None:
+    """The drive keys are priority bindings (no panel takes them from the driver), so over
+    the palette, the help or the gains dialog its arrows drove the leader: Ctrl+P, Down
+    reversed it; Left in a gains field spun it. There they are the dialog's own; Space
+    stops from every one of them, a gains field focused too (a field took the space)."""
+    session = live_session(tmp_path)
+    app = make_app(session)
+    keyboard = session.keyboard
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            await pilot.press("up")
+            assert keyboard.setpoint == (0, 10)  # on the console: the arrows drive
+            for opening in ("ctrl+p", "question_mark", "g"):
+                await pilot.press(opening)
+                assert await until(pilot, lambda: app.screen is not app.screen_stack[0])
+                await pilot.pause(0.1)
+                await pilot.press("down", "left", "right", "up", "up")
+                assert keyboard.setpoint == (0, 10), opening
+                await pilot.press("escape")
+                assert await until(pilot, lambda: app.screen is app.screen_stack[0])
+            await pilot.press("g")
+            assert await until(pilot, lambda: app.screen.query("#gain-speed--kp"))
+            field = app.screen.query_one("#gain-speed--kp")
+            field.focus()
+            await pilot.pause(0.1)
+            before = field.value
+            await pilot.press("space")
+            assert await until(pilot, lambda: keyboard.setpoint == (0, 0))
+            assert await until(pilot, lambda: session.loop.snapshot.formation.value == "off")
+            assert field.value == before  # not typed into the field
+            await pilot.press("w")  # a letter in a number field: refused, and no drive
+            assert field.value == before and keyboard.setpoint == (0, 0)
     finally:
         session.shutdown()
 

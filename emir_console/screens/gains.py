@@ -13,6 +13,18 @@ from textual.widgets import Button, Collapsible, Input, Label
 from emir_console.gains import GainError, split_tuning, tunable, with_value
 
 
+class GainInput(Input):
+    """A gain's field: numbers only, and Space is never part of one, so Space stays the
+    console's stop key while a field has the focus (an Input takes every printable key,
+    and a field that took the space kept the robots driving under the dialog)."""
+
+    def __init__(self, value: str, *, id: str) -> None:
+        super().__init__(value, type="number", id=id)
+
+    def check_consume_key(self, key: str, character: str | None) -> bool:
+        return key != "space" and super().check_consume_key(key, character)
+
+
 class GainsScreen(ModalScreen[tuple[str, Any] | None]):
     """Edit the current controller's numbers; Apply returns ("apply"|"save", config)."""
 
@@ -36,25 +48,25 @@ class GainsScreen(ModalScreen[tuple[str, Any] | None]):
         self.controller = controller
         self.config = config
         self.values = tunable(config)
+        self._advanced: dict[str, float] = {}
+        """The advanced numbers, whose fields are made when their section is first opened
+        (a field per number, ~200 of them, made the dialog take seconds to open)."""
 
     def compose(self) -> ComposeResult:
         with Vertical():
             yield Label(
                 f"[b]{self.controller}[/b] gains — applied live; Save also writes the config"
             )
-            tuning, advanced = split_tuning(self.values)
+            tuning, self._advanced = split_tuning(self.values)
             with VerticalScroll():
                 with Grid(id="tuning"):
                     yield from self._rows(tuning)
-                with (
-                    Collapsible(
-                        title=f"Advanced: geometry, noise models, thresholds ({len(advanced)})",
-                        collapsed=True,
-                        id="advanced",
-                    ),
-                    Grid(),
+                with Collapsible(
+                    title=f"Advanced: geometry, noise models, thresholds ({len(self._advanced)})",
+                    collapsed=True,
+                    id="advanced",
                 ):
-                    yield from self._rows(advanced)
+                    yield Grid(id="advanced-fields")
             yield Label("", id="error")
             with Horizontal():
                 yield Button("Apply", variant="primary", id="apply")
@@ -65,12 +77,21 @@ class GainsScreen(ModalScreen[tuple[str, Any] | None]):
     def _rows(values: dict[str, float]):
         for path, value in values.items():
             yield Label(path)
-            yield Input(str(value), id=f"gain-{path.replace('.', '--')}")
+            yield GainInput(str(value), id=_field_id(path))
+
+    def on_collapsible_expanded(self, event: Collapsible.Expanded) -> None:
+        grid = self.query_one("#advanced-fields", Grid)
+        if event.collapsible.id == "advanced" and not grid.children:
+            grid.mount_all(list(self._rows(self._advanced)))
 
     def _collect(self) -> Any:
         config = self.config
         for path, old in self.values.items():
-            text = self.query_one(f"#gain-{path.replace('.', '--')}", Input).value.strip()
+            fields = self.query(f"#{_field_id(path)}").results(Input)
+            field = next(fields, None)
+            if field is None:  # in the advanced section, never opened: as it was
+                continue
+            text = field.value.strip()
             try:
                 value = float(text)
             except ValueError:
@@ -92,3 +113,8 @@ class GainsScreen(ModalScreen[tuple[str, Any] | None]):
 
     def action_cancel(self) -> None:
         self.dismiss(None)
+
+
+def _field_id(path: str) -> str:
+    """The widget id of a number's field (``noise.range_sigma_cm`` → ``gain-noise--…``)."""
+    return f"gain-{path.replace('.', '--')}"
