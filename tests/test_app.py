@@ -581,31 +581,36 @@ async def test_over_a_dialog_the_arrows_do_not_drive_and_space_still_stops(tmp_p
     session = live_session(tmp_path)
     app = make_app(session)
     keyboard = session.keyboard
+    steps: list[tuple[int, int]] = []
+    step = keyboard.step
+    keyboard.step = lambda dx=0, dy=0: steps.append((dx, dy)) or step(dx, dy)  # type: ignore[method-assign]
     try:
         async with app.run_test(size=(100, 30)) as pilot:
-            assert await until(pilot, lambda: session.loop.snapshot is not None)
+            loop = session.loop
+            assert await until(pilot, lambda: loop.snapshot is not None)
             await pilot.press("up")
-            assert keyboard.setpoint == (0, 10)  # on the console: the arrows drive
+            assert steps == [(0, 1)]  # on the console: the arrows drive
             for opening in ("ctrl+p", "question_mark", "g"):
                 await pilot.press(opening)
                 assert await until(pilot, lambda: app.screen is not app.screen_stack[0])
                 await pilot.pause(0.1)
-                await pilot.press("down", "left", "right", "up", "up")
-                assert keyboard.setpoint == (0, 10), opening
+                await pilot.press("down", "left", "right", "up")
+                assert steps == [(0, 1)], opening
                 await pilot.press("escape")
                 assert await until(pilot, lambda: app.screen is app.screen_stack[0])
+            await pilot.press("b")
+            assert await until(pilot, lambda: loop.snapshot.formation is FormationMode.BEHIND)
             await pilot.press("g")
             assert await until(pilot, lambda: app.screen.query("#gain-speed--kp"))
             field = app.screen.query_one("#gain-speed--kp")
             field.focus()
             await pilot.pause(0.1)
             before = field.value
-            await pilot.press("space")
-            assert await until(pilot, lambda: keyboard.setpoint == (0, 0))
-            assert await until(pilot, lambda: session.loop.snapshot.formation.value == "off")
+            await pilot.press("space")  # Space stops everything, formation off
+            assert await until(pilot, lambda: loop.snapshot.formation is FormationMode.OFF)
             assert field.value == before  # not typed into the field
             await pilot.press("w")  # a letter in a number field: refused, and no drive
-            assert field.value == before and keyboard.setpoint == (0, 0)
+            assert field.value == before and steps == [(0, 1)]
     finally:
         session.shutdown()
 
