@@ -35,7 +35,7 @@ from typing import Any
 
 from emir_console.control import ControlLoop, LoopConfig, SetFormation
 from emir_console.formation import FormationMode
-from emir_console.joystick import ScriptedJoystick, ScriptRow
+from emir_console.joystick import AnsweringScript, ScriptedJoystick, ScriptRow
 from emir_console.link import VirtualLink
 from emir_console.sim.world import World, WorldConfig
 
@@ -123,9 +123,12 @@ def run_draw(task: tuple[int, int, float, float, bool, bool]) -> list[dict[str, 
     script.append(ScriptRow(end_s, d.turn_x, d.speed_pct))
     start = FormationMode(d.start)
     other = FormationMode.BESIDE if start is FormationMode.BEHIND else FormationMode.BEHIND
+    # The operator answers when the leader waits for one (after a switch's move).
     loop = ControlLoop(
         links,
-        ScriptedJoystick(script),
+        AnsweringScript(
+            ScriptedJoystick(script), lambda: loop.snapshot is None or loop.snapshot.armed
+        ),
         LoopConfig(formation=start, start_armed=True),
         clock=clock,
     )

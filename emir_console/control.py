@@ -189,6 +189,8 @@ class ControlLoop:
         self._guard_event_s = [float("-inf") for _ in self.links]
         self._governor = Governor(self.config.governor_config)
         self._follower_states: list[FollowerState] = []
+        self._placing: tuple[str, ...] = ()
+        """Followers on a planned move to their place after a switch, at the last step."""
         self._seq = 0
         self._error: str | None = None
         self._listeners: list[Callable[[LoopSnapshot], None]] = []
@@ -517,6 +519,7 @@ class ControlLoop:
                 guard_actions.append(())
                 terms.append(None)
         self._follower_states = states
+        self._end_of_move(now_s, terms, reading)
         if shaped_for:
             self.governor_steps["link"] = self.governor_steps.get("link", 0) + 1
 
@@ -783,6 +786,28 @@ class ControlLoop:
             self._formation = FormationMode.OFF
             self._disarm()
             self._event(now_s, "warning", "turn-off sent to every robot")
+
+    def _end_of_move(
+        self, now_s: float, terms: list[ControlTerms | None], reading: JoystickReading | None
+    ) -> None:
+        """A switch's planned move holds the leader for up to 45 s (about 25 s at 30 %);
+        when the last follower's move ends, a leader still asked to drive does not drive
+        off on that old request: it waits for the operator to act, as after a stop (the
+        stick to neutral; the keys' set-point is zeroed)."""
+        placing = tuple(
+            self.links[k].name
+            for k, t in enumerate(terms)
+            if k > 0 and t is not None and t.state is ControlState.MOVING
+        )
+        was, self._placing = self._placing, placing
+        if was and not placing and self._armed and not _neutral(reading):
+            self._disarm()
+            self._event(
+                now_s,
+                "warning",
+                f"the switch's move is over for {', '.join(was)}: the leader waits for "
+                "you (stick to neutral, or a drive key, then drive on)",
+            )
 
     def _disarm(self) -> None:
         """The leader stops until the stick is back at neutral; tell the sources."""

@@ -161,6 +161,24 @@ class ScriptedJoystick:
         return JoystickReading(row.x, row.y, self.name)
 
 
+class AnsweringScript:
+    """A scripted operator who answers when the loop waits for one: while ``armed()``
+    says the leader is disarmed, the stick reads neutral (as an operator told "stick to
+    neutral" brings it back), then the script plays on. For benchmarks and tests that
+    drive on past what the loop leaves to the operator (the end of a switch's move)."""
+
+    name = "script"
+
+    def __init__(self, script: ScriptedJoystick, armed: Callable[[], bool]) -> None:
+        self.script = script
+        self.armed = armed
+
+    def read(self, now_s: float) -> JoystickReading | None:
+        if not self.armed():
+            return JoystickReading(0, 0, self.name)
+        return self.script.read(now_s)
+
+
 # ---------------------------------------------------------------- keyboard
 
 

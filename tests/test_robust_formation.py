@@ -178,14 +178,16 @@ def _switching(
     vary_seed: int | None = None,
     stick: tuple[int, int] = (0, 40),
     config: DefaultConfig | None = None,
+    answers: bool = True,
 ):
     """Simulated robots driven behind at ``stick`` (X, Y; default Y +40) through the real
     loop, on nominal plants or ``vary_seed``'s; at each step of ``switches`` the operator
-    selects that formation. Returns the world, the snapshots and each warning once."""
+    selects that formation (and, with ``answers``, brings the stick to neutral when the
+    loop waits for it). Returns the world, the snapshots and each warning once."""
     import functools
 
     from emir_console.control import ControlLoop, LoopConfig, SetFormation
-    from emir_console.joystick import ScriptedJoystick, ScriptRow
+    from emir_console.joystick import AnsweringScript, ScriptedJoystick, ScriptRow
     from emir_console.link import VirtualLink
     from emir_console.sim.world import World, WorldConfig
 
@@ -196,9 +198,13 @@ def _switching(
         for n in robots
     ]
     script = [ScriptRow(0, 0, 0), ScriptRow(1, *stick), ScriptRow(steps / 5, *stick)]
+    # The operator answers when the leader waits for one (after a switch's move).
+    stick_at = AnsweringScript(ScriptedJoystick(script), lambda: not snaps or snaps[-1].armed)
+    if not answers:
+        stick_at = ScriptedJoystick(script)
     loop = ControlLoop(
         links,
-        ScriptedJoystick(script),
+        stick_at,
         LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
         clock=clock,
         controller_configs=None if config is None else {"default": config},
@@ -280,6 +286,23 @@ def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:
         assert run[-1].robots[1].terms.state.value != "leader lost"
     truth = world.formation_error("blue", "red", "behind")
     assert abs(truth.gap_cm - 17.0) < 3.0 and abs(truth.lateral_cm) < 5.0
+
+
+def test_after_a_switchs_move_the_leader_waits_for_the_operator() -> None:
+    """The move holds the leader for seconds (here 10 s at Y +40); then a leader that
+    drove off on the stick's old request moved with no fresh command from an operator
+    who may have looked away. It waits, and says so, until the stick has been back at
+    neutral (the keys' set-point is zeroed); it then drives (the test above)."""
+    world, snaps, warnings = _switching(
+        ("red", "blue"), {25: FormationMode.BESIDE}, 200, answers=False
+    )
+    moved = [k for k, s in enumerate(snaps) if _moving(s, 1)]
+    assert moved and len(moved) > 25 and moved[-1] < 190
+    after = snaps[moved[-1] + 1 :]
+    assert all(s.leader_command == (0, 0) and not s.armed for s in after)
+    assert after[-1].joystick is not None and after[-1].joystick.y == 40  # still asked
+    assert any("the leader waits for you" in w for w in warnings)
+    assert world.collisions == 0
 
 
 def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=None) -> dict:
