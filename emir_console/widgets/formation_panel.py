@@ -166,11 +166,14 @@ class FormationPanel(LinesWidget):
 
     @staticmethod
     def _terms_line(label: str, t: PidTerms) -> Text:
+        """The output first, then its terms: at 80 columns the line is cut at about 36
+        characters, and after the terms it was the output that was cut."""
         return Text.assemble(
             (label, "dim"),
-            f" e{t.error:+5.1f} P{t.p:+4.0f} I{t.i:+4.0f} D{t.d:+4.0f}",
             (" →", "dim"),
             (f"{t.output:+4.0f} %", "bold"),
+            (" ", ""),
+            (f" e{t.error:+.1f} P{t.p:+.0f} I{t.i:+.0f} D{t.d:+.0f}", "dim"),
         )
 
 
