@@ -190,6 +190,8 @@ class ControlLoop:
         self._governor = Governor(self.config.governor_config)
         self._follower_states: list[FollowerState] = []
         self._placing: tuple[str, ...] = ()
+        self._leader_unseen = False
+        """The leader's telemetry was stale at the last step (its event went out)."""
         """Followers on a planned move to their place after a switch, at the last step."""
         self._seq = 0
         self._error: str | None = None
@@ -410,9 +412,13 @@ class ControlLoop:
             else:
                 why = f"{name}'s telemetry is {leader_age:.1f} s old"
             holding = holding or f"{why}: leader stopped"
-            if self._armed and leader_age is not None:
+            if leader_age is not None and not self._leader_unseen:
+                self._event(now_s, "error", f"{why}: leader stopped")  # once an outage
+            if self._armed and leader_age is not None and not _neutral(reading):
                 self._disarm()  # when it is back, driving resumes only from neutral
-                self._event(now_s, "error", f"{why}: leader stopped")
+        # (At neutral there is nothing to disarm: disarmed there, the next step re-armed
+        # it, and the event went out again every other step, the age counting up.)
+        self._leader_unseen = not leader_ok and leader_age is not None
         drive = self._armed and not halted and leader_ok
         leader_request = leader_cmd if drive else (0, 0)
         governed = self._governor.step(

@@ -282,6 +282,35 @@ def test_threaded_loop_keeps_rate_and_stops_robots_on_exit() -> None:
     assert loop.snapshot.period_s >= 0.045
 
 
+def test_a_stale_leader_is_reported_once_an_outage_whatever_the_stick() -> None:
+    """Turned off (or silent), the leader's telemetry ages: one error event says so. At
+    neutral there was nothing to disarm, yet it was disarmed, re-armed the next step and
+    reported again every other step, the age counting up (0.5, 0.6, 0.8 … s old)."""
+    clock, endpoints, links, stick, loop = rig(2, start_armed=True)
+    tick(clock, links, loop)
+    endpoints[0].silent = True
+    seen: dict[int, str] = {}
+    for _ in range(15):
+        snap = tick(clock, links, loop)
+        seen.update({e.seq: e.message for e in snap.events if e.level == "error"})
+        assert endpoints[0].last().name == "stop"
+    assert len(seen) == 1 and "red's telemetry is" in next(iter(seen.values()))
+    assert "leader stopped" in snap.holding
+    stick.y = 30  # pushed during the outage: not driven, disarmed, and no second event
+    snap = tick(clock, links, loop)
+    assert endpoints[0].last().name == "stop" and not snap.armed
+    endpoints[0].silent = False
+    tick(clock, links, loop)
+    assert endpoints[0].last().name == "stop"  # back, the stick never released
+    stick.y = 0
+    tick(clock, links, loop)
+    endpoints[0].silent = True  # a second outage is a second event
+    for _ in range(5):
+        snap = tick(clock, links, loop)
+        seen.update({e.seq: e.message for e in snap.events if e.level == "error"})
+    assert len(seen) == 2
+
+
 def test_leader_with_stale_telemetry_is_stopped_even_without_formation() -> None:
     clock, endpoints, links, stick, loop = rig(2, start_armed=True)
     stick.y = 40
