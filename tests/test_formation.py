@@ -1076,3 +1076,48 @@ def test_default_beside_a_standing_leader_with_the_nose_in_backs_out():
         ctl = locked(leader)
         cmds = run_pairs(ctl, pairs, mode=BESIDE, leader=leader, t0=1.2)
         assert all(c.terms.reason != reason for c in cmds), (pairs, leader)
+
+
+def test_default_beside_a_standing_leader_with_the_nose_in_the_fold_back_zone_turns_it_out():
+    """Locked on beside, the leader sent nothing, the front ranger at 12 cm (the guard's
+    fold-back latch: the leader's guard holds the leader for it) and 4 cm nearer than the
+    rear, the rear clear: when the law has not squared up within 1 s (an uncalibrated
+    pair's false tilt tells its estimate the nose is square; both robots stood 3–7 s on
+    fresh sweeps), the nose turns out on the spot, the leader waiting; cleared, it stands
+    with the leader let go until the leader moves (at most 1 s), then the law again."""
+    cfg = DefaultConfig()
+    turning = "nose on the leader, standing beside: turning it out"
+    waiting = "nose turned out, standing beside: waiting for the leader to move"
+
+    def locked(leader=(0, 0)):
+        ctl = DefaultController()
+        run_pairs(ctl, [(17, 17)] * 6, mode=BESIDE, leader=leader)
+        return ctl
+
+    ctl = locked()
+    cmds = run_pairs(ctl, [(12, 16)] * 8 + [(14, 16)] * 7, mode=BESIDE, t0=1.2)
+    reasons = [c.terms.reason for c in cmds]
+    assert all(r.startswith("gap ") for r in reasons[:5])  # the law's own 1 s first
+    for cmd in cmds[5:8]:
+        assert (cmd.speed_pct, cmd.rotation_pct) == (0, cfg.nose_square_pct) > (0, 0)
+        assert cmd.terms.reason == turning and cmd.leader_speed_scale == 0.0
+    assert reasons[8:13] == [waiting] * 5  # the front over 13 cm: the leader let go
+    assert all((c.speed_pct, c.rotation_pct) == (0, 0) for c in cmds[8:13])
+    assert all(c.leader_speed_scale == 1.0 for c in cmds[8:13])
+    assert reasons[13].startswith("gap ")  # 1 s on: the law's again
+
+    ctl = locked()
+    cmds = run_pairs(ctl, [(12, 16)] * 40, mode=BESIDE, t0=1.2)
+    turned = [c.terms.reason == turning for c in cmds]
+    # At most 4 s, and not again until the readings say otherwise.
+    assert turned[5:26] == [True] * 21 and not any(turned[26:])
+
+    for pairs, leader in [
+        ([(12, 13)] * 8, (0, 0)),  # square within 2 cm: the law's to square up
+        ([(12, 0)] * 8, (0, 0)),  # the tail off the leader: one ranger, a search's
+        ([(12, 16)] * 8, (20, 0)),  # the leader moving: the law heads out as it goes
+        ([(14, 18)] * 8, (0, 0)),  # the nose past the fold-back zone
+    ]:
+        ctl = locked(leader)
+        cmds = run_pairs(ctl, pairs, mode=BESIDE, leader=leader, t0=1.2)
+        assert all(c.terms.reason not in (turning, waiting) for c in cmds), (pairs, leader)

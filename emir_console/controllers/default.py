@@ -319,6 +319,22 @@ class DefaultConfig:
     """…the front within this and the nearer…"""
     nose_backing_max_s: float = 4.0
     """…for at most this long (the leader waits meanwhile)."""
+    nose_fold_cm: float = GuardConfig.fold_cm
+    """Beside a standing leader, the front ranger this near (the guard's fold-back
+    latch: the leader's guard holds the leader for it, this follower's vetoes a turn
+    toward it) and ``escape_converge_cm`` nearer than the rear, the rear farther than
+    ``tail_near_cm`` (and on the leader)…"""
+    nose_square_after_s: float = 1.0
+    """…this long, locked on and the law not turning the nose out by
+    ``nose_law_turning_pct`` or more (it squares up in about 1 s when its estimate has
+    the heading right): turn the nose out on the spot (``_nose_in_fold``)…"""
+    nose_law_turning_pct: int = 8
+    """(The law's own turn out, from this: a few % is under the wheels' stiction.)"""
+    nose_square_pct: int = 15
+    """…at this rotation, until the front reads beyond ``nose_clear_cm`` or no nearer
+    than the rear, for at most ``nose_backing_max_s``…"""
+    nose_wait_s: float = 1.0
+    """…then stand until the leader moves, for at most this long."""
     one_ray_lost_s: float = 1.5
     """Locked on, with one ray on the leader this long: lost, search toward that ray."""
     single_ray_search: bool = True
@@ -598,6 +614,14 @@ class DefaultController:
         """Steps in a row that read the nose so, before it backs out…"""
         self._backing_spent = False
         """…unless it backed out for ``nose_backing_max_s`` since they last read otherwise."""
+        self._squaring_s: float | None = None
+        """Since when it turns its nose out, standing beside (``_nose_in_fold``)…"""
+        self._fold_since_s: float | None = None
+        """…since when the readings have said so…"""
+        self._squaring_spent = False
+        """…unless it turned for ``nose_backing_max_s`` since they last said otherwise…"""
+        self._squared_s: float | None = None
+        """…and when the turn cleared the nose (it then waits for the leader to move)."""
         self._turn = reversing.LeaderTurnScale()
         self._trusted = False
         """At the last step the estimate was locked on and not declared lost: then it,
@@ -913,6 +937,9 @@ class DefaultController:
             reason = "nose on the leader, standing beside: backing out"
             held = _without_estimate(-cfg.escape_speed_pct, 0, ControlState.CORRECTING, reason)
             return self._emit(held, inputs.now_s)
+        out = self._nose_in_fold(inputs, tel) if self._move is None else None
+        if out is not None:
+            return self._emit(out, inputs.now_s)
         if too_near is not None and (lost_reason is not None or not flt.initialized):
             return self._emit(too_near, inputs.now_s)
         if lost_reason is not None:
@@ -981,6 +1008,71 @@ class DefaultController:
             if self._nose_in_steps >= 2 and not self._backing_spent:
                 self._backing_out_s, self._nose_in_steps = inputs.now_s, 0
         return self._backing_out_s is not None
+
+    def _nose_in_fold(self, inputs: FollowerInputs, tel: Telemetry) -> FollowerCommand | None:
+        """Beside a leader (and head) sent no motion, the nose in the guard's fold-back
+        zone and nearer than the tail, the tail clear: turn the nose out on the spot, if
+        the law has not squared up within ``nose_square_after_s``.
+
+        With the nose there the leader's guard holds the leader (its left flank would
+        close on the nose), and this follower's guard vetoes a turn toward the nose;
+        squaring up is the turn it leaves free, and the law makes it when its estimate
+        has the heading right. An uncalibrated pair's false tilt can tell the estimate
+        the nose is square or out: the law then asked for a crawl under the wheels'
+        stiction, and both robots stood 3–7 s (fresh sweeps, seed 8 draws 469, 535,
+        563, seed 4 draw 509: dd 11–12 cm, ee 14–17). The law is given its time locked
+        on (timed from the start, it was taken over while it had just begun: seed 0,
+        draw 359), and one already turning the nose out is left to finish (taken over,
+        one was turned past the flank's end: seed 8, draw 149). From the raw readings,
+        as the guard's zones are: until the front reads beyond ``nose_clear_cm`` (the
+        guard lets the leader go) or no nearer than the rear, at most
+        ``nose_backing_max_s``, and not again until the readings have said otherwise.
+        Cleared, it stands until the leader moves, for at most ``nose_wait_s``:
+        standing, the law squares up to its estimate, and on a false tilt that turned
+        the nose straight back in (seed 8, draw 535, with the rule timed from the
+        start), where moving, it heads out of a side gap too short."""
+        cfg = self.config
+        standing = (
+            inputs.mode is FormationMode.BESIDE
+            and inputs.leader_command == (0, 0)
+            and inputs.head_command in (None, (0, 0))
+        )
+        if not standing:
+            self._squaring_s = self._fold_since_s = self._squared_s = None
+            self._squaring_spent = False
+            return None
+        i1, i2 = cfg.sensors.pair(FormationMode.BESIDE)
+        front = _seen_cm(tel.distances_cm[i1], cfg.range_max_cm)
+        rear = _seen_cm(tel.distances_cm[i2], cfg.range_max_cm)
+        now_s = inputs.now_s
+        if self._squaring_s is not None:
+            if front > cfg.nose_clear_cm or front >= rear:
+                self._squaring_s, self._squared_s = None, now_s
+            elif now_s - self._squaring_s > cfg.nose_backing_max_s:
+                self._squaring_s, self._squaring_spent = None, True
+        elif self._squared_s is None:
+            fold = front <= cfg.nose_fold_cm and cfg.tail_near_cm < rear < math.inf
+            fold = fold and rear - front >= cfg.escape_converge_cm
+            if not fold:
+                self._fold_since_s, self._squaring_spent = None, False
+                return None
+            law = self._filter is not None and self._filter.initialized
+            if not law or self._own.last_command[1] >= cfg.nose_law_turning_pct:
+                self._fold_since_s = None  # acquiring, or the law squaring up itself
+                return None
+            if self._fold_since_s is None:
+                self._fold_since_s = now_s
+            due = now_s - self._fold_since_s >= cfg.nose_square_after_s - 1e-9
+            if due and not self._squaring_spent:
+                self._squaring_s = now_s
+        if self._squaring_s is not None:
+            reason = "nose on the leader, standing beside: turning it out"
+            return _without_estimate(0, cfg.nose_square_pct, ControlState.CORRECTING, reason)
+        if self._squared_s is not None and now_s - self._squared_s < cfg.nose_wait_s:
+            reason = "nose turned out, standing beside: waiting for the leader to move"
+            wait = _without_estimate(0, 0, ControlState.CORRECTING, reason)
+            return replace(wait, leader_speed_scale=1.0)
+        return None
 
     def _too_near(self, tel: Telemetry, mode: FormationMode) -> FollowerCommand | None:
         """Not locked on, with the pair reading under 10 cm: open the gap first.
