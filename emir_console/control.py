@@ -190,9 +190,9 @@ class ControlLoop:
         self._governor = Governor(self.config.governor_config)
         self._follower_states: list[FollowerState] = []
         self._placing: tuple[str, ...] = ()
+        """Followers on a planned move to their place after a switch, at the last step."""
         self._leader_unseen = False
         """The leader's telemetry was stale at the last step (its event went out)."""
-        """Followers on a planned move to their place after a switch, at the last step."""
         self._seq = 0
         self._error: str | None = None
         self._listeners: list[Callable[[LoopSnapshot], None]] = []
