@@ -396,6 +396,7 @@ class EmirConsole(App[None]):
 
     def action_beep(self) -> None:
         self._post(control.Beep(3))
+        self.notify("beep sent to every robot", timeout=2)
 
     def action_turn_off(self) -> None:
         def answered(yes: bool | None) -> None:

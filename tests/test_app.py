@@ -392,6 +392,8 @@ async def test_help_and_beep_and_palette_actions(tmp_path) -> None:
             assert await until(
                 pilot, lambda: firmware(session, "blue").commands_received["beep"] == 1
             )
+            # Said on screen too, as every other action is.
+            assert any(n.message == "beep sent to every robot" for n in app._notifications)
             commands = {c.title: c for c in app.get_system_commands(app.screen)}
             for title in ("Stop everything", "Formation behind", "Turn robots off", "Theme"):
                 assert title in commands
@@ -421,6 +423,7 @@ def test_the_help_table_is_the_apps_bindings() -> None:
             assert label in text
             assert f"`{label}`" in readme, f"README's key table lacks {label}"
     assert "older than 0.5 s" in text and "below 11.0 V" in text  # from snapshot.py
+    assert "| Ctrl+P | the command palette" in text  # Textual's binding, said too
 
 
 # ---------------------------------------------------------------- snapshots

@@ -39,8 +39,9 @@ INTRO = """\
 **Driving the leader** — terminals send no key-release events, so the keys
 *latch* a set-point (as TurtleBot teleop): each press steps it and it stays
 until changed. The current X/Y and the leader's `v`/`r` are always shown in
-the bottom line. After any stop — Space, a broken formation, a lost link — the
-leader moves again only once the stick or set-point has come back to neutral.
+the bottom line. After any stop — Space, a broken formation, a lost link, the
+end of a switch's move — the leader moves again only once the stick or
+set-point has come back to neutral.
 
 A gamepad's left stick (or the eMIR phone app, `--joystick URL`) takes over
 while it is off-centre; letting go stops the leader. Gamepad buttons: A stop,
@@ -79,6 +80,11 @@ def help_markdown(bindings: Iterable[Binding]) -> str:
     """The whole help page for these bindings."""
     table = ["| key | does |", "| --- | --- |"]
     table += [f"| {keys} | {text} |" for keys, text in key_rows(bindings)]
+    # Textual's own binding, not in the console's list: its row, said here.
+    table.append(
+        "| Ctrl+P | the command palette: every action above by name, the turn limit,"
+        " the theme (over it and every dialog the keys do not drive; Space stops) |"
+    )
     warnings = WARNINGS.format(
         stale=STALE_AFTER_S, warn=BATTERY_WARNING_V, crit=BATTERY_CRITICAL_V, cut=BATTERY_CUTOUT_V
     )
