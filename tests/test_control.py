@@ -632,7 +632,7 @@ def test_a_lagging_follower_slows_the_leader_and_a_lost_one_stops_it(monkeypatch
     snap = tick(clock, links, loop)
     assert snap.leader_request == (40, 0) and snap.leader_command == (20, 0)
     assert endpoints[0].last().args() == (20, 0)
-    assert any("leader held to 50% for blue" in note for note in snap.governor)
+    assert any("leader slowed to 50% of the asked speed for blue" in n for n in snap.governor)
     scale[0] = 0.0  # lost: the leader must stop
     tick(clock, links, loop)
     snap = tick(clock, links, loop)

@@ -115,7 +115,8 @@ def test_a_lagging_follower_or_one_the_guard_holds_slows_the_leader() -> None:
     gov = Governor()
     settle(gov, (40, 0))
     lagging = gov.step((40, 0), 0.2, BEHIND, [FollowerState("blue", speed_scale=0.7)])
-    assert lagging.speed_pct == 28 and "leader held to 70% for blue" in lagging.message
+    assert lagging.speed_pct == 28
+    assert "leader slowed to 70% of the asked speed for blue" in lagging.message
     held = gov.step(
         (40, 0), 0.2, BEHIND, [FollowerState("blue", held_by_guard="one ranger on the leader")]
     )

@@ -318,7 +318,10 @@ class Governor:
         if slow_for is not None and (v or r):
             v, r = v * scale, r * scale
             why = f" (guard: {slow_for.held_by_guard})" if slow_for.held_by_guard else ""
-            notes.append(("followers", f"leader held to {scale:.0%} for {slow_for.name}{why}"))
+            # A share of what was asked, not a speed: "held to 99 %" beside "v +29 %"
+            # read as a speed (tmux review).
+            held = "held" if scale == 0.0 else f"slowed to {scale:.0%} of the asked speed"
+            notes.append(("followers", f"leader {held} for {slow_for.name}{why}"))
         if followers and r:
             turn = max(0.0, min(1.0, followers[0].turn_scale))
             if turn < 1.0:
