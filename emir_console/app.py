@@ -21,6 +21,7 @@ from typing import Any
 
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
+from textual.command import CommandInput, CommandPalette
 from textual.containers import Horizontal, Vertical
 from textual.css.query import NoMatches
 from textual.message import Message
@@ -375,8 +376,16 @@ class EmirConsole(App[None]):
         """Over a dialog (help, gains, the palette, a confirmation) the keys do not drive:
         its arrows move its list, its field's cursor or its scroll. With the priority
         binding they drove the leader under the dialog (Ctrl+P, Down reversed it at
-        −10 %; Left in a gains field spun it). Space still stops from everywhere."""
+        −10 %; Left in a gains field spun it). Space stops from every one of them (its
+        fields and the palette's search box leave it to the stop binding)."""
         return not (action in self.DRIVE_ACTIONS and isinstance(self.screen, ModalScreen))
+
+    def action_command_palette(self) -> None:
+        """Textual's palette, its search box leaving Space to the stop key (an Input
+        takes every printable key: in the palette Space typed a space and stopped
+        nothing, the one place it did not stop)."""
+        if self.use_command_palette and not CommandPalette.is_open(self):
+            self.push_screen(StopKeyPalette(id="--command-palette"))
 
     def action_stop_all(self) -> None:
         """Stop now: the stop goes out at once, not at the loop's next step."""
@@ -519,3 +528,18 @@ def make_app(session: Session, *, theme: str | None = None) -> EmirConsole:
     """The app factory the CLI and the tests share."""
     app = EmirConsole(session, theme=theme)
     return app
+
+
+class StopKeyPalette(CommandPalette):
+    """The command palette whose search box never takes Space (search without spaces:
+    its matching is fuzzy), so that the console's priority stop binding still fires."""
+
+    def on_mount(self) -> None:
+        field = self.query_one(CommandInput)
+        takes = field.check_consume_key
+        field.check_consume_key = lambda key, character: (
+            key != "space"
+            and takes(  # type: ignore[method-assign]
+                key, character
+            )
+        )

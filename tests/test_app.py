@@ -580,7 +580,8 @@ async def test_over_a_dialog_the_arrows_do_not_drive_and_space_still_stops(tmp_p
     """The drive keys are priority bindings (no panel takes them from the driver), so over
     the palette, the help or the gains dialog its arrows drove the leader: Ctrl+P, Down
     reversed it; Left in a gains field spun it. There they are the dialog's own; Space
-    stops from every one of them, a gains field focused too (a field took the space)."""
+    stops from every one of them, a gains field focused too, and the palette's search
+    box (each took the space as text)."""
     session = live_session(tmp_path)
     app = make_app(session)
     keyboard = session.keyboard
@@ -614,6 +615,14 @@ async def test_over_a_dialog_the_arrows_do_not_drive_and_space_still_stops(tmp_p
             assert field.value == before  # not typed into the field
             await pilot.press("w")  # a letter in a number field: refused, and no drive
             assert field.value == before and steps == [(0, 1)]
+            await pilot.press("escape")
+            await pilot.press("b")
+            assert await until(pilot, lambda: loop.snapshot.formation is FormationMode.BEHIND)
+            await pilot.press("ctrl+p")  # the palette's search box left Space to itself
+            assert await until(pilot, lambda: app.screen is not app.screen_stack[0])
+            await pilot.pause(0.1)
+            await pilot.press("space")
+            assert await until(pilot, lambda: loop.snapshot.formation is FormationMode.OFF)
     finally:
         session.shutdown()
 

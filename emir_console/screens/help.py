@@ -83,7 +83,8 @@ def help_markdown(bindings: Iterable[Binding]) -> str:
     # Textual's own binding, not in the console's list: its row, said here.
     table.append(
         "| Ctrl+P | the command palette: every action above by name, the turn limit,"
-        " the theme (over it and every dialog the keys do not drive; Space stops) |"
+        " the theme; type without spaces (over it and every dialog the keys do not drive,"
+        " and Space stops) |"
     )
     warnings = WARNINGS.format(
         stale=STALE_AFTER_S, warn=BATTERY_WARNING_V, crit=BATTERY_CRITICAL_V, cut=BATTERY_CUTOUT_V
