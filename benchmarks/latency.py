@@ -67,13 +67,9 @@ def report(runs: list[dict[str, Any]], latencies_ms: Sequence[float]) -> bool:
                 print(f"FAIL  {ms:5g} ms  {formation:6s} no runs")
                 ok = False
                 continue
-            gaps = [math.inf if r["gap_rms_cm"] is None else r["gap_rms_cm"] for r in rows]
-            paths = [0.0 if r["path_share"] is None else r["path_share"] for r in rows]
-            over = sum(g > rb.TARGET_GAP_MAX_CM for g in gaps)
-            short = [r for r, p in zip(rows, paths, strict=True) if p < rb.TARGET_PATH_SHARE]
-            collisions = sum(r["collisions"] for r in rows)
-            losses = sum(r["loss_events_truth"] for r in rows)  # by truth, as robustness.py
-            row_ok = over == 0 and not short and collisions == 0 and losses == 0
+            t = rb.PerRunTargets.of(rows)  # loss events by truth, as robustness.py
+            gaps, paths, short = t.gaps_cm, t.paths, t.short
+            over, collisions, losses, row_ok = len(t.over), t.collisions, t.losses, t.ok
             ok &= row_ok
             print(
                 f"{'PASS' if row_ok else 'FAIL'}  {ms:5g} ms  {formation:6s} {len(rows)} runs:"

@@ -25,7 +25,6 @@ command line is printed).
 from __future__ import annotations
 
 import argparse
-import math
 import multiprocessing
 import random
 import statistics
@@ -160,21 +159,16 @@ def report(runs: list[dict[str, Any]], sweep_seed: int, mode: str) -> bool:
     ok = True
     for formation in ("behind", "beside"):
         rows = [r for r in runs if r["formation"] == formation]
-        gaps = [math.inf if r["gap_rms_cm"] is None else r["gap_rms_cm"] for r in rows]
-        paths = [0.0 if r["path_share"] is None else r["path_share"] for r in rows]
-        over = [r for r, g in zip(rows, gaps, strict=True) if g > rb.TARGET_GAP_MAX_CM]
-        short = [r for r, p in zip(rows, paths, strict=True) if p < rb.TARGET_PATH_SHARE]
-        collisions = sum(r["collisions"] for r in rows)
+        t = rb.PerRunTargets.of(rows)
+        short = t.short
         collided = sum(1 for r in rows if r["collisions"])
-        losses = sum(r["loss_events_truth"] for r in rows)
-        row_ok = not over and not short and collisions == 0 and losses == 0
-        ok &= row_ok
+        ok &= t.ok
         print(
-            f"{'PASS' if row_ok else 'FAIL'}  {formation:6s} {len(rows)} runs: collisions"
-            f" {collisions} (in {collided} runs); loss events {losses}; RMS gap median"
-            f" {statistics.median(gaps):.2f}, worst {max(gaps):.2f} cm, over"
-            f" {rb.TARGET_GAP_MAX_CM:g} cm {len(over)}; path lowest {min(paths):.0%}, short of"
-            f" {rb.TARGET_PATH_SHARE:.0%} {len(short)}; guard active in"
+            f"{'PASS' if t.ok else 'FAIL'}  {formation:6s} {len(rows)} runs: collisions"
+            f" {t.collisions} (in {collided} runs); loss events {t.losses}; RMS gap median"
+            f" {statistics.median(t.gaps_cm):.2f}, worst {max(t.gaps_cm):.2f} cm, over"
+            f" {rb.TARGET_GAP_MAX_CM:g} cm {len(t.over)}; path lowest {min(t.paths):.0%},"
+            f" short of {rb.TARGET_PATH_SHARE:.0%} {len(short)}; guard active in"
             f" {sum(1 for r in rows if r['guard_steps'])} runs, governor in"
             f" {sum(1 for r in rows if r['governor_steps'])}"
         )

@@ -408,6 +408,39 @@ def _badness(r: dict[str, Any]) -> tuple[float, float, float]:
     return (r["collisions"], r["loss_events_truth"], gap)
 
 
+@dataclass(frozen=True)
+class PerRunTargets:
+    """The per-run targets over a set of run records (``run_one``'s keys): the other
+    sweeps that reuse this one's draws (latency.py, random_operator.py) judge them so."""
+
+    gaps_cm: list[float]
+    """Each run's RMS gap error (inf: no truth)."""
+    paths: list[float]
+    """Each run's leader path share (0: none)."""
+    over: list[dict[str, Any]]
+    short: list[dict[str, Any]]
+    collisions: int
+    losses: int
+    """Loss events by truth."""
+
+    @classmethod
+    def of(cls, runs: Sequence[dict[str, Any]]) -> PerRunTargets:
+        gaps = [math.inf if r["gap_rms_cm"] is None else r["gap_rms_cm"] for r in runs]
+        paths = [0.0 if r["path_share"] is None else r["path_share"] for r in runs]
+        return cls(
+            gaps,
+            paths,
+            [r for r, g in zip(runs, gaps, strict=True) if g > TARGET_GAP_MAX_CM],
+            [r for r, p in zip(runs, paths, strict=True) if p < TARGET_PATH_SHARE],
+            sum(r["collisions"] for r in runs),
+            sum(r["loss_events_truth"] for r in runs),
+        )
+
+    @property
+    def ok(self) -> bool:
+        return not self.over and not self.short and self.collisions == 0 and self.losses == 0
+
+
 def worst(runs: Sequence[dict[str, Any]], n: int = 10) -> list[dict[str, Any]]:
     """By collisions, then (truth) loss events, then RMS gap error."""
     return sorted(runs, key=_badness, reverse=True)[:n]
