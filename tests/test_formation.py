@@ -1036,6 +1036,13 @@ def test_default_mid_move_one_reading_under_10_cm_is_not_enough_to_leave_the_mov
     )
 
 
+def locked_beside(leader=(0, 0)):
+    """A default controller locked on beside at 17/17 cm, the leader sent ``leader``."""
+    ctl = DefaultController()
+    run_pairs(ctl, [(17, 17)] * 6, mode=BESIDE, leader=leader)
+    return ctl
+
+
 def test_default_beside_a_standing_leader_with_the_nose_in_backs_out():
     """Locked on beside, the leader sent nothing, the front ranger within 11 cm and 2 cm
     nearer than the rear, the rear within 12 (two steps running): the nose is on the
@@ -1046,12 +1053,7 @@ def test_default_beside_a_standing_leader_with_the_nose_in_backs_out():
     backing = (-DefaultConfig().escape_speed_pct, 0)
     reason = "nose on the leader, standing beside: backing out"
 
-    def locked(leader=(0, 0)):
-        ctl = DefaultController()
-        run_pairs(ctl, [(17, 17)] * 6, mode=BESIDE, leader=leader)
-        return ctl
-
-    ctl = locked()
+    ctl = locked_beside()
     cmds = run_pairs(ctl, [(9, 11), (9, 11), (10, 11), (11, 12), (12, 13)], mode=BESIDE, t0=1.2)
     assert cmds[0].terms.reason.startswith("gap ")  # one such reading may be a spike
     for cmd in cmds[1:4]:
@@ -1059,7 +1061,7 @@ def test_default_beside_a_standing_leader_with_the_nose_in_backs_out():
         assert cmd.terms.reason == reason and cmd.leader_speed_scale == 0.0
     assert cmds[4].terms.reason != reason  # the rear over 12 cm: free to square up
 
-    ctl = locked()
+    ctl = locked_beside()
     cmds = run_pairs(ctl, [(9, 11)] * 24, mode=BESIDE, t0=1.2)
     out = [c.terms.reason == reason for c in cmds]
     # At most 4 s (ff may see a wall), and not again until the readings say otherwise.
@@ -1073,7 +1075,7 @@ def test_default_beside_a_standing_leader_with_the_nose_in_backs_out():
         ([(11, 9)] * 2, (0, 0)),  # the tail in
         ([(9, 11)] * 2, (20, 0)),  # the leader moving: the law heads out as it goes
     ]:
-        ctl = locked(leader)
+        ctl = locked_beside(leader)
         cmds = run_pairs(ctl, pairs, mode=BESIDE, leader=leader, t0=1.2)
         assert all(c.terms.reason != reason for c in cmds), (pairs, leader)
 
@@ -1089,12 +1091,7 @@ def test_default_beside_a_standing_leader_with_the_nose_in_the_fold_back_zone_tu
     turning = "nose on the leader, standing beside: turning it out"
     waiting = "nose turned out, standing beside: waiting for the leader to move"
 
-    def locked(leader=(0, 0)):
-        ctl = DefaultController()
-        run_pairs(ctl, [(17, 17)] * 6, mode=BESIDE, leader=leader)
-        return ctl
-
-    ctl = locked()
+    ctl = locked_beside()
     cmds = run_pairs(ctl, [(12, 16)] * 8 + [(14, 16)] * 7, mode=BESIDE, t0=1.2)
     reasons = [c.terms.reason for c in cmds]
     assert all(r.startswith("gap ") for r in reasons[:5])  # the law's own 1 s first
@@ -1106,7 +1103,7 @@ def test_default_beside_a_standing_leader_with_the_nose_in_the_fold_back_zone_tu
     assert all(c.leader_speed_scale == 1.0 for c in cmds[8:13])
     assert reasons[13].startswith("gap ")  # 1 s on: the law's again
 
-    ctl = locked()
+    ctl = locked_beside()
     cmds = run_pairs(ctl, [(12, 16)] * 40, mode=BESIDE, t0=1.2)
     turned = [c.terms.reason == turning for c in cmds]
     # At most 4 s, and not again until the readings say otherwise.
@@ -1118,6 +1115,6 @@ def test_default_beside_a_standing_leader_with_the_nose_in_the_fold_back_zone_tu
         ([(12, 16)] * 8, (20, 0)),  # the leader moving: the law heads out as it goes
         ([(14, 18)] * 8, (0, 0)),  # the nose past the fold-back zone
     ]:
-        ctl = locked(leader)
+        ctl = locked_beside(leader)
         cmds = run_pairs(ctl, pairs, mode=BESIDE, leader=leader, t0=1.2)
         assert all(c.terms.reason not in (turning, waiting) for c in cmds), (pairs, leader)

@@ -932,12 +932,14 @@ class DefaultController:
         lost_reason = self._lost_reason(inputs.now_s)
         self._trusted = flt.initialized and lost_reason is None and self._anchor_s is not None
         too_near = self._too_near(tel, inputs.mode)
-        if self._move is None and self._nose_in_standing(inputs, tel):
-            # From the raw readings: locked on or not (the estimate, if any, goes on).
+        # Beside a standing leader, the nose on it: from the raw readings, locked on or
+        # not (the estimate, if any, goes on).
+        flank = self._standing_flank(inputs, tel) if self._move is None else None
+        if self._move is None and self._nose_in_standing(inputs.now_s, flank):
             reason = "nose on the leader, standing beside: backing out"
             held = _without_estimate(-cfg.escape_speed_pct, 0, ControlState.CORRECTING, reason)
             return self._emit(held, inputs.now_s)
-        out = self._nose_in_fold(inputs, tel) if self._move is None else None
+        out = self._nose_in_fold(inputs.now_s, flank) if self._move is None else None
         if out is not None:
             return self._emit(out, inputs.now_s)
         if too_near is not None and (lost_reason is not None or not flt.initialized):
@@ -960,7 +962,24 @@ class DefaultController:
         d_own, d_lead = self._since_anchor(t_l)
         flt.back_update(value, lambda state: _carried(state, d_own, d_lead))
 
-    def _nose_in_standing(self, inputs: FollowerInputs, tel: Telemetry) -> bool:
+    def _standing_flank(self, inputs: FollowerInputs, tel: Telemetry) -> tuple[float, float] | None:
+        """Beside a leader (and head) sent no motion at all: the flank pair's (front,
+        rear) readings as distances (``_seen_cm``); else None."""
+        standing = (
+            inputs.mode is FormationMode.BESIDE
+            and inputs.leader_command == (0, 0)
+            and inputs.head_command in (None, (0, 0))
+        )
+        if not standing:
+            return None
+        cfg = self.config
+        i1, i2 = cfg.sensors.pair(FormationMode.BESIDE)
+        return (
+            _seen_cm(tel.distances_cm[i1], cfg.range_max_cm),
+            _seen_cm(tel.distances_cm[i2], cfg.range_max_cm),
+        )
+
+    def _nose_in_standing(self, now_s: float, flank: tuple[float, float] | None) -> bool:
         """Beside a leader (and head) sent no motion at all, the nose on the leader and
         the tail too near to square up: back out straight.
 
@@ -978,22 +997,15 @@ class DefaultController:
         The rear farther, the law squares up as before (a start 4.7 cm short, nose 15°
         in: backing out slid it 5 s along its leader, and squaring up takes 1 s)."""
         cfg = self.config
-        standing = (
-            inputs.mode is FormationMode.BESIDE
-            and inputs.leader_command == (0, 0)
-            and inputs.head_command in (None, (0, 0))
-        )
-        if not standing:
+        if flank is None:  # not standing beside (``_standing_flank``)
             self._backing_out_s, self._nose_in_steps, self._backing_spent = None, 0, False
             return False
-        i1, i2 = cfg.sensors.pair(FormationMode.BESIDE)
-        front = _seen_cm(tel.distances_cm[i1], cfg.range_max_cm)
-        rear = _seen_cm(tel.distances_cm[i2], cfg.range_max_cm)
+        front, rear = flank
         if self._backing_out_s is not None:
             clear = rear > cfg.tail_near_cm or front > cfg.nose_clear_cm or front >= rear
             if clear:
                 self._backing_out_s = None
-            elif inputs.now_s - self._backing_out_s > cfg.nose_backing_max_s:
+            elif now_s - self._backing_out_s > cfg.nose_backing_max_s:
                 # Bounded (with its ff on something behind, the guard holds it, and it
                 # the leader), and not again until the readings say otherwise: the
                 # leader is no longer held for it, and a leader that moves lets the law
@@ -1006,10 +1018,12 @@ class DefaultController:
             self._backing_spent = self._backing_spent and nose_in
             # One such reading is as likely a spike (dd 11, 8, 11: it backed out 2 steps).
             if self._nose_in_steps >= 2 and not self._backing_spent:
-                self._backing_out_s, self._nose_in_steps = inputs.now_s, 0
+                self._backing_out_s, self._nose_in_steps = now_s, 0
         return self._backing_out_s is not None
 
-    def _nose_in_fold(self, inputs: FollowerInputs, tel: Telemetry) -> FollowerCommand | None:
+    def _nose_in_fold(
+        self, now_s: float, flank: tuple[float, float] | None
+    ) -> FollowerCommand | None:
         """Beside a leader (and head) sent no motion, the nose in the guard's fold-back
         zone and nearer than the tail, the tail clear: turn the nose out on the spot, if
         the law has not squared up within ``nose_square_after_s``.
@@ -1032,19 +1046,11 @@ class DefaultController:
         the nose straight back in (seed 8, draw 535, with the rule timed from the
         start), where moving, it heads out of a side gap too short."""
         cfg = self.config
-        standing = (
-            inputs.mode is FormationMode.BESIDE
-            and inputs.leader_command == (0, 0)
-            and inputs.head_command in (None, (0, 0))
-        )
-        if not standing:
+        if flank is None:  # not standing beside (``_standing_flank``)
             self._squaring_s = self._fold_since_s = self._squared_s = None
             self._squaring_spent = False
             return None
-        i1, i2 = cfg.sensors.pair(FormationMode.BESIDE)
-        front = _seen_cm(tel.distances_cm[i1], cfg.range_max_cm)
-        rear = _seen_cm(tel.distances_cm[i2], cfg.range_max_cm)
-        now_s = inputs.now_s
+        front, rear = flank
         if self._squaring_s is not None:
             if front > cfg.nose_clear_cm or front >= rear:
                 self._squaring_s, self._squared_s = None, now_s
