@@ -260,8 +260,8 @@ class DefaultConfig:
     1 → 0); a 3 cm band: seed 1 worst 4.86."""
     side_integral_approach_reset: bool = True
     """Beside: once the side-gap error has been more than ``side_integral_approach_cm``
-    off, the integral is cleared where the error next crosses zero (once per start or
-    switch of formation). Up to there the error is an offset being closed, not a bias,
+    off, the integral is cleared where the error next crosses zero (once per start of
+    the formation). Up to there the error is an offset being closed, not a bias,
     and what the integral gathered from it carried the follower past its place: a
     start 2.8 cm out on rangers nearly true (world draw 339) had 3.7° of heading added
     by the crossing and swung 3.6 cm inside; on the sweep's beside draws the side gap
@@ -279,7 +279,17 @@ class DefaultConfig:
     tilt's error at speed: seed 1 draw 89, 2.57 → 3.23 cm), only while the error is
     not closing, or only once it first came within 1 cm (or after 3 or 5 s of
     moving): means 1.38–1.40 on seed 0 and 1.45–1.48 on seed 1, each with a run over
-    3 cm or short of path."""
+    3 cm or short of path.
+
+    Not for a follower of a follower: its integral stands in for the curvature states
+    it has not and for its predecessor's own corrections, and cleared it did worse
+    (``chain.py`` beside, the worst follower's RMS gap on every course 0.81–0.95 →
+    1.02–1.28 cm; without it in the chain's tail, every figure as before). Nor after
+    a switch of formation, where the lock follows a planned move at about 25 cm:
+    ``switch.py --draws 80``, the last 10 s' median RMS gap to beside 0.67 → 0.79 cm
+    with it (worst 2.40 → 2.10), to behind 0.78 → 0.71 (worst 3.16 → 3.11), the least
+    body gap to behind 9.7 → 8.8 cm; without it there, 0.69 / 2.40 and 0.76 / 3.16,
+    9.7 cm."""
     side_integral_approach_cm: float = 1.0
     """…and the least error that counts as an offset to close."""
     side_bias_max_deg: float = 10.0
@@ -711,6 +721,9 @@ class DefaultController:
         kept = (self._own, self._leader, self._leader_packet, self._anchor_s, self._anchor_poses)
         calibrated = self._rangers_calibrated
         self.reset()
+        # Not after a switch: the lock there follows a planned move, and cleared at
+        # the crossing the integral did no better (``side_integral_approach_reset``).
+        self._side_approach_sign = None
         self._unplaced = False  # a switch mid-move plans afresh from where it is
         self._own, self._leader, self._leader_packet = kept[:3]
         # Both tracks at the last packet, as used then: the guide is carried from there.
@@ -1539,7 +1552,7 @@ class DefaultController:
             calibrated, chained = inputs.rangers_calibrated, inputs.follows_a_follower
             ki, band_cm = cfg.side_gap_integral(calibrated, chained)
             within = band_cm is None or abs(gap_error) <= band_cm
-            if cfg.side_integral_approach_reset:
+            if cfg.side_integral_approach_reset and not chained:
                 self._end_of_approach(gap_error)
             if abs(v_dir) > cfg.reverse_blend_cm_s and within:
                 self._side_integral += gap_error * inputs.dt_s
