@@ -651,22 +651,24 @@ def test_beside_on_calibrated_rangers_a_swing_does_not_wind_the_side_gap_integra
     ],
     ids=["draw-225", "draw-623"],
 )
-def test_beside_the_side_gap_integral_starts_afresh_where_the_start_is_closed(draw) -> None:
+def test_beside_the_side_gap_integral_may_start_afresh_where_the_start_is_closed(draw) -> None:
     """World plants, rangers as they come; each follower starts 3–4 cm too close to its
     leader and 7–8° yawed. While it closes that offset, the side-gap integral gathers
     the offset itself, not a bias, and at the first crossing of its place it added
     heading that carried the follower 4–6 cm past it. The integral is cleared there
-    (``DefaultConfig.side_integral_approach_reset``): draw 225's RMS side-gap error
-    2.37 → 1.83 cm, its largest 5.72 → 4.16 cm; draw 623's 2.72 → 2.11 cm."""
+    with ``DefaultConfig.side_integral_approach_reset``: draw 225's RMS side-gap error
+    2.37 → 1.83 cm, its largest 5.72 → 4.16 cm; draw 623's 2.72 → 2.11 cm. (It is
+    off by default: on a slow radio and with random operators it did worse; see its
+    docstring.)"""
     from dataclasses import replace
 
     from emir_console.formation import DefaultConfig
 
     config = DefaultConfig()
-    assert config.side_integral_approach_reset
+    assert not config.side_integral_approach_reset
     runs = [
+        run_draw(draw, config=replace(config, side_integral_approach_reset=True)),
         run_draw(draw),
-        run_draw(draw, config=replace(config, side_integral_approach_reset=False)),
     ]
     for summary in runs:
         assert summary["collisions"] == 0

@@ -258,13 +258,15 @@ class DefaultConfig:
     beside draws each): sweep seed 0, median 0.997 → 0.993 cm, mean 1.040 → 1.035,
     worst 2.22 → 2.25; seed 1, mean 1.067 → 1.047, worst 5.34 → 2.17 (runs over 3 cm
     1 → 0); a 3 cm band: seed 1 worst 4.86."""
-    side_integral_approach_reset: bool = True
-    """Beside: once the side-gap error has been more than ``side_integral_approach_cm``
-    off, the integral is cleared where the error next crosses zero (once per start of
-    the formation). Up to there the error is an offset being closed, not a bias,
-    and what the integral gathered from it carried the follower past its place: a
-    start 2.8 cm out on rangers nearly true (world draw 339) had 3.7° of heading added
-    by the crossing and swung 3.6 cm inside; on the sweep's beside draws the side gap
+    side_integral_approach_reset: bool = False
+    """Off by default: it helped the robustness sweeps and hurt where they do not look
+    (a slow radio, random operators; figures at the end). Beside: once the side-gap
+    error has been more than ``side_integral_approach_cm`` off, the integral is
+    cleared where the error next crosses zero (once per start of the formation). Up
+    to there the error is an offset being closed, not a bias, and what the integral
+    gathered from it carried the follower past its place: a start 2.8 cm out on
+    rangers nearly true (world draw 339) had 3.7° of heading added by the crossing
+    and swung 3.6 cm inside; on the sweep's beside draws the side gap
     overshot by a median 2.2 cm whatever the pair's false tilt. From zero the integral
     gathers the bias it is there for (by then the filter has learned most of the
     pair's). Measured on the world sweeps' beside halves (324 draws each; median /
@@ -289,7 +291,16 @@ class DefaultConfig:
     ``switch.py --draws 80``, the last 10 s' median RMS gap to beside 0.67 → 0.79 cm
     with it (worst 2.40 → 2.10), to behind 0.78 → 0.71 (worst 3.16 → 3.11), the least
     body gap to behind 9.7 → 8.8 cm; without it there, 0.69 / 2.40 and 0.76 / 3.16,
-    9.7 cm."""
+    9.7 cm.
+
+    Why it is off: on the benchmarks that choose nothing, beside got worse.
+    ``latency.py`` (every 5th draw, 65 beside runs per latency): at 100 ms runs over
+    3 cm 2 → 4, short of 80 % path 2 → 3 (lowest 76 → 63 %) and **a loss event** (none
+    before); at 60 ms short 0 → 2, at 30 ms worst 3.19 → 3.50 cm (at 0 ms median
+    1.55 → 1.45). ``random_operator.py`` (120 beside runs): short of path 0 → 4
+    (draw 185: 94 → 77 %, 2.38 → 3.30 cm; draw 75: 81 → 75 %), over 3 cm 5 → 5,
+    median 1.54 → 1.48. A start whose first crossing comes early, or on a delayed
+    radio, loses the bias the integral had already gathered."""
     side_integral_approach_cm: float = 1.0
     """…and the least error that counts as an offset to close."""
     side_bias_max_deg: float = 10.0
