@@ -321,10 +321,9 @@ def run_chain(course: str, formation: str, seed: int, robots: int = 10, config=N
 
 def previous_side_gap_loop(config):
     """``config`` on the beside side-gap loop before 2026-12-24 (gain 0.6, bound 10°,
-    the heading worked out down to 5 cm/s, no placement prior, and the integral not
-    cleared at the start's first crossing): the loop the beside noise settings were
-    measured on. On today's loop some of their draws no longer need them, and a
-    counterfactual there would show nothing."""
+    the heading worked out down to 5 cm/s, no placement prior): the loop the beside
+    noise settings were measured on. On today's loop some of their draws no longer
+    need them, and a counterfactual there would show nothing."""
     from dataclasses import replace
 
     return replace(
@@ -333,7 +332,6 @@ def previous_side_gap_loop(config):
         heading_max_deg=10.0,
         side_gap_speed_floor_cm_s=5.0,
         beside_start_aligned_sigma_deg=None,
-        side_integral_approach_reset=False,
     )
 
 
@@ -641,41 +639,6 @@ def test_beside_on_calibrated_rangers_a_swing_does_not_wind_the_side_gap_integra
     gap = [s["followers"]["blue"]["truth"]["gap_error_cm"]["rms"] for s in (banded, wound)]
     assert gap[0] < 2.5
     assert gap[1] > 1.25 * gap[0]
-
-
-@pytest.mark.parametrize(
-    "draw",
-    [
-        ("sharp_turn", "beside", 927739, 703433, -3.8, 1.2, -8.0, 10),  # robustness draw 225
-        ("reverse", "beside", 566961, 125316, -3.4, 0.3, -7.1, 10),  # robustness draw 623
-    ],
-    ids=["draw-225", "draw-623"],
-)
-def test_beside_the_side_gap_integral_may_start_afresh_where_the_start_is_closed(draw) -> None:
-    """World plants, rangers as they come; each follower starts 3–4 cm too close to its
-    leader and 7–8° yawed. While it closes that offset, the side-gap integral gathers
-    the offset itself, not a bias, and at the first crossing of its place it added
-    heading that carried the follower 4–6 cm past it. The integral is cleared there
-    with ``DefaultConfig.side_integral_approach_reset``: draw 225's RMS side-gap error
-    2.37 → 1.83 cm, its largest 5.72 → 4.16 cm; draw 623's 2.72 → 2.11 cm. (It is
-    off by default: on a slow radio and with random operators it did worse; see its
-    docstring.)"""
-    from dataclasses import replace
-
-    from emir_console.formation import DefaultConfig
-
-    config = DefaultConfig()
-    assert not config.side_integral_approach_reset
-    runs = [
-        run_draw(draw, config=replace(config, side_integral_approach_reset=True)),
-        run_draw(draw),
-    ]
-    for summary in runs:
-        assert summary["collisions"] == 0
-        assert summary["followers"]["blue"]["truth"]["loss_events"] == 0
-    afresh, wound = (s["followers"]["blue"]["truth"]["gap_error_cm"] for s in runs)
-    assert afresh["rms"] < 0.85 * wound["rms"]
-    assert afresh["max"] < wound["max"]
 
 
 @pytest.mark.parametrize(

@@ -258,51 +258,6 @@ class DefaultConfig:
     beside draws each): sweep seed 0, median 0.997 → 0.993 cm, mean 1.040 → 1.035,
     worst 2.22 → 2.25; seed 1, mean 1.067 → 1.047, worst 5.34 → 2.17 (runs over 3 cm
     1 → 0); a 3 cm band: seed 1 worst 4.86."""
-    side_integral_approach_reset: bool = False
-    """Off by default: it helped the robustness sweeps and hurt where they do not look
-    (a slow radio, random operators; figures at the end). Beside: once the side-gap
-    error has been more than ``side_integral_approach_cm`` off, the integral is
-    cleared where the error next crosses zero (once per start of the formation). Up
-    to there the error is an offset being closed, not a bias, and what the integral
-    gathered from it carried the follower past its place: a start 2.8 cm out on
-    rangers nearly true (world draw 339) had 3.7° of heading added by the crossing
-    and swung 3.6 cm inside; on the sweep's beside draws the side gap
-    overshot by a median 2.2 cm whatever the pair's false tilt. From zero the integral
-    gathers the bias it is there for (by then the filter has learned most of the
-    pair's). Measured on the world sweeps' beside halves (324 draws each; median /
-    mean RMS gap, runs over 3 cm, worst; before → after): seed 0 1.367 / 1.430, 0,
-    2.80 → 1.349 / 1.375, 0, 2.88 cm; seed 1 1.445 / 1.526, 0, 2.99 → 1.413 / 1.440,
-    0, 2.74, its lowest path 80.1 → 74.0 % (draw 229, a circle started 4.9 cm close,
-    already the lowest at 81.8 %); seed 2 1.391 / 1.487, 4, 4.48 → 1.351 / 1.419, 1,
-    3.28; seed 4 1.349 / 1.436, 1, 3.09 → 1.316 / 1.365, 1, 3.10. Better in 209, 217,
-    202 and 210 draws of 324. Calibrated (seed 0) it is neutral: 0.923 / 0.957, 0,
-    1.94 → 0.921 / 0.957, 0, 1.97 cm (the integral there is small and banded).
-    Tried, not kept (seeds 0 and 1): integrating only within 2 cm (that held a false
-    tilt's error at speed: seed 1 draw 89, 2.57 → 3.23 cm), only while the error is
-    not closing, or only once it first came within 1 cm (or after 3 or 5 s of
-    moving): means 1.38–1.40 on seed 0 and 1.45–1.48 on seed 1, each with a run over
-    3 cm or short of path.
-
-    Not for a follower of a follower: its integral stands in for the curvature states
-    it has not and for its predecessor's own corrections, and cleared it did worse
-    (``chain.py`` beside, the worst follower's RMS gap on every course 0.81–0.95 →
-    1.02–1.28 cm; without it in the chain's tail, every figure as before). Nor after
-    a switch of formation, where the lock follows a planned move at about 25 cm:
-    ``switch.py --draws 80``, the last 10 s' median RMS gap to beside 0.67 → 0.79 cm
-    with it (worst 2.40 → 2.10), to behind 0.78 → 0.71 (worst 3.16 → 3.11), the least
-    body gap to behind 9.7 → 8.8 cm; without it there, 0.69 / 2.40 and 0.76 / 3.16,
-    9.7 cm.
-
-    Why it is off: on the benchmarks that choose nothing, beside got worse.
-    ``latency.py`` (every 5th draw, 65 beside runs per latency): at 100 ms runs over
-    3 cm 2 → 4, short of 80 % path 2 → 3 (lowest 76 → 63 %) and **a loss event** (none
-    before); at 60 ms short 0 → 2, at 30 ms worst 3.19 → 3.50 cm (at 0 ms median
-    1.55 → 1.45). ``random_operator.py`` (120 beside runs): short of path 0 → 4
-    (draw 185: 94 → 77 %, 2.38 → 3.30 cm; draw 75: 81 → 75 %), over 3 cm 5 → 5,
-    median 1.54 → 1.48. A start whose first crossing comes early, or on a delayed
-    radio, loses the bias the integral had already gathered."""
-    side_integral_approach_cm: float = 1.0
-    """…and the least error that counts as an offset to close."""
     side_bias_max_deg: float = 10.0
     """Beside: the most heading the integral may add past ``heading_max_deg``. A tilt
     the flank rays read falsely (two Sharps' unequal gains) shifts the estimated heading
@@ -633,9 +588,6 @@ class DefaultController:
         self._integral = 0.0
         self._side_integral = 0.0
         """Beside: the side-gap error integrated over time while moving (cm·s)."""
-        self._side_approach_sign: float | None = 0.0
-        """Beside, the start's approach: the side of the error it closes from (+1, −1),
-        0 before the error has been past ``side_integral_approach_cm``, None once over."""
         self._prev_error: float | None = None
         self._last_seen_s: float | None = None
         self._lost_since_s: float | None = None
@@ -732,9 +684,6 @@ class DefaultController:
         kept = (self._own, self._leader, self._leader_packet, self._anchor_s, self._anchor_poses)
         calibrated = self._rangers_calibrated
         self.reset()
-        # Not after a switch: the lock there follows a planned move, and cleared at
-        # the crossing the integral did no better (``side_integral_approach_reset``).
-        self._side_approach_sign = None
         self._unplaced = False  # a switch mid-move plans afresh from where it is
         self._own, self._leader, self._leader_packet = kept[:3]
         # Both tracks at the last packet, as used then: the guide is carried from there.
@@ -1563,8 +1512,6 @@ class DefaultController:
             calibrated, chained = inputs.rangers_calibrated, inputs.follows_a_follower
             ki, band_cm = cfg.side_gap_integral(calibrated, chained)
             within = band_cm is None or abs(gap_error) <= band_cm
-            if cfg.side_integral_approach_reset and not chained:
-                self._end_of_approach(gap_error)
             if abs(v_dir) > cfg.reverse_blend_cm_s and within:
                 self._side_integral += gap_error * inputs.dt_s
                 bound = bias_max * speed_ref / max(ki, 1e-9)
@@ -1618,20 +1565,6 @@ class DefaultController:
         lag_cm = gap_error if self._mode is FormationMode.BEHIND else speed_error
         scale = self._leader_scale(lag_cm, psi)
         return FollowerCommand(speed, rotation, terms, scale, turn_scale, round(turn_add, 2))
-
-    def _end_of_approach(self, gap_error: float) -> None:
-        """Beside: clear the side-gap integral at the start's first zero crossing
-        (``side_integral_approach_reset``)."""
-        sign = self._side_approach_sign
-        if sign is None:
-            return
-        if sign == 0.0:
-            if abs(gap_error) > self.config.side_integral_approach_cm:
-                self._side_approach_sign = math.copysign(1.0, gap_error)
-            return
-        if gap_error * sign <= 0.0:
-            self._side_integral = 0.0
-            self._side_approach_sign = None
 
     def _pose_gap_error_cm(self, x_cm: float, y_cm: float) -> float:
         """The gap error the pose gives directly: behind along the pair's axis, beside
