@@ -435,9 +435,11 @@ def test_a_formation_started_while_driving_holds_the_leader_until_the_followers_
 def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> None:
     """behind → beside: the follower's controller keeps where its leader is and drives to
     the leader's left, the leader held (or, with the move off, says as a warning naming
-    it where to place it). Through "off" nothing is kept: the leader drove unwatched."""
+    it where to place it). Through "off" nothing is kept (the leader drove unwatched):
+    the fresh start reads where the follower stands now, locks on behind, and then
+    switches the same way."""
 
-    def switched(via_off: bool, move: bool = False):
+    def switched(via_off: bool, move: bool = False, steps: int = 3):
         configs = {} if move else {"default": DefaultConfig(move_after_switch=False)}
         clock, endpoints, links, _stick, loop = rig(2, start_armed=True, controller_configs=configs)
         endpoints[1].distances = (90, 17, 17, 90, 90, 90)  # on the plate, behind; nothing else
@@ -448,27 +450,44 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
             loop.post(SetFormation(FormationMode.OFF))
             tick(clock, links, loop)
         loop.post(SetFormation(FormationMode.BESIDE))
-        for _ in range(3):
-            snap = tick(clock, links, loop)
-        return snap.robots[1], [e.message for e in snap.events if e.level == "warning"]
+        snaps = [tick(clock, links, loop) for _ in range(steps)]
+        events = {e.seq: e for s in snaps for e in s.events}.values()
+        return snaps, [e.message for e in events if e.level in ("warning", "info")]
 
-    follower, events = switched(via_off=False)
+    snaps, events = switched(via_off=False)
+    follower = snaps[-1].robots[1]
     assert follower.command is None  # stopped
     assert "place this follower on its left" in follower.terms.reason
     assert [e for e in events if e.startswith("blue ")] == [
         "blue (on red): " + follower.terms.reason + " (the leader is held)"
     ]
-    follower, events = switched(via_off=True)
-    assert follower.command is None
-    assert follower.terms.reason == "leader not in view of both sensors"
-    assert not any(e.startswith("blue ") for e in events)
+    snaps, events = switched(via_off=True, steps=8)
+    assert all(s.robots[1].command is None for s in snaps)  # still throughout
+    assert all(s.leader_command == (0, 0) for s in snaps)
+    first = snaps[0].robots[1].terms
+    assert first.state is ControlState.MOVING  # not "leader lost": it is not looking
+    assert first.reason.startswith("placed behind its leader, not beside: locking on there")
+    assert "place this follower on its left" in snaps[-1].robots[1].terms.reason
+    told = [e for e in events if e.startswith("blue ")]
+    assert (
+        told[0]
+        == "blue (on red): placed behind its leader, not beside: locking on there, then moving"
+    )
+    assert "place this follower on its left" in told[1]
     # As shipped: it turns on the spot to drive out to the leader's left, the leader
     # held, and no one is told to do anything.
-    follower, events = switched(via_off=False, move=True)
+    snaps, events = switched(via_off=False, move=True)
+    follower = snaps[-1].robots[1]
     assert follower.command == (0, 15)
     assert follower.terms.state is ControlState.MOVING
     assert follower.terms.reason == "switched to beside: leg 1 of 2: turning to face along it"
     assert not any(e.startswith("blue ") for e in events)
+    # …and through "off" the same, once it has locked on behind.
+    snaps, events = switched(via_off=True, move=True, steps=8)
+    follower = snaps[-1].robots[1]
+    assert follower.command == (0, 15)
+    assert follower.terms.reason == "switched to beside: leg 1 of 2: turning to face along it"
+    assert [e for e in events if e.startswith("blue ")] == [told[0]]
 
 
 def test_a_planned_move_after_a_switch_is_not_counted_as_a_loss() -> None:

@@ -308,6 +308,55 @@ def test_default_switched_formation_holds_where_no_turn_can_show_the_leader():
     assert "on the right" in behind[0].terms.reason and "behind it" in behind[0].terms.reason
 
 
+def _both_pairs(front: tuple[int, int], flank: tuple[int, int]) -> Telemetry:
+    d = (0, *front, *flank, 0)
+    return Telemetry(d, 12.0, 0, 0, 0, 0, Mode.MOVE, 0, 0.0)  # type: ignore[arg-type]
+
+
+def test_default_a_fresh_start_in_the_other_formations_place_locks_on_there_then_switches():
+    """Started beside (from off) while it stands behind its leader: the flank pair reads
+    nothing, the front pair the plate. It holds still, the leader held, says so once,
+    locks on behind, and switches to beside as the operator's switch would (the move
+    off here: it says where to place it)."""
+    ctl = DefaultController(DefaultConfig(move_after_switch=False))
+    out = [
+        ctl.step(inputs(_both_pairs((17, 17), (0, 0)), t=0.2 * k, mode=BESIDE)) for k in range(6)
+    ]
+    placed = [c for c in out if c.terms.reason.startswith("placed behind its leader")]
+    assert len(placed) == ACQUIRE + 1  # up to the lock
+    assert all((c.speed_pct, c.rotation_pct, c.leader_speed_scale) == (0, 0, 0.0) for c in out)
+    assert all(c.terms.state is ControlState.MOVING for c in placed)
+    assert next(c.notice for c in out if c.notice) == (
+        "placed behind its leader, not beside: locking on there, then moving"
+    )
+    assert "place this follower on its left" in out[-1].terms.reason
+
+
+def test_default_a_fresh_start_looks_at_the_other_place_only_once_and_not_for_long():
+    """What the other pair read at the first status gone, the start is the formation's
+    own after ``start_in_other_place_s``: it searches its flank. Where its own pair
+    reads anything at the first status, or with the option off, it starts as asked."""
+    ctl = DefaultController()
+    first = ctl.step(inputs(_both_pairs((17, 17), (0, 0)), t=0.0, mode=BESIDE))
+    assert first.terms.reason.startswith("placed behind")
+    out = [
+        ctl.step(inputs(_both_pairs((0, 0), (0, 0)), t=0.2 * k, mode=BESIDE)) for k in range(1, 16)
+    ]
+    held = [c for c in out if c.terms.reason.startswith("placed behind")]
+    assert len(held) == 10  # 2 s
+    assert out[-1].terms.state is ControlState.LEADER_LOST
+    assert out[-1].terms.reason.startswith("leader not in view of both sensors")
+    late = ctl.step(inputs(_both_pairs((17, 17), (0, 0)), t=3.4, mode=BESIDE))
+    assert not late.terms.reason.startswith("placed")  # looked at once
+    for tel, config in (
+        (_both_pairs((17, 17), (40, 0)), DefaultConfig()),  # one flank ray reads: its own
+        (_both_pairs((17, 17), (0, 0)), DefaultConfig(start_in_other_place=False)),
+    ):
+        ctl = DefaultController(config)
+        c = ctl.step(inputs(tel, mode=BESIDE))
+        assert not c.terms.reason.startswith("placed") and c.notice is None
+
+
 def test_default_switched_formation_does_not_start_on_what_is_not_the_leader():
     """Behind, then beside: the right-side pair reads a wall at 30 cm, steadily. It is
     a consistent pair, but not where both tracks carry the leader (47 cm ahead): no

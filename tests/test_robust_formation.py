@@ -179,10 +179,12 @@ def _switching(
     stick: tuple[int, int] = (0, 40),
     config: DefaultConfig | None = None,
     answers: bool = True,
+    start: FormationMode = FormationMode.BEHIND,
 ):
-    """Simulated robots driven behind at ``stick`` (X, Y; default Y +40) through the real
-    loop, on nominal plants or ``vary_seed``'s; at each step of ``switches`` the operator
-    selects that formation (and, with ``answers``, brings the stick to neutral when the
+    """Simulated robots placed behind and driven at ``stick`` (X, Y; default Y +40)
+    through the real loop, its formation ``start`` at launch, on nominal plants or
+    ``vary_seed``'s; at each step of ``switches`` the operator selects that formation
+    or posts that intent (and, with ``answers``, brings the stick to neutral when the
     loop waits for it). Returns the world, the snapshots and each warning once."""
     import functools
 
@@ -205,14 +207,15 @@ def _switching(
     loop = ControlLoop(
         links,
         stick_at,
-        LoopConfig(formation=FormationMode.BEHIND, start_armed=True),
+        LoopConfig(formation=start, start_armed=True),
         clock=clock,
         controller_configs=None if config is None else {"default": config},
     )
     snaps, seen = [], {}
     for step in range(steps):
         if step in switches:
-            loop.post(SetFormation(switches[step]))
+            asked = switches[step]
+            loop.post(SetFormation(asked) if isinstance(asked, FormationMode) else asked)
         snap = loop.step(world.now_s)
         snaps.append(snap)
         seen.update({e.seq: e.message for e in snap.events if e.level == "warning"})
@@ -286,6 +289,40 @@ def test_a_switch_drives_the_follower_to_the_new_place_and_back() -> None:
         assert run[-1].robots[1].terms.state.value != "leader lost"
     truth = world.formation_error("blue", "red", "behind")
     assert abs(truth.gap_cm - 17.0) < 3.0 and abs(truth.lateral_cm) < 5.0
+
+
+@pytest.mark.parametrize("when", ["at launch", "after a stop"])
+def test_a_fresh_start_in_the_other_place_moves_there_as_a_switch_would(when: str) -> None:
+    """The robots stand behind (placed so at launch; stopped so, with Space, while
+    driving behind) and the operator starts beside: the follower's flank pair reads
+    nothing, its front pair the plate. It says where it stands, locks on there still
+    and the leader held, and then drives to the leader's left as after a switch. Before,
+    it turned on the spot searching its flank, "leader lost", with the leader held."""
+    from emir_console.intents import StopAll
+
+    robots = ("red", "blue")
+    if when == "at launch":
+        args = dict(switches={}, start=FormationMode.BESIDE)
+    else:
+        args = dict(switches={40: StopAll("space"), 45: FormationMode.BESIDE})
+    world, snaps, warnings = _switching(robots, steps=260, **args)
+    fresh = 0 if when == "at launch" else 45
+    assert world.collisions == 0
+    assert not any(w.startswith("blue ") for w in warnings)
+    run = snaps[fresh + 1 :]
+    first = run[0].robots[1].terms
+    assert first.reason.startswith("placed behind its leader, not beside: locking on there")
+    placed = [s for s in run if s.robots[1].terms.reason.startswith("placed behind")]
+    assert 2 <= len(placed) <= 4 and all(_moving(s, 1) for s in placed)  # locking on, still
+    assert all(s.robots[1].command is None and s.leader_command == (0, 0) for s in placed)
+    assert not any("searching" in s.robots[1].terms.reason for s in run)
+    moving = [s for s in run if _moving(s, 1)]
+    assert len(moving) > 25 and all(s.leader_command == (0, 0) for s in moving)
+    assert any(s.robots[1].command and s.robots[1].command[0] > 0 for s in moving)
+    locked = [k for k, s in enumerate(run) if s.robots[1].terms.state.value == "tracking"]
+    assert locked and max(s.leader_command[0] for s in run[locked[0] :]) >= 35
+    assert not any(s.robots[1].terms.state is ControlState.LEADER_LOST for s in run[-50:])
+    assert abs(world.formation_error("blue", "red", "beside").gap_cm - 17.0) < 3.0
 
 
 def test_after_a_switchs_move_the_leader_waits_for_the_operator() -> None:

@@ -357,6 +357,18 @@ class DefaultConfig:
     switch_move_near_cm: float = 45.0
     """After a move, one ray reading within this (and its partner nothing) is taken as
     the leader's face with the other ray just off it: the follower turns toward it."""
+    start_in_other_place: bool = True
+    """A fresh start (the formation started from off, or again after a stop) whose pair
+    reads nothing at its first status while the other formation's pair reads a pair:
+    the follower stands in the other formation's place (the robots are placed behind
+    at launch; a stop ends a formation where it was). It locks on there, holding still
+    and the leader held, and then switches to the formation asked, as the operator's
+    switch would (``switch_formation``: the planned move, or where to place it). Off,
+    or not locked within ``start_in_other_place_s``: it starts in the formation asked
+    and searches, as before (at launch, ``n`` had the follower turn on the spot
+    looking for its leader, "leader lost" counted 4–6 times, and the leader held for
+    over 40 s; operator check, session 29)."""
+    start_in_other_place_s: float = 2.0
     move_after_switch: bool = True
     """After a switch that no turn on the spot can answer (behind ↔ beside), drive the
     follower to the new formation's place on both tracks, the leader held
@@ -656,6 +668,12 @@ class DefaultController:
         self._guide: LeaderPoseFilter | None = None
         """After a switch, until the lock: the move's own filter on the leader (the
         right-side pair's), seeded with the last fix (``move_guided``)."""
+        self._placed_for: tuple[FormationMode, float] | None = None
+        """Started where the other formation's pair reads the leader: the formation asked
+        and when the start was found so (``start_in_other_place``)."""
+        self._start_checked = False
+        """The first status of a fresh start was looked at for that."""
+        self._placed_told = False
 
     def switch_formation(self) -> None:
         """The operator switched formation with the robots stepped all along: start the
@@ -840,6 +858,7 @@ class DefaultController:
 
     def step(self, inputs: FollowerInputs) -> FollowerCommand:
         cfg = self.config
+        inputs = self._placed_mode(inputs)
         if inputs.mode is not self._mode:
             if self._mode is not None:
                 self.switch_formation()
@@ -931,6 +950,8 @@ class DefaultController:
                         self._move, self._moved = None, True
         lost_reason = self._lost_reason(inputs.now_s)
         self._trusted = flt.initialized and lost_reason is None and self._anchor_s is not None
+        if self._placed_for is not None:
+            return self._emit(self._hold_placed(lost_reason), inputs.now_s)
         too_near = self._too_near(tel, inputs.mode)
         # Beside a standing leader, the nose on it: from the raw readings, locked on or
         # not (the estimate, if any, goes on).
@@ -947,6 +968,57 @@ class DefaultController:
         if lost_reason is not None:
             return self._emit(self._search(inputs.now_s, lost_reason, tel), inputs.now_s)
         return self._emit(self._track(inputs), inputs.now_s)
+
+    def _placed_mode(self, inputs: FollowerInputs) -> FollowerInputs:
+        """The formation this step runs in: the one asked, or, at a fresh start found in
+        the other formation's place, that one until it has locked on there
+        (``start_in_other_place``)."""
+        placed = self._placed_for
+        if placed is not None:
+            asked, since_s = placed
+            if inputs.mode is not asked or self._trusted:
+                # Locked on in the place it stands (or the operator asked again):
+                # the formation asked from here is a switch.
+                self._placed_for = None
+                return inputs
+            if inputs.now_s - since_s > self.config.start_in_other_place_s:
+                self.reset()  # not locked on there either: start as asked, and search
+                self._start_checked = True
+                return inputs
+            assert self._mode is not None
+            return replace(inputs, mode=self._mode)
+        tel = inputs.telemetry
+        if self._start_checked or tel is None or inputs.mode is FormationMode.OFF:
+            return inputs
+        self._start_checked = True
+        if not self.config.start_in_other_place or self._switched or self._ever_locked:
+            return inputs
+        other = (
+            FormationMode.BEHIND if inputs.mode is FormationMode.BESIDE else FormationMode.BESIDE
+        )
+        asked_pair = self._readings(tel, inputs.mode)
+        other_pair = self._readings(tel, other)
+        limit = max_pair_difference_cm(self.config.geometry(other))
+        if (
+            asked_pair == (None, None)
+            and None not in other_pair
+            and abs(other_pair[0] - other_pair[1]) <= limit  # type: ignore[operator]
+        ):
+            self._placed_for = (inputs.mode, inputs.now_s)
+            return replace(inputs, mode=other)
+        return inputs
+
+    def _hold_placed(self, lost_reason: str | None) -> FollowerCommand:
+        """Found in the other formation's place: still, the leader held, while it locks on."""
+        assert self._placed_for is not None and self._mode is not None
+        asked = self._placed_for[0]
+        why = f"; {lost_reason}" if lost_reason is not None else ""
+        reason = f"placed {self._mode} its leader, not {asked}: locking on there, then moving{why}"
+        held = stopped(reason, ControlState.MOVING, leader_speed_scale=0.0)
+        if self._placed_told:
+            return held
+        self._placed_told = True
+        return replace(held, notice=reason.split(";")[0], notice_level="info")
 
     def _fuse_back_reading(self, t_f: float) -> None:
         """Behind: fold the leader's rear-ranger reading into the estimate, moved from
