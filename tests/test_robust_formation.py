@@ -847,7 +847,8 @@ def test_a_formation_restarted_mid_move_holds_and_says_so() -> None:
     formation: the follower stands where no formation holds it, its pair pointed at
     whatever face of the leader the move left it (started afresh there, it locked on
     the rear plate as if it were the flank, and drove on it). It holds still, the
-    leader held, with one warning, until the formation is selected again."""
+    leader held, with one warning, until the formation is selected again (and then
+    starts as asked, whatever the other pair reads)."""
     robots = ("red", "blue")
     world, snaps, warnings = _switching(
         robots, {25: FormationMode.BESIDE, 32: FormationMode.BESIDE, 80: FormationMode.BESIDE}, 85
@@ -862,3 +863,11 @@ def test_a_formation_restarted_mid_move_holds_and_says_so() -> None:
     )
     assert warnings.count(told) == 1
     assert not snaps[84].robots[1].terms.reason.startswith("the formation restarted")
+    # Nor does that fresh start take what the other pair reads for the leader's place:
+    # pressed again a step into the move, the front pair still reads the plate (15/15).
+    world, snaps, _ = _switching(
+        robots, {25: FormationMode.BESIDE, 26: FormationMode.BESIDE, 60: FormationMode.BESIDE}, 70
+    )
+    assert snaps[60].robots[1].telemetry.distances_cm[1:3] == (15, 15)
+    assert not any(s.robots[1].terms.reason.startswith("placed") for s in snaps[60:])
+    assert all(s.robots[1].command is None for s in snaps[60:])

@@ -583,7 +583,8 @@ class DefaultController:
         leader held, and says so, until the formation is selected again once the
         operator has been told (a stale status mid-move, too: the tracks may have
         missed motion)."""
-        untold = getattr(self, "_unplaced", False) and not getattr(self, "_unplaced_told", False)
+        was_unplaced = getattr(self, "_unplaced", False)
+        untold = was_unplaced and not getattr(self, "_unplaced_told", False)
         interrupted = getattr(self, "_move", None) is not None or untold
         self._mode: FormationMode | None = None
         self._filter: LeaderPoseFilter | None = None
@@ -671,8 +672,9 @@ class DefaultController:
         self._placed_for: tuple[FormationMode, float] | None = None
         """Started where the other formation's pair reads the leader: the formation asked
         and when the start was found so (``start_in_other_place``)."""
-        self._start_checked = False
-        """The first status of a fresh start was looked at for that."""
+        self._start_checked = was_unplaced or interrupted
+        """The first status of a fresh start was looked at for that (never after a move
+        was interrupted: the pairs point at whatever face of the leader it left them)."""
         self._placed_told = False
 
     def switch_formation(self) -> None:
