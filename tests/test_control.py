@@ -469,11 +469,13 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
     assert first.reason.startswith("placed behind its leader, not beside: locking on there")
     assert "place this follower on its left" in snaps[-1].robots[1].terms.reason
     told = [e for e in events if e.startswith("blue ")]
-    assert (
-        told[0]
-        == "blue (on red): placed behind its leader, not beside: locking on there, then moving"
+    placed = "blue (on red): placed behind its leader, not beside: locking on there"
+    assert told[0] == placed  # the move off: it will not move…
+    assert told[1] == (  # …and it says so
+        "blue (on red): placed behind its leader, not beside, and the move there is off:"
+        " place this follower on its left, then select beside again (or select behind)"
+        " (the leader is held)"
     )
-    assert "place this follower on its left" in told[1]
     # As shipped: it turns on the spot to drive out to the leader's left, the leader
     # held, and no one is told to do anything.
     snaps, events = switched(via_off=False, move=True)
@@ -487,7 +489,7 @@ def test_a_switch_straight_between_formations_keeps_where_the_leader_is() -> Non
     follower = snaps[-1].robots[1]
     assert follower.command == (0, 15)
     assert follower.terms.reason == "switched to beside: leg 1 of 2: turning to face along it"
-    assert [e for e in events if e.startswith("blue ")] == [told[0]]
+    assert [e for e in events if e.startswith("blue ")] == [placed + ", then moving"]
 
 
 def test_a_planned_move_after_a_switch_is_not_counted_as_a_loss() -> None:

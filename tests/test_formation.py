@@ -322,12 +322,12 @@ def test_default_a_fresh_start_in_the_other_formations_place_locks_on_there_then
     out = [
         ctl.step(inputs(_both_pairs((17, 17), (0, 0)), t=0.2 * k, mode=BESIDE)) for k in range(6)
     ]
-    placed = [c for c in out if c.terms.reason.startswith("placed behind its leader")]
-    assert len(placed) == ACQUIRE + 1  # up to the lock
+    placed = [c for c in out if "locking on there" in c.terms.reason]
+    assert len(placed) == ACQUIRE  # then locked: the move off, it says where to place it
     assert all((c.speed_pct, c.rotation_pct, c.leader_speed_scale) == (0, 0, 0.0) for c in out)
     assert all(c.terms.state is ControlState.MOVING for c in placed)
     assert next(c.notice for c in out if c.notice) == (
-        "placed behind its leader, not beside: locking on there, then moving"
+        "placed behind its leader, not beside: locking on there"  # the move off
     )
     assert "place this follower on its left" in out[-1].terms.reason
 

@@ -325,6 +325,25 @@ def test_a_fresh_start_in_the_other_place_moves_there_as_a_switch_would(when: st
     assert abs(world.formation_error("blue", "red", "beside").gap_cm - 17.0) < 3.0
 
 
+def test_a_chain_started_in_the_other_place_holds_and_says_where_to_place_it() -> None:
+    """Three robots placed behind, beside selected at launch: a chain does not move,
+    and no follower turns on the spot to find its flank (one did, on an estimate three
+    readings old, and its flank pair locked on its leader's rear plate: "tracking").
+    Each holds still, the leader held, and says where to place it."""
+    robots = ("red", "blue", "yellow")
+    world, snaps, warnings = _switching(robots, {}, 60, start=FormationMode.BESIDE)
+    assert world.collisions == 0
+    assert all(s.leader_command == (0, 0) for s in snaps)
+    for k, (name, ahead) in enumerate((("blue", "red"), ("yellow", "blue")), start=1):
+        assert all(s.robots[k].command is None for s in snaps)
+        told = (
+            f"{name} (on {ahead}): placed behind its leader, not beside, and a chain does"
+            " not move: place this follower on its left, then select beside again (or"
+            " select behind) (the leader is held)"
+        )
+        assert warnings.count(told) == 1
+
+
 def test_after_a_switchs_move_the_leader_waits_for_the_operator() -> None:
     """The move holds the leader for seconds (here 10 s at Y +40); then a leader that
     drove off on the stick's old request moved with no fresh command from an operator

@@ -675,7 +675,8 @@ class DefaultController:
         self._start_checked = was_unplaced or interrupted
         """The first status of a fresh start was looked at for that (never after a move
         was interrupted: the pairs point at whatever face of the leader it left them)."""
-        self._placed_told = False
+        self._placed_told = 0
+        """0: nothing said yet; 1: the lock-on said; 2: where to place it said."""
 
     def switch_formation(self) -> None:
         """The operator switched formation with the robots stepped all along: start the
@@ -978,11 +979,17 @@ class DefaultController:
         placed = self._placed_for
         if placed is not None:
             asked, since_s = placed
-            if inputs.mode is not asked or self._trusted:
+            if inputs.mode is not asked or (self._trusted and self._may_move()):
                 # Locked on in the place it stands (or the operator asked again):
                 # the formation asked from here is a switch.
                 self._placed_for = None
                 return inputs
+            assert self._mode is not None
+            if self._ever_locked and not self._may_move():
+                # A chain does not move, and a switch's turn on the spot, on an estimate
+                # three readings old, put a follower's flank pair on its leader's rear
+                # plate in 2 of 6 tries (operator check, session 30): it holds and tells.
+                return replace(inputs, mode=self._mode)
             if inputs.now_s - since_s > self.config.start_in_other_place_s:
                 self.reset()  # not locked on there either: start as asked, and search
                 self._start_checked = True
@@ -1014,12 +1021,26 @@ class DefaultController:
         """Found in the other formation's place: still, the leader held, while it locks on."""
         assert self._placed_for is not None and self._mode is not None
         asked = self._placed_for[0]
+        placed = f"placed {self._mode} its leader, not {asked}"
+        if self._ever_locked and not self._may_move():
+            where = "behind it" if asked is FormationMode.BEHIND else "on its left"
+            why_not = "the move there is off" if self._in_pair else "a chain does not move"
+            reason = (
+                f"{placed}, and {why_not}: place this follower {where}, then"
+                f" select {asked} again (or select {self._mode})"
+            )
+            held = stopped(reason, ControlState.MOVING, leader_speed_scale=0.0)
+            if self._placed_told == 2:
+                return held
+            self._placed_told = 2
+            return replace(held, notice=reason + " (the leader is held)")
         why = f"; {lost_reason}" if lost_reason is not None else ""
-        reason = f"placed {self._mode} its leader, not {asked}: locking on there, then moving{why}"
+        then = ", then moving" if self._may_move() else ""
+        reason = f"{placed}: locking on there{then}{why}"
         held = stopped(reason, ControlState.MOVING, leader_speed_scale=0.0)
         if self._placed_told:
             return held
-        self._placed_told = True
+        self._placed_told = 1
         return replace(held, notice=reason.split(";")[0], notice_level="info")
 
     def _fuse_back_reading(self, t_f: float) -> None:
