@@ -363,11 +363,12 @@ class DefaultConfig:
     the follower stands in the other formation's place (the robots are placed behind
     at launch; a stop ends a formation where it was). It locks on there, holding still
     and the leader held, and then switches to the formation asked, as the operator's
-    switch would (``switch_formation``: the planned move, or where to place it). Off,
-    or not locked within ``start_in_other_place_s``: it starts in the formation asked
-    and searches, as before (at launch, ``n`` had the follower turn on the spot
-    looking for its leader, "leader lost" counted 4–6 times, and the leader held for
-    over 40 s; operator check, session 29)."""
+    switch would (``switch_formation``: the planned move). One that may not move (a
+    chain, or ``move_after_switch`` off) holds there, the leader held, and says where
+    to place it. Off, or not locked within ``start_in_other_place_s``: it starts in
+    the formation asked and searches, as before (at launch, ``n`` had the follower
+    turn on the spot looking for its leader, "leader lost" counted 4–6 times, and the
+    leader held for over 40 s; operator check, session 29)."""
     start_in_other_place_s: float = 2.0
     move_after_switch: bool = True
     """After a switch that no turn on the spot can answer (behind ↔ beside), drive the
@@ -994,7 +995,6 @@ class DefaultController:
                 self.reset()  # not locked on there either: start as asked, and search
                 self._start_checked = True
                 return inputs
-            assert self._mode is not None
             return replace(inputs, mode=self._mode)
         tel = inputs.telemetry
         if self._start_checked or tel is None or inputs.mode is FormationMode.OFF:
@@ -1018,7 +1018,8 @@ class DefaultController:
         return inputs
 
     def _hold_placed(self, lost_reason: str | None) -> FollowerCommand:
-        """Found in the other formation's place: still, the leader held, while it locks on."""
+        """Found in the other formation's place: still, the leader held, while it locks on
+        there (and, locked on, where it may not move: a chain, or the move off)."""
         assert self._placed_for is not None and self._mode is not None
         asked = self._placed_for[0]
         placed = f"placed {self._mode} its leader, not {asked}"
