@@ -997,7 +997,7 @@ class DefaultController:
                 return inputs
             return replace(inputs, mode=self._mode)
         tel = inputs.telemetry
-        if self._start_checked or tel is None or inputs.mode is FormationMode.OFF:
+        if self._start_checked or tel is None:
             return inputs
         self._start_checked = True
         if not self.config.start_in_other_place or self._switched or self._ever_locked:
@@ -1024,7 +1024,7 @@ class DefaultController:
         asked = self._placed_for[0]
         placed = f"placed {self._mode} its leader, not {asked}"
         if self._ever_locked and not self._may_move():
-            where = "behind it" if asked is FormationMode.BEHIND else "on its left"
+            where = self._placement(asked)
             why_not = "the move there is off" if self._in_pair else "a chain does not move"
             reason = (
                 f"{placed}, and {why_not}: place this follower {where}, then"
@@ -1504,9 +1504,10 @@ class DefaultController:
             where = "on the left" if bearing > 0 else "on the right"
         return f"the leader is {where} ({math.hypot(x, y):.0f} cm centre to centre)"
 
-    def _placement(self) -> str:
-        """Where this formation needs the follower placed."""
-        return "behind it" if self._mode is FormationMode.BEHIND else "on its left"
+    def _placement(self, mode: FormationMode | None = None) -> str:
+        """Where this formation (or ``mode``) needs the follower placed."""
+        mode = self._mode if mode is None else mode
+        return "behind it" if mode is FormationMode.BEHIND else "on its left"
 
     def _too_near_to_turn(self, tel: Telemetry) -> bool:
         """A front ranger (aa, bb, cc) reads something within ``search_clear_cm``."""
