@@ -1167,3 +1167,30 @@ def test_default_beside_a_standing_leader_with_the_nose_in_the_fold_back_zone_tu
         ctl = locked_beside(leader)
         cmds = run_pairs(ctl, pairs, mode=BESIDE, leader=leader, t0=1.2)
         assert all(c.terms.reason not in (turning, waiting) for c in cmds), (pairs, leader)
+
+
+def test_beside_a_heading_loop_that_swings_is_detuned_until_it_settles() -> None:
+    """The detune counts sign changes of the heading error after a peak past 12°: a
+    wobble below that, or a single transient, leaves the gains alone; four swings
+    within 5 s cut them by 0.7 (to 0.5 at most), and 10 s after the last swing they
+    are whole again."""
+    ctl = DefaultController()
+    cfg = ctl.config
+    t = 0.0
+
+    def feed(errors_deg, dt_s=0.2):
+        nonlocal t
+        for e in errors_deg:
+            ctl._watch_swings(e, t, dt_s)
+            t += dt_s
+
+    feed([8.0, -8.0, 8.0, -8.0] * 10)  # a wobble under the threshold
+    feed([25.0, 10.0, -2.0, -1.0, 0.5])  # one transient: a single swing
+    assert ctl._detune == 1.0
+    swinging = [20.0, 20.0, 20.0, -20.0, -20.0, -20.0] * 3  # ±20° every 1.2 s
+    feed(swinging)
+    assert ctl._detune == pytest.approx(cfg.swing_cut)
+    feed(swinging * 3)
+    assert ctl._detune == pytest.approx(cfg.swing_floor)
+    feed([1.0] * int((cfg.swing_window_s + cfg.swing_recover_s) / 0.2 + 1))
+    assert ctl._detune == 1.0

@@ -890,3 +890,29 @@ def test_a_formation_restarted_mid_move_holds_and_says_so() -> None:
     assert snaps[60].robots[1].telemetry.distances_cm[1:3] == (15, 15)
     assert not any(s.robots[1].terms.reason.startswith("placed") for s in snaps[60:])
     assert all(s.robots[1].command is None for s in snaps[60:])
+
+
+# Robustness seed 0, draw 505: straight beside, the follower's wheels lagging 0.34 s
+# and its tyres 3.8 % apart, started 4.8 cm behind its place and 2.9° yawed.
+SWINGING = ("straight", "beside", 1016, 629045, 0.6, -4.8, 2.9, 10)
+
+
+def test_over_a_slow_radio_a_swinging_heading_loop_is_detuned() -> None:
+    """At 100 ms each way the beside heading loop is past its margin on this plant: its
+    heading swung ±20–25° about every 2 s, the along-track slip held the leader back,
+    and the run covered 76 % of its path (3.5 cm RMS). Detuned while it swings, the
+    follower holds its place and the leader its path; the reason says so."""
+    from dataclasses import replace
+
+    rows = load_script(str(COURSES / "straight.csv"))
+    leader = vary_params(SWINGING[3], ("red", "blue"))["red"]
+    asked = asked_path_m(rows, leader.full_speed_mps)
+    summary = run_draw(SWINGING, radio_latency_s=0.1)
+    truth = summary["followers"]["blue"]["truth"]
+    assert summary["collisions"] == 0 and truth["loss_events"] == 0
+    assert truth["gap_error_cm"]["rms"] < 3.0
+    assert summary["leader_path_m"] >= 0.8 * asked
+    # The premise: without the detune this run swings and falls short.
+    steady = replace(DefaultConfig(), swing_detune=False)
+    undetuned = run_draw(SWINGING, config=steady, radio_latency_s=0.1)
+    assert undetuned["leader_path_m"] < 0.8 * asked

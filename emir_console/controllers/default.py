@@ -263,6 +263,37 @@ class DefaultConfig:
     the flank rays read falsely (two Sharps' unequal gains) shifts the estimated heading
     by as much as 10°; with the integral inside the heading bound, a follower so biased
     held a 5 cm side-gap error for a whole run."""
+    swing_detune: bool = True
+    """Beside: a heading loop that swings has its gains (heading and side gap) cut by
+    ``swing_cut``, down to ``swing_floor``, and they grow back to 1 over
+    ``swing_recover_s`` once it has stopped. A swing is the heading error changing sign
+    after a peak past ``swing_deg``; ``swing_count`` of them within ``swing_window_s``
+    cut the gains. The loop (1.5/s) sits near its margin, and a slow radio or wheels
+    slower than the law assumes put it past: at 100 ms each way, robustness seed 0 draw
+    505 (straight beside, wheels lagging 0.34 s) swung ±20–25° every 2 s and held the
+    leader to 76 % of its path (3.51 cm RMS). Fixed softer gains cost more without
+    latency than they save with it (benchmarks/formation_notes.md, session 23): this
+    acts only on a loop that is swinging. The world sweep's beside draws (seed 0), with
+    the radio delayed on every 5th draw (``benchmarks/latency.py``'s 65; median / worst
+    RMS gap, runs over 3 cm, lowest path):
+
+    ============== ============== ======================== ========================
+    detune         0 ms (324)     60 ms                    100 ms
+    ============== ============== ======================== ========================
+    off            1.367 / 2.80   1.584 / 2.64, 0, 80.1 %  1.644 / 3.51, 2, 76.5 %
+    12°, 4 in 5    1.365 / 2.80   1.550 / 2.56, 0, 86.0 %  1.636 / 3.09, 1, 81.9 %
+    ============== ============== ======================== ========================
+
+    With no latency it acted on 38 of the 324 draws (9 better, mean 1.430 → 1.435 cm).
+    Tried first, with the gains recovering at once after each cut: 8° and 3 swings in
+    4 s acted on 156 of them (a start's swing is one; median 1.410); 12° and 3 in 4 s
+    on 65 (1.366; at 100 ms 1.626 / 3.08, 1 over 3 cm)."""
+    swing_deg: float = 12.0
+    swing_count: int = 4
+    swing_window_s: float = 5.0
+    swing_cut: float = 0.7
+    swing_floor: float = 0.5
+    swing_recover_s: float = 10.0
     lead_s: float = 0.15
     """Control acts on the estimate this far ahead (the wheels' lag). The look-ahead
     relaxes both robots' last reported rates toward their last commands through the
@@ -602,6 +633,14 @@ class DefaultController:
         self._integral = 0.0
         self._side_integral = 0.0
         """Beside: the side-gap error integrated over time while moving (cm·s)."""
+        self._detune = 1.0
+        """Beside: the heading loop's gain factor (1: as configured; see ``swing_detune``)."""
+        self._swing_peak = 0.0
+        """The signed peak of the heading error's current excursion (deg)."""
+        self._swings: list[float] = []
+        """When the heading error changed sign after a peak past ``swing_deg`` (since
+        the last cut, within ``swing_window_s``)."""
+        self._last_swing_s: float | None = None
         self._prev_error: float | None = None
         self._last_seen_s: float | None = None
         self._lost_since_s: float | None = None
@@ -1613,16 +1652,19 @@ class DefaultController:
                 self._side_integral += gap_error * inputs.dt_s
                 bound = bias_max * speed_ref / max(ki, 1e-9)
                 self._side_integral = clamp(self._side_integral, bound)
-            side_p = clamp(cfg.side_gap_gain_per_s * gap_error / speed_ref, psi_max)
+            side_p = clamp(self._detune * cfg.side_gap_gain_per_s * gap_error / speed_ref, psi_max)
             side_i = clamp(ki * self._side_integral / speed_ref, bias_max)
             psi_des = blend * (side_p + side_i)
             heading_error = psi - psi_des
             heading_gain = cfg.heading_gain_per_s
             if inputs.follows_a_follower:
                 heading_gain = cfg.chain_heading_gain_per_s
+            heading_gain *= self._detune
             w_cmd = w_l + heading_gain * heading_error
             angle_error_deg = math.degrees(heading_error)
             angle_p = heading_gain * heading_error
+            if cfg.swing_detune:
+                self._watch_swings(angle_error_deg, inputs.now_s, inputs.dt_s)
             speed_error = x - ref_x  # along-track slip: leader ahead → speed up
             v_along = v_l
             if inputs.follows_a_follower:
@@ -1654,6 +1696,8 @@ class DefaultController:
         ok = abs(gap_error) < cfg.tracking_band_cm and abs(angle_error_deg) < cfg.tracking_band_deg
         state = ControlState.TRACKING if ok else ControlState.CORRECTING
         reason = f"gap {gap_cm:.1f} cm, heading {math.degrees(psi):.1f}°"
+        if self._mode is FormationMode.BESIDE and self._detune < 1.0:
+            reason += f", heading loop at {self._detune:.0%} (it swung)"
         terms = ControlTerms(gap_cm, math.degrees(psi), distance, angle, state, reason)
         # The leader waits for a follower that lags along its track: behind, that is the
         # gap; beside, the along-track slip. A side-gap error is closed only by driving
@@ -1662,6 +1706,25 @@ class DefaultController:
         lag_cm = gap_error if self._mode is FormationMode.BEHIND else speed_error
         scale = self._leader_scale(lag_cm, psi)
         return FollowerCommand(speed, rotation, terms, scale, turn_scale, round(turn_add, 2))
+
+    def _watch_swings(self, error_deg: float, now_s: float, dt_s: float) -> None:
+        """Beside: detune the heading loop while its error swings, restore it after."""
+        cfg = self.config
+        peak = self._swing_peak
+        if peak and error_deg * peak < 0:  # the error changed sign
+            if abs(peak) >= cfg.swing_deg:
+                self._swings = [t for t in self._swings if now_s - t <= cfg.swing_window_s]
+                self._swings.append(now_s)
+                self._last_swing_s = now_s
+            peak = 0.0
+        if abs(error_deg) > abs(peak):
+            peak = error_deg
+        self._swing_peak = peak
+        if len(self._swings) >= cfg.swing_count:
+            self._detune = max(cfg.swing_floor, self._detune * cfg.swing_cut)
+            self._swings = []  # the next cut takes as many swings again
+        elif self._last_swing_s is None or now_s - self._last_swing_s > cfg.swing_window_s:
+            self._detune = min(1.0, self._detune + max(dt_s, 0.0) / cfg.swing_recover_s)
 
     def _pose_gap_error_cm(self, x_cm: float, y_cm: float) -> float:
         """The gap error the pose gives directly: behind along the pair's axis, beside
