@@ -1170,27 +1170,35 @@ def test_default_beside_a_standing_leader_with_the_nose_in_the_fold_back_zone_tu
 
 
 def test_beside_a_heading_loop_that_swings_is_detuned_until_it_settles() -> None:
-    """The detune counts sign changes of the heading error after a peak past 12°: a
-    wobble below that, or a single transient, leaves the gains alone; four swings
-    within 5 s cut them by 0.7 (to 0.5 at most), and 10 s after the last swing they
-    are whole again."""
+    """The detune counts sign changes of the heading error after a peak past
+    ``swing_deg``, driving forward: a wobble below that, a single transient, or swings
+    while backing up leave the gains alone; ``swing_count`` swings within the window cut
+    them by ``swing_cut`` (to ``swing_floor`` at most), and once the swings stop they
+    grow back whole."""
     ctl = DefaultController()
     cfg = ctl.config
     t = 0.0
 
-    def feed(errors_deg, dt_s=0.2):
+    def feed(errors_deg, blend=1.0, dt_s=0.2):
         nonlocal t
         for e in errors_deg:
-            ctl._watch_swings(e, t, dt_s)
+            ctl._watch_swings(e, t, dt_s, blend)
             t += dt_s
 
-    feed([8.0, -8.0, 8.0, -8.0] * 10)  # a wobble under the threshold
+    def halves(n):  # n half-periods of ±20°, 0.6 s each
+        return [20.0 if k % 2 == 0 else -20.0 for k in range(n) for _ in range(3)]
+
+    quiet = [1.0] * int(cfg.swing_window_s / 0.2 + 2)
+    feed([8.0, -8.0] * 20)  # a wobble under the threshold
     feed([25.0, 10.0, -2.0, -1.0, 0.5])  # one transient: a single swing
+    feed(quiet)
+    feed(halves(cfg.swing_count + 4), blend=-1.0)  # backing up: not counted
+    feed(quiet)
+    feed(halves(cfg.swing_count))  # one sign change short (it ends at −20°)
     assert ctl._detune == 1.0
-    swinging = [20.0, 20.0, 20.0, -20.0, -20.0, -20.0] * 3  # ±20° every 1.2 s
-    feed(swinging)
+    feed([20.0] * 3)  # the next sign change
     assert ctl._detune == pytest.approx(cfg.swing_cut)
-    feed(swinging * 3)
+    feed(halves(cfg.swing_count * 4))
     assert ctl._detune == pytest.approx(cfg.swing_floor)
     feed([1.0] * int((cfg.swing_window_s + cfg.swing_recover_s) / 0.2 + 1))
     assert ctl._detune == 1.0

@@ -277,20 +277,21 @@ class DefaultConfig:
     the radio delayed on every 5th draw (``benchmarks/latency.py``'s 65; median / worst
     RMS gap, runs over 3 cm, lowest path):
 
-    ============== ============== ======================== ========================
+    ============== ============== ======================== =========================
     detune         0 ms (324)     60 ms                    100 ms
-    ============== ============== ======================== ========================
+    ============== ============== ======================== =========================
     off            1.367 / 2.80   1.584 / 2.64, 0, 80.1 %  1.644 / 3.51, 2, 76.5 %
-    12°, 4 in 5    1.365 / 2.80   1.550 / 2.56, 0, 86.0 %  1.636 / 3.09, 1, 81.9 %
-    ============== ============== ======================== ========================
+    12°, 6 in 8 s  1.367 / 2.80   1.550 / 2.57, 0, 84.6 %  1.636 / 3.04, 1, 79.9 %
+    ============== ============== ======================== =========================
 
-    With no latency it acted on 38 of the 324 draws (9 better, mean 1.430 → 1.435 cm).
-    Tried first, with the gains recovering at once after each cut: 8° and 3 swings in
-    4 s acted on 156 of them (a start's swing is one; median 1.410); 12° and 3 in 4 s
-    on 65 (1.366; at 100 ms 1.626 / 3.08, 1 over 3 cm)."""
+    With no latency it acted on 12 of the 324 draws (4 better; mean 1.430 → 1.432 cm),
+    and the random operators' beside runs are as without it. Four swings within 5 s
+    (and no driving-forward condition) did more at 100 ms (0 short, lowest 81.9 %)
+    but also cut the gains on the swing a reverse leaves: a random operator's draw 87
+    went 2.32 → 4.75 cm RMS, its side gap drifting to 27 cm while detuned."""
     swing_deg: float = 12.0
-    swing_count: int = 4
-    swing_window_s: float = 5.0
+    swing_count: int = 6
+    swing_window_s: float = 8.0
     swing_cut: float = 0.7
     swing_floor: float = 0.5
     swing_recover_s: float = 10.0
@@ -1664,7 +1665,7 @@ class DefaultController:
             angle_error_deg = math.degrees(heading_error)
             angle_p = heading_gain * heading_error
             if cfg.swing_detune:
-                self._watch_swings(angle_error_deg, inputs.now_s, inputs.dt_s)
+                self._watch_swings(angle_error_deg, inputs.now_s, inputs.dt_s, blend)
             speed_error = x - ref_x  # along-track slip: leader ahead → speed up
             v_along = v_l
             if inputs.follows_a_follower:
@@ -1707,10 +1708,17 @@ class DefaultController:
         scale = self._leader_scale(lag_cm, psi)
         return FollowerCommand(speed, rotation, terms, scale, turn_scale, round(turn_add, 2))
 
-    def _watch_swings(self, error_deg: float, now_s: float, dt_s: float) -> None:
-        """Beside: detune the heading loop while its error swings, restore it after."""
+    def _watch_swings(self, error_deg: float, now_s: float, dt_s: float, blend: float) -> None:
+        """Beside: detune the heading loop while its error swings, restore it after.
+
+        Only driving forward (``blend`` 1): backing up, the law's heading flips with the
+        direction of travel, and an operator's reverses swung it as no loop does (a
+        random operator's draw 87, backing and driving on at a 10 % turn limit, was
+        detuned to half for 20 s and its side gap drifted to 27 cm: 2.32 → 4.75 cm RMS)."""
         cfg = self.config
         peak = self._swing_peak
+        if blend < 1.0:
+            peak, self._swings = 0.0, []
         if peak and error_deg * peak < 0:  # the error changed sign
             if abs(peak) >= cfg.swing_deg:
                 self._swings = [t for t in self._swings if now_s - t <= cfg.swing_window_s]
