@@ -317,7 +317,12 @@ async def test_a_tmux_detach_stops_every_robot(tmp_path, monkeypatch) -> None:
             assert await until(
                 pilot, lambda: all(n > before[k] for k, n in stops_received(session).items())
             )
-            assert any("tmux session detached" in e.message for e in loop.snapshot.events)
+            # The stops go out within the loop's step; its snapshot, with the event,
+            # is published at the step's end: wait for that, not on the order.
+            assert await until(
+                pilot,
+                lambda: any("tmux session detached" in e.message for e in loop.snapshot.events),
+            )
     finally:
         session.shutdown()
 
