@@ -1709,12 +1709,10 @@ class DefaultController:
         return FollowerCommand(speed, rotation, terms, scale, turn_scale, round(turn_add, 2))
 
     def _watch_swings(self, error_deg: float, now_s: float, dt_s: float, blend: float) -> None:
-        """Beside: detune the heading loop while its error swings, restore it after.
-
-        Only driving forward (``blend`` 1): backing up, the law's heading flips with the
-        direction of travel, and an operator's reverses swung it as no loop does (a
-        random operator's draw 87, backing and driving on at a 10 % turn limit, was
-        detuned to half for 20 s and its side gap drifted to 27 cm: 2.32 → 4.75 cm RMS)."""
+        """Beside: detune the heading loop while its error swings, restore it after
+        (``swing_detune``). Only driving forward (``blend`` 1): backing up, the law's
+        heading flips with the direction of travel, and a reverse's transient is not a
+        swing the radio keeps up."""
         cfg = self.config
         peak = self._swing_peak
         if blend < 1.0:
